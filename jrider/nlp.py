@@ -28,6 +28,11 @@ class NLP:
     linear_A:   (nl, n) numpy     or None
     linear_b:   p -> (nl,)        or None
     params:     default parameter pytree ``p``
+    stacked:    (a, p) -> (m+ne+ni,) = [r; h; g] in one function, or None (then the three
+                are concatenated). Give it when r, h and g share work (jrider's problems run
+                the inverse dynamics once for the cost's and the torque limits' times): the
+                solver differentiates this one function, so its graph, and the compile
+                time of every derivative of it, is smaller.
     """
 
     n_params: int
@@ -37,6 +42,17 @@ class NLP:
     linear_A: Optional[np.ndarray] = None
     linear_b: Optional[Callable[[Any], Any]] = None
     params: Any = None
+    stacked: Optional[Callable[[Any, Any], Any]] = None
+
+    def stack(self, a, p):
+        """[r; h; g] (m+ne+ni,) at (a, p)."""
+        if self.stacked is not None:
+            return self.stacked(a, p)
+        parts = [jnp.ravel(self.residual(a, p))]
+        for fn in (self.equality, self.inequality):
+            if fn is not None:
+                parts.append(jnp.ravel(fn(a, p)))
+        return jnp.concatenate(parts)
 
     # Convenience evaluations at the default parameters.
     def objective(self, a, params=None):

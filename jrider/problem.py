@@ -311,7 +311,10 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
 
     def residual(a, p):
         b = boundary_values(p.posture, p.rate, p.acceleration)
-        th, thd, thdd, base, out = _dynamics_at(maps_q, tq, a, b, p)
+        out = _dynamics_at(maps_q, tq, a, b, p)[-1]
+        return _weighted(out, p)
+
+    def _weighted(out, p):
         sw = jnp.sqrt(p.weights)
         rt = out.torques * sw[:10, None]
         rm = out.horse_moment[None, :] * sw[10]
@@ -337,13 +340,18 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
 
     def torque_ineq(a, p):
         b = boundary_values(p.posture, p.rate, p.acceleration)
-        # Only the grid part of the times is needed here.
-        maps_g = spec_maps_grid
-        th, thd, thdd, base, out = _dynamics_at(maps_g, tg, a, b, p)
-        T = out.torques / p.torque_limits[:, None]          # (10, Ng)
+        return _torque_limits(_dynamics_at(spec_maps_grid, tg, a, b, p)[-1].torques, p)
+
+    def _torque_limits(torques, p):
+        T = torques / p.torque_limits[:, None]          # (10, Ng)
         return jnp.concatenate([(T - 1.0).reshape(-1), (-T - 1.0).reshape(-1)])
 
     spec_maps_grid = spec.design_matrices(tg)
+    # The solver's [r; h; g]: one inverse-dynamics pass over the quadrature and grid
+    # times together, so the traced graph (and the compile time of its Jacobian and
+    # Hessian) holds the dynamics once instead of twice.
+    t_all = np.concatenate([tq, tg])
+    maps_all = spec.design_matrices(t_all)
 
     # Angle limits, affine: theta(tg) = G a + H b  <= max  and  >= min. Rows whose G is zero
     # (angles fixed by the boundary conditions, e.g. at t0) are constants, checked by
@@ -373,10 +381,19 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
     live = np.flatnonzero((np.abs(vals).max(0) > 1e-12) | (np.abs(jacs).max(axis=(0, 2)) > 1e-12))
     equality_live = (lambda a, p: equality(a, p)[live]) if live.size < vals.shape[1] else equality
 
+    def stacked(a, p):
+        b = boundary_values(p.posture, p.rate, p.acceleration)
+        out = _dynamics_at(maps_all, t_all, a, b, p)[-1]
+        quad = jax.tree.map(lambda v: v[..., :nq], out)
+        parts = [_weighted(quad, p), equality_live(a, p)]
+        if torque_constraints:
+            parts.append(_torque_limits(out.torques[:, nq:], p))
+        return jnp.concatenate(parts)
+
     nlp = NLP(
         n_params=spec.n_params, residual=residual, equality=equality_live,
         inequality=torque_ineq if torque_constraints else None,
-        linear_A=A_lin, linear_b=linear_b, params=params)
+        linear_A=A_lin, linear_b=linear_b, params=params, stacked=stacked)
     fns = {k: jax.jit(f) for k, f in (("objective", objective), ("terms", terms),
                                        ("residual", residual), ("inequality_all", inequality_all))}
     return Problem(name=name, spec=spec, params=params, grid=tg, torque_constraints=torque_constraints,

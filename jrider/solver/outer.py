@@ -100,14 +100,7 @@ class LoopState(NamedTuple):
 
 def stacked(nlp: NLP, p):
     """F(a) = [r; h; g] (raveled) for the NLP at parameters p."""
-    def F(a):
-        parts = [jnp.ravel(nlp.residual(a, p))]
-        if nlp.equality is not None:
-            parts.append(jnp.ravel(nlp.equality(a, p)))
-        if nlp.inequality is not None:
-            parts.append(jnp.ravel(nlp.inequality(a, p)))
-        return jnp.concatenate(parts)
-    return F
+    return lambda a: nlp.stack(a, p)
 
 
 def sizes(nlp: NLP, p) -> Sizes:
@@ -164,12 +157,7 @@ def solve_impl(nlp: NLP, x0, p, opt: SolverOptions) -> Solution:
         return S
 
     def C_fn(a):
-        parts = []
-        if nlp.equality is not None:
-            parts.append(jnp.ravel(nlp.equality(a, p)))
-        if nlp.inequality is not None:
-            parts.append(jnp.ravel(nlp.inequality(a, p)))
-        return jnp.concatenate(parts)
+        return F_fn(a)[sz.m:]
 
     x0 = jnp.asarray(x0, dt).reshape(sz.n)
     x0 = jnp.where(jnp.isfinite(x0), x0, 0.0)

@@ -28,48 +28,45 @@ from jrider.solver.options import SolverOptions
 from jrider.solver.result import KKT, Solution, Status
 
 
-def _functions(nlp, params):
-    zero = lambda x: jnp.zeros((0,), x.dtype)
-    h = (lambda x: nlp.equality(x, params)) if nlp.equality is not None else zero
-    g = (lambda x: nlp.inequality(x, params)) if nlp.inequality is not None else zero
-    if nlp.linear_A is not None:
-        A = jnp.asarray(nlp.linear_A)
-        b = nlp.linear_b(params)
-        lin = lambda x: A @ x - b
-    else:
-        lin = zero
-    return h, g, lin
-
-
 def kkt_polish(nlp, sol: Solution, params, opt: SolverOptions) -> Solution:
     """Up to ``opt.kkt_newton_steps`` Newton steps on the active-set KKT system, from
     ``sol``; returns ``sol`` improved to CONVERGED, or unchanged. jit/vmap-friendly."""
-    h, g, lin = _functions(nlp, params)
     J0 = sol.cost_scale
-    f = lambda x: jnp.sum(nlp.residual(x, params) ** 2) / J0
-    c_all = lambda x: jnp.concatenate([h(x), g(x), lin(x)])
     x0 = sol.params
-    ne = sol.multipliers_eq.shape[0]
-    ni = sol.multipliers_ineq.shape[0]
-    c0 = c_all(x0)
-    active = jnp.concatenate([sol.active_ineq, sol.active_linear]) | (c0[ne:] >= -opt.active_tol)
-    m = jnp.concatenate([jnp.ones((ne,), bool), active]).astype(x0.dtype)
-    nu0 = jnp.concatenate([sol.multipliers_eq, sol.multipliers_ineq, sol.multipliers_linear]) / J0
-    nu0 = nu0 * m
+    n, m_r = x0.shape[0], sol.residual.shape[0]
+    ne, ni = sol.multipliers_eq.shape[0], sol.multipliers_ineq.shape[0]
+    if nlp.linear_A is not None:
+        A = jnp.asarray(nlp.linear_A)
+        b = jnp.ravel(nlp.linear_b(params))
+    else:
+        A, b = jnp.zeros((0, n), x0.dtype), jnp.zeros((0,), x0.dtype)
 
-    def lagrangian(x, nu):
-        return f(x) + jnp.dot(nu * m, c_all(x))
+    def evaluate(x):
+        """r, c = [h; g; A x - b], grad f~, C = dc/dx, dr/dx: one forward pass of the
+        NLP's stacked function (traced twice: in the Newton loop and the final test)."""
+        JF, F = jax.jacfwd(lambda a: (nlp.stack(a, params),) * 2, has_aux=True)(x)
+        r, Jr = F[:m_r], JF[:m_r]
+        c = jnp.concatenate([F[m_r:], A @ x - b])
+        C = jnp.concatenate([JF[m_r:], A])
+        return r, c, 2.0 * (Jr.T @ r) / J0, C, Jr
 
-    grad_L = jax.grad(lagrangian)
-    hess_L = jax.hessian(lagrangian)
-    jac_c = jax.jacfwd(c_all)
-    n = x0.shape[0]
+    def hessian(x, r, Jr, nu):
+        """Hessian of the scaled Lagrangian: the Gauss-Newton part plus the stacked
+        function's second order weighted by [2 r / J0; nu] (affine rows have none)."""
+        w = jax.lax.stop_gradient(jnp.concatenate([2.0 * r / J0, nu[:ne + ni]]))
+        return 2.0 * (Jr.T @ Jr) / J0 + jax.hessian(lambda a: w @ nlp.stack(a, params))(x)
+
+    # equalities always, inequalities as the augmented Lagrangian left them
+    m = jnp.concatenate([jnp.ones((ne,), bool), sol.active_ineq,
+                         sol.active_linear]).astype(x0.dtype)
+    nu0 = m * jnp.concatenate([sol.multipliers_eq, sol.multipliers_ineq,
+                               sol.multipliers_linear]) / J0
 
     def step(carry, _):
         x, nu = carry
-        C = jac_c(x)
-        F = jnp.concatenate([grad_L(x, nu), m * c_all(x) + (1.0 - m) * nu])
-        K = jnp.block([[hess_L(x, nu), C.T * m[None, :]],
+        r, c, grad_f, C, Jr = evaluate(x)
+        F = jnp.concatenate([grad_f + C.T @ (nu * m), m * c + (1.0 - m) * nu])
+        K = jnp.block([[hessian(x, r, Jr, nu * m), C.T * m[None, :]],
                        [C * m[:, None], jnp.diag(1.0 - m)]])
         d = jnp.linalg.solve(K, -F)
         x_new, nu_new = x + d[:n], nu + d[n:]
@@ -78,16 +75,12 @@ def kkt_polish(nlp, sol: Solution, params, opt: SolverOptions) -> Solution:
 
     (x, nu), _ = jax.lax.scan(step, (x0, nu0), None, length=opt.kkt_newton_steps)
 
-    grad_f = jax.grad(f)(x)
-    C = jac_c(x)
-    c = c_all(x)
+    r, c, grad_f, C, _ = evaluate(x)
     stat = jnp.max(jnp.abs(grad_f + C.T @ (nu * m)), initial=0.0)
     stat_rel = stat / jnp.maximum(1.0, jnp.max(jnp.abs(grad_f), initial=0.0))
     feas = jnp.maximum(jnp.max(jnp.abs(c[:ne]), initial=0.0), jnp.max(c[ne:], initial=0.0))
-    feas = jnp.maximum(feas, 0.0)
     nu_in = nu[ne:]
     comp = jnp.max(jnp.abs(jnp.minimum(-c[ne:], nu_in)), initial=0.0)
-    r = nlp.residual(x, params)
     J = jnp.sum(r * r)
     accept = ((sol.status != int(Status.CONVERGED))
               & jnp.all(jnp.isfinite(x)) & jnp.isfinite(J)
@@ -98,8 +91,8 @@ def kkt_polish(nlp, sol: Solution, params, opt: SolverOptions) -> Solution:
     new = sol._replace(
         params=x, objective=J, residual=r,
         multipliers_eq=J0 * nu[:ne], multipliers_ineq=J0 * nu[ne:ne + ni],
-        multipliers_linear=J0 * nu[ne + ni:], max_violation=feas,
-        kkt=KKT(stat_rel, feas, comp),
+        multipliers_linear=J0 * nu[ne + ni:], max_violation=jnp.maximum(feas, 0.0),
+        kkt=KKT(stat_rel, jnp.maximum(feas, 0.0), comp),
         active_ineq=(c[ne:ne + ni] >= -opt.active_tol) | (nu[ne:ne + ni] > opt.active_tol),
         active_linear=(c[ne + ni:] >= -opt.active_tol) | (nu[ne + ni:] > opt.active_tol),
         status=jnp.where(accept, int(Status.CONVERGED), sol.status))
