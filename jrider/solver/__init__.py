@@ -42,11 +42,7 @@ class _Structure:
 
 def _solve(handle, options, x0, params):
     from jrider.solver.outer import solve_impl
-    from jrider.solver.polish import kkt_polish
-    sol = solve_impl(handle.obj, x0, params, options)
-    if options.kkt_newton_steps > 0:
-        sol = kkt_polish(handle.obj, sol, params, options)
-    return sol
+    return solve_impl(handle.obj, x0, params, options)
 
 
 _solve_jit = jax.jit(_solve, static_argnums=(0, 1))

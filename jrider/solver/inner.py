@@ -206,8 +206,13 @@ def propose(x, F, JF, tau_rel, al: ALData, *, A, m: int, ne: int, qp_max_iter: i
 
     curvature: None (Gauss-Newton) or (x, F) -> (n, n), the second-order part of the AL
     Hessian (multiplier-weighted constraint Hessians, optionally the residuals'); the
-    model is then shifted to be positive definite (its most negative eigenvalue) before
-    the damping is added.
+    model is then made positive definite by taking the absolute value of each of its
+    eigenvalues (floored at 1e-10 of the largest), before the damping is added. That keeps
+    every direction's curvature scale: the uniform shift by the most negative eigenvalue
+    used before damped the soft directions as much as the negative one, and the inner
+    solves crawled (n_p = 8 trot from a = 0, with the KKT-Newton acceleration after every
+    outer iteration: certified after 4 outer and 757 inner iterations at J = 982 969.256,
+    where the shift needed 8 and 1600 and stopped at another local optimum, 983 778.597).
     """
     phi, grad, H, grad_f = gauss_newton(F, JF, al, m, ne, kink)
     dH = jnp.diag(H)
@@ -218,8 +223,10 @@ def propose(x, F, JF, tau_rel, al: ALData, *, A, m: int, ne: int, qp_max_iter: i
     if curvature is not None:
         H = H + curvature(x, F)
         H = 0.5 * (H + H.T)
-        lmin = jnp.linalg.eigvalsh(H)[0]
-        tau = tau + jnp.maximum(0.0, -lmin) * (1.0 + 1e-6)
+        ev, V = jnp.linalg.eigh(H)
+        floor = 1e-10 * jnp.maximum(jnp.max(jnp.abs(ev)), 1e-300)
+        H = (V * jnp.maximum(jnp.abs(ev), floor)) @ V.T
+        H = 0.5 * (H + H.T)
     if A is None or A.shape[0] == 0:
         s = jnp.zeros((0,), x.dtype)
     else:

@@ -48,8 +48,8 @@ class SolverOptions:
                    Dennis-Gay-Welsch secant approximation of both second-order parts,
                    built from the Jacobians the LM step computes anyway: no extra
                    evaluation, no extra trace; each step uses GN or GN+S, whichever
-                   predicted the last step better, as NL2SOL does). Shifted positive
-                   definite if needed. Default "secant", by measurement: on the n_p = 8
+                   predicted the last step better, as NL2SOL does). Made positive
+                   definite by the absolute values of its eigenvalues if needed. Default "secant", by measurement: on the n_p = 8
                    trot it reached J = 983 779 where GN was at 985 644 after 15 outer
                    iterations; "constraints"/"exact" took 90 s / >10 min to compile there.
     damping:       "marquardt" (tau * diag(H), each coordinate damped by its own
@@ -61,12 +61,16 @@ class SolverOptions:
     qp_max_iter, qp_tol: interior-point QP of each LM step.
     active_tol:    an inequality counts as active when g >= -active_tol or mu > 0.
 
-    Final acceleration (:mod:`jrider.solver.polish`):
+    Acceleration (:mod:`jrider.solver.polish`):
 
     kkt_newton_steps: Newton steps on the KKT system of the active set, with the exact
-                   Hessian of the Lagrangian, after the augmented Lagrangian stops without
-                   CONVERGED; the point is kept only if it passes the same first-order
-                   tests (and multipliers >= 0). 0 disables it (and its Hessian compile).
+                   Hessian of the Lagrangian, tried after every outer iteration (ALGENCAN
+                   practice); a point that passes the same first-order tests (and has
+                   multipliers >= 0) ends the solve as CONVERGED, otherwise the augmented
+                   Lagrangian goes on from where it was. 0 disables it (and its Hessian
+                   compile). On the n_p = 8 trot it certifies after 4 outer iterations
+                   (2.6 s warm) where the augmented Lagrangian alone stalls at
+                   stationarity ~1e-5 after 40.
     """
 
     tol_stationarity: float = 1e-8

@@ -36,6 +36,7 @@ from jrider.solver.inner import (ALData, al_gradient, gain_ratio, nielsen_update
                                  phi_value, propose, second_order_weights, secant_update,
                                  solve_qp)
 from jrider.solver.options import SolverOptions
+from jrider.solver.polish import kkt_polish
 from jrider.solver.result import KKT, Solution, Status
 
 _DEBUG = False
@@ -96,6 +97,7 @@ class LoopState(NamedTuple):
     started: jax.Array    # x0 has been evaluated (the first iteration does that)
     status: jax.Array
     done: jax.Array
+    pause: jax.Array      # an outer update just happened: end of a round (see solve_impl)
 
 
 def stacked(nlp: NLP, p):
@@ -192,7 +194,7 @@ def solve_impl(nlp: NLP, x0, p, opt: SolverOptions) -> Solution:
         best_feas=s(jnp.inf), best_stat=s(jnp.inf), best_comp=s(jnp.inf), stall=i0,
         k=i0, inner_total=i0, started=jnp.asarray(False),
         status=jnp.where(lin_ok, int(Status.MAX_ITERATIONS), int(Status.INFEASIBLE)),
-        done=~lin_ok)
+        done=~lin_ok, pause=jnp.asarray(False))
 
     def body(st: LoopState) -> LoopState:
         al = ALData(st.lam, st.mu, st.rho_e, st.rho_i, st.inv_J0, b)
@@ -278,8 +280,25 @@ def solve_impl(nlp: NLP, x0, p, opt: SolverOptions) -> Solution:
             status=jnp.where(nonfinite, int(Status.NON_FINITE), st.status),
             done=st.done | nonfinite)
 
-    st = jax.lax.while_loop(lambda st: ~st.done, body, st0)
-    return _solution(st, sz, A, b, opt)
+    # Rounds: the flat loop runs until its next outer update, then the KKT-Newton
+    # acceleration is tried at that point (ALGENCAN practice); an accepted, certified
+    # point ends the solve. Under vmap the members meet once a round (a round is at
+    # most max_inner + 1 iterations) and the acceleration runs for all of them.
+    def round_body(carry):
+        st_in, sol_in = carry
+        st = jax.lax.while_loop(lambda s: ~s.done & ~s.pause, body,
+                                st_in._replace(pause=jnp.asarray(False)))
+        sol = _solution(st, sz, A, b, opt)
+        if opt.kkt_newton_steps > 0:
+            sol = kkt_polish(nlp, sol, p, opt)
+            won = (sol.status == int(Status.CONVERGED)) & (st.status != int(Status.CONVERGED))
+            st = st._replace(status=jnp.where(won, int(Status.CONVERGED), st.status),
+                             done=st.done | won)
+        return _where(st_in.done, (st_in, sol_in), (st, sol))
+
+    _, sol = jax.lax.while_loop(lambda c: ~c[0].done, round_body,
+                                (st0, _solution(st0, sz, A, b, opt)))
+    return sol
 
 
 def _outer_branch(st: LoopState, pr, sz: Sizes, A, b, opt: SolverOptions, tol_floor):
@@ -330,7 +349,7 @@ def _outer_branch(st: LoopState, pr, sz: Sizes, A, b, opt: SolverOptions, tol_fl
         best_mu=keep(mu_hat, st.best_mu), best_feas=jnp.minimum(feas, st.best_feas),
         best_stat=keep(pr.stat, st.best_stat), best_comp=keep(comp, st.best_comp),
         stall=stall, k=k, inner_total=st.inner_total + st.inner_it, status=status,
-        done=done)
+        done=done, pause=jnp.asarray(True))
 
 
 def _solution(st: LoopState, sz: Sizes, A, b, opt: SolverOptions) -> Solution:

@@ -1,4 +1,4 @@
-"""Newton's method on the KKT system of the active set: the final "acceleration" step.
+"""Newton's method on the KKT system of the active set: the "acceleration" step.
 
 ALGENCAN accelerates its augmented Lagrangian the same way. Once the outer loop has
 identified the active constraints, the first-order conditions of the scaled problem
@@ -7,9 +7,11 @@ identified the active constraints, the first-order conditions of the scaled prob
 
 (c stacks h, g, A x - b; m masks the equalities and the active inequalities) are a square
 system, and Newton's method with the exact Hessian of the Lagrangian converges
-quadratically from the augmented Lagrangian's point. Measured on the n_p = 8 trot, the
-augmented Lagrangian alone stalled at stationarity 1.8e-5 after 8000 inner iterations;
-three Newton steps reach 1e-15 at the same objective, to 3e-8 relative.
+quadratically from the augmented Lagrangian's point. jrider.solver.outer tries it after
+every outer iteration. Measured on the n_p = 8 trot from a = 0: it fails after outer
+iterations 1-3 (the active set is not found yet: pure Newton steps from there diverge)
+and certifies after the 4th (stationarity 5e-16); the augmented Lagrangian alone stalls
+at stationarity ~1e-5 after 40 outer iterations.
 
 The polished point is accepted only if it is a KKT point within the solver's tolerances:
 finite, feasible, stationary, inequality multipliers >= 0, the active set kept (no
