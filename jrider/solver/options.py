@@ -33,6 +33,13 @@ class SolverOptions:
                           to the stationarity/complementarity tolerance.
     infeasible_patience:  outer iterations without a 1% fall of the best violation, with
                           every violated constraint's penalty at its cap, before INFEASIBLE.
+    infeasible_violation: ... and only if that best violation exceeds this. A violation
+                          stuck below it is an inner solve that stopped short, not
+                          infeasibility: the solve goes on (MAX_ITERATIONS if it never
+                          converges). 1e-3: the 90-parameter trot stalled at 1.8e-5 for
+                          3 outer iterations and was wrongly called INFEASIBLE with the
+                          old threshold 1e3 * tol_feasibility; the infeasible thesis default
+                          stops at 0.74.
 
     Inner loop:
 
@@ -86,6 +93,7 @@ class SolverOptions:
     inner_tol_init: float = 1e-2
     inner_tol_decrease: float = 0.1
     infeasible_patience: int = 3
+    infeasible_violation: float = 1e-3
     inner_method: str = "lm"
     hessian: str = "secant"
     damping: str = "marquardt"
@@ -107,7 +115,8 @@ class SolverOptions:
         if self.damping not in ("marquardt", "levenberg"):
             raise ValueError(f"damping must be 'marquardt' or 'levenberg', not {self.damping!r}")
         for name in ("tol_stationarity", "tol_feasibility", "tol_complementarity",
-                     "penalty_init", "penalty_max", "multiplier_max", "inner_tol_init"):
+                     "penalty_init", "penalty_max", "multiplier_max", "inner_tol_init",
+                     "infeasible_violation"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive")
         if not self.penalty_growth > 1:

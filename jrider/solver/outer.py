@@ -327,7 +327,7 @@ def _outer_branch(st: LoopState, pr, sz: Sizes, A, b, opt: SolverOptions, tol_fl
     capped = (jnp.all(jnp.where(V_e > opt.tol_feasibility, st.rho_e >= opt.penalty_max, True))
               & jnp.all(jnp.where(V_i > opt.tol_feasibility, st.rho_i >= opt.penalty_max, True)))
     # a violation stuck near tolerance is a precision limit, not infeasibility
-    infeasible = ((jnp.minimum(feas, st.best_feas) > 1e3 * opt.tol_feasibility) & capped
+    infeasible = ((jnp.minimum(feas, st.best_feas) > opt.infeasible_violation) & capped
                   & (stall >= opt.infeasible_patience))
 
     k = st.k + 1

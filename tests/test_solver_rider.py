@@ -1,0 +1,71 @@
+"""The solver on the rider problems themselves (issue 5, "Must show"): the sitting trot at
+n_p = 8 converges to a local optimum that SLSQP, started there, cannot improve; the
+thesis default (n_p = 4) is reported infeasible no worse than SLSQP's best.
+
+About a minute per problem on 2 cores (most of it the solver's compile)."""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.optimize import minimize
+
+import jrider
+from jrider.solver import Status
+
+assert jax.config.jax_enable_x64
+
+
+def _slsqp(nlp, x0, *, maxiter):
+    """SciPy SLSQP on the same NLP with jrider's exact derivatives: (x, J, violation)."""
+    p = nlp.params
+    f = jax.jit(lambda a: nlp.objective(a, p))
+    df = jax.jit(jax.grad(lambda a: nlp.objective(a, p)))
+    h = jax.jit(lambda a: nlp.equality(a, p))
+    dh = jax.jit(jax.jacfwd(lambda a: nlp.equality(a, p)))
+    g = jax.jit(lambda a: -nlp.inequality(a, p))
+    dg = jax.jit(jax.jacfwd(lambda a: -nlp.inequality(a, p)))
+    A, b = nlp.linear_A, np.asarray(nlp.linear_b(p))
+    cons = [dict(type="eq", fun=lambda a: np.asarray(h(a)), jac=lambda a: np.asarray(dh(a))),
+            dict(type="ineq", fun=lambda a: np.asarray(g(a)), jac=lambda a: np.asarray(dg(a))),
+            dict(type="ineq", fun=lambda a: b - A @ a, jac=lambda a: -A)]
+    r = minimize(lambda a: float(f(a)), np.asarray(x0), jac=lambda a: np.asarray(df(a)),
+                 constraints=cons, method="SLSQP", options=dict(maxiter=maxiter, ftol=1e-12))
+    viol = max(np.abs(np.asarray(h(r.x))).max(), np.max(-np.asarray(g(r.x))),
+               np.max(A @ r.x - b), 0.0)
+    return r.x, float(f(r.x)), viol
+
+
+@pytest.fixture(scope="module")
+def trot8():
+    problem = jrider.sitting_trot(n_pieces=8)
+    return problem, jrider.solve(problem)
+
+
+def test_trot_np8_converges(trot8):
+    _, sol = trot8
+    assert int(sol.status) == Status.CONVERGED, sol.status_name
+    assert float(sol.max_violation) <= 1e-8
+    assert float(sol.kkt.stationarity) <= 1e-8 and float(sol.kkt.complementarity) <= 1e-8
+    assert np.all(np.asarray(sol.multipliers_ineq) >= -1e-8)
+    # The acceleration ends the solve well before the outer-iteration cap.
+    assert int(sol.outer_iterations) < jrider.SolverOptions().max_outer
+
+
+def test_trot_np8_is_a_local_optimum_slsqp_cannot_improve(trot8):
+    problem, sol = trot8
+    x, J, viol = _slsqp(problem.nlp, sol.params, maxiter=200)
+    J_star = float(sol.objective)
+    assert not (viol <= 1e-6 and J < J_star * (1 - 1e-6)), (J, viol, J_star)
+
+
+def test_thesis_default_is_infeasible_no_worse_than_slsqp():
+    problem = jrider.sitting_trot()                     # n_p = 4: 10 parameters
+    sol = jrider.solve(problem)
+    _, _, viol_slsqp = _slsqp(problem.nlp, np.zeros(problem.n_params), maxiter=500)
+    if int(sol.status) == Status.CONVERGED:
+        assert float(sol.max_violation) <= 1e-8
+    else:
+        assert int(sol.status) == Status.INFEASIBLE, sol.status_name
+        assert float(sol.max_violation) <= viol_slsqp, (float(sol.max_violation), viol_slsqp)
