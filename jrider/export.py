@@ -40,7 +40,7 @@ def to_urdf(model: RiderModel, *, name: str = "jrider_rider") -> str:
     inert = _link_inertials(model)
     place = np.asarray(model.joint_placement, dtype=float)
     offset = np.asarray(model.joint_offset, dtype=float)
-    lines = [f'<?xml version="1.0"?>', f'<robot name="{name}">']
+    lines = ['<?xml version="1.0"?>', f'<robot name="{name}">']
     for i, lname in enumerate(_m.LINK_NAMES):
         m, c, iz = inert[i]
         lines += [

@@ -6,7 +6,6 @@ About a minute per problem on 2 cores (most of it the solver's compile)."""
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 from scipy.optimize import minimize

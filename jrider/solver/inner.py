@@ -24,7 +24,6 @@ from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 
 # ----------------------------------------------------------------------------- QP ---
@@ -115,7 +114,6 @@ def damped_step(H, grad, tau, A, s, *, max_iter: int, tol: float):
     Returns (d (n,), nu (nl,)). NaN in d (singular system) is left for the caller to
     reject.
     """
-    n = H.shape[0]
     M = H + jnp.diag(tau)
     if A is None or A.shape[0] == 0:
         L = jnp.linalg.cholesky(M)

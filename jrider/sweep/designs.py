@@ -8,7 +8,7 @@ comparable first), so "factor 10" always means "ten times the base weight".
 from __future__ import annotations
 
 import itertools
-from typing import Optional, Sequence
+from typing import Sequence
 
 import numpy as np
 
