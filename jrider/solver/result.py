@@ -14,9 +14,16 @@ class Status(enum.IntEnum):
     CONVERGED:      first-order optimality within the tolerances (stationarity,
                     feasibility, complementarity; see SolverOptions).
     INFEASIBLE:     the violation stopped falling for ``infeasible_patience`` outer
-                    iterations while every violated constraint's penalty was at its cap,
-                    or the affine limits alone are inconsistent; ``params`` is the
-                    least-violation point found.
+                    iterations while every violated constraint's penalty was at its cap
+                    (and above ``infeasible_violation``), or the affine limits alone are
+                    inconsistent; ``params`` is the least-violation point found. For
+                    nonlinear constraints this is *local* infeasibility, as IPOPT's
+                    "converged to a point of local infeasibility": the iterates reached
+                    a region where the violation cannot be lowered, which a feasible
+                    problem can have too (one of 4 log-uniform weightings of the n_p = 8
+                    trot stops at violation 2e-3 where IPOPT, from the same start, finds
+                    a feasible point). Try other starts (``jrider.multistart``) before
+                    concluding that a problem has no solution.
     MAX_ITERATIONS: ``max_outer`` outer iterations without meeting the tolerances;
                     ``params`` is the last iterate (check ``kkt``).
     NON_FINITE:     the cost or constraints were NaN/inf at the start, or every step the
