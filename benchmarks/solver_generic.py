@@ -13,6 +13,7 @@ objective, violation, status and iteration counts; SciPy SLSQP alongside.
 """
 from __future__ import annotations
 
+import os
 import sys
 import time
 
@@ -20,9 +21,13 @@ import numpy as np
 import jax
 import jax.numpy as jnp
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
 import jrider  # noqa: F401  (float64)
 from jrider.nlp import NLP
 from jrider.solver import SolverOptions, solve
+
+from _timing import timed
 
 
 def make_problem(n: int = 50, seed: int = 0) -> NLP:
@@ -93,18 +98,22 @@ def slsqp(nlp: NLP, x0):
     return res, dt, viol
 
 
+def _timed_solve(nlp, options, repeats):
+    """(Solution, first-call seconds, median warm seconds) of a solve from a = 0."""
+    x0 = jnp.zeros(nlp.n_params)
+    out = {}
+
+    def run():
+        out["sol"] = solve(nlp, x0=x0, options=options)
+        return out["sol"]
+
+    first, run_s = timed(run, repeats)
+    return out["sol"], first, run_s
+
+
 def bench(n: int, options: SolverOptions = SolverOptions(), repeats: int = 5, seed: int = 0):
     nlp = make_problem(n, seed)
-    x0 = jnp.zeros(n)
-    t = time.perf_counter()
-    sol = jax.block_until_ready(solve(nlp, x0=x0, options=options))
-    first = time.perf_counter() - t
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        sol = jax.block_until_ready(solve(nlp, x0=x0, options=options))
-        times.append(time.perf_counter() - t)
-    run = float(np.median(times))
+    sol, first, run = _timed_solve(nlp, options, repeats)
     print(f"jrider n={n}: compile+first {first:.2f} s (compile ~{first - run:.2f} s), "
           f"run {run*1e3:.1f} ms | J={float(sol.objective):.6e} viol={float(sol.max_violation):.1e} "
           f"{sol.status_name} outer={int(sol.outer_iterations)} inner={int(sol.inner_iterations)} "
@@ -114,19 +123,10 @@ def bench(n: int, options: SolverOptions = SolverOptions(), repeats: int = 5, se
 
 
 def bench_trot(n_pieces: int = 8, options: SolverOptions = SolverOptions(), repeats: int = 3):
-    """jrider.sitting_trot(n_pieces) from a = 0, if the problem module is there."""
+    """jrider.sitting_trot(n_pieces) from a = 0."""
     import jrider.problem as problem
     nlp = problem.sitting_trot(n_pieces=n_pieces).nlp
-    x0 = jnp.zeros(nlp.n_params)
-    t = time.perf_counter()
-    sol = jax.block_until_ready(solve(nlp, x0=x0, options=options))
-    first = time.perf_counter() - t
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        sol = jax.block_until_ready(solve(nlp, x0=x0, options=options))
-        times.append(time.perf_counter() - t)
-    run = float(np.median(times))
+    sol, first, run = _timed_solve(nlp, options, repeats)
     print(f"trot n_p={n_pieces} (n={nlp.n_params}): compile ~{first - run:.1f} s, run {run:.2f} s | "
           f"J={float(sol.objective):.3f} viol={float(sol.max_violation):.1e} {sol.status_name} "
           f"outer={int(sol.outer_iterations)} inner={int(sol.inner_iterations)} "

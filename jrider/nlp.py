@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, Callable, Optional
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -54,6 +55,11 @@ class NLP:
                 parts.append(jnp.ravel(fn(a, p)))
         return jnp.concatenate(parts)
 
+    def stack_and_jacobian(self, a, p):
+        """([r; h; g] (m+ne+ni,), its Jacobian (m+ne+ni, n)) from one forward-mode pass."""
+        JF, F = jax.jacfwd(lambda x: (self.stack(x, p),) * 2, has_aux=True)(a)
+        return F, JF
+
     # Convenience evaluations at the default parameters.
     def objective(self, a, params=None):
         p = self.params if params is None else params
@@ -72,6 +78,5 @@ class NLP:
         return 0 if self.linear_A is None else int(self.linear_A.shape[0])
 
     def _eval_shape(self, fn):
-        import jax
         a = jax.ShapeDtypeStruct((self.n_params,), jnp.float64)
         return jax.eval_shape(fn, a, self.params)

@@ -56,9 +56,12 @@ class SolverOptions:
                    built from the Jacobians the LM step computes anyway: no extra
                    evaluation, no extra trace; each step uses GN or GN+S, whichever
                    predicted the last step better, as NL2SOL does). Made positive
-                   definite by the absolute values of its eigenvalues if needed. Default "secant", by measurement: on the n_p = 8
-                   trot it reached J = 983 779 where GN was at 985 644 after 15 outer
-                   iterations; "constraints"/"exact" took 90 s / >10 min to compile there.
+                   definite by the absolute values of its eigenvalues if needed.
+                   Default "secant", by measurement on the trot: at n_p = 8 it reached
+                   J = 983 779 where GN was at 985 644 after 15 outer iterations; "exact"
+                   (compile 28 s, n_p = 8) was at J = 1.16e6 after 10 outer iterations of
+                   50 inner, and "constraints" (compile 58 s, n_p = 12) ended at
+                   J = 1.07e6 after 40, where "secant" reached 1.03e6.
     damping:       "marquardt" (tau * diag(H), each coordinate damped by its own
                    curvature) or "levenberg" (tau * max(diag H) * I).
     damping_init:  initial relative LM damping.

@@ -100,11 +100,6 @@ class LoopState(NamedTuple):
     pause: jax.Array      # an outer update just happened: end of a round (see solve_impl)
 
 
-def stacked(nlp: NLP, p):
-    """F(a) = [r; h; g] (raveled) for the NLP at parameters p."""
-    return lambda a: nlp.stack(a, p)
-
-
 def sizes(nlp: NLP, p) -> Sizes:
     a = jax.ShapeDtypeStruct((nlp.n_params,), jnp.float64)
     size = lambda fn: 0 if fn is None else int(np.prod(jax.eval_shape(fn, a, p).shape))
@@ -132,12 +127,8 @@ def solve_impl(nlp: NLP, x0, p, opt: SolverOptions) -> Solution:
     dt = jnp.float64
     A = None if sz.nl == 0 else np.asarray(nlp.linear_A, dtype=np.float64)
     b = jnp.zeros((0,), dt) if sz.nl == 0 else jnp.ravel(jnp.asarray(nlp.linear_b(p), dt))
-    F_fn = stacked(nlp, p)
-
-    def evaluate(a):
-        # one forward-mode pass gives values and the exact Jacobian together
-        JF, F = jax.jacfwd(lambda a: (F_fn(a), F_fn(a)), has_aux=True)(a)
-        return F, JF
+    F_fn = lambda a: nlp.stack(a, p)
+    evaluate = lambda a: nlp.stack_and_jacobian(a, p)
 
     def _curvature(al):
         """Second-order part of the AL Hessian at PHR multipliers (None: Gauss-Newton)."""

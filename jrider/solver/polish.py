@@ -46,7 +46,7 @@ def kkt_polish(nlp, sol: Solution, params, opt: SolverOptions) -> Solution:
     def evaluate(x):
         """r, c = [h; g; A x - b], grad f~, C = dc/dx, dr/dx: one forward pass of the
         NLP's stacked function (traced twice: in the Newton loop and the final test)."""
-        JF, F = jax.jacfwd(lambda a: (nlp.stack(a, params),) * 2, has_aux=True)(x)
+        F, JF = nlp.stack_and_jacobian(x, params)
         r, Jr = F[:m_r], JF[:m_r]
         c = jnp.concatenate([F[m_r:], A @ x - b])
         C = jnp.concatenate([JF[m_r:], A])
