@@ -2,3 +2,25 @@
 import jax
 
 jax.config.update("jax_enable_x64", True)
+
+
+def default_cache_dir() -> str:
+    """Where the command line keeps compiled XLA programs: $JRIDER_CACHE_DIR, else
+    $XDG_CACHE_HOME/jrider/xla, else ~/.cache/jrider/xla."""
+    import os
+    env = os.environ.get("JRIDER_CACHE_DIR")
+    if env:
+        return env
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "jrider", "xla")
+
+
+def enable_compilation_cache(path: str, *, min_compile_secs: float = 1.0) -> None:
+    """Keep every XLA program that took over ``min_compile_secs`` to compile in ``path``
+    (JAX's persistent compilation cache), so a later process with the same problem
+    shapes, options and JAX version loads it instead of compiling again. The library
+    never turns this on by itself; the ``jrider`` command does (``--no-cache`` off)."""
+    import os
+    os.makedirs(path, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", path)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", float(min_compile_secs))

@@ -113,6 +113,10 @@ def _common(p: argparse.ArgumentParser, case: str):
     dev = g.add_mutually_exclusive_group()
     dev.add_argument("--gpu", action="store_true", help="run on the GPU (error if none)")
     dev.add_argument("--cpu", action="store_true", help="run on the CPU (default: JAX's choice)")
+    g.add_argument("--no-cache", action="store_true",
+                   help="do not keep compiled programs on disk (default: kept in "
+                        "$JRIDER_CACHE_DIR, else ~/.cache/jrider/xla, so a second run with "
+                        "the same sizes skips most of the compile)")
     g.add_argument("--warm-resolve", action="store_true",
                    help="solve a second time to measure the warm (compiled) solve time")
     g = p.add_argument_group("output")
@@ -291,6 +295,21 @@ def check_device(args):
     return devs[0]
 
 
+def use_cache(args):
+    """Turn on JAX's persistent compilation cache unless --no-cache; returns its folder
+    (None when off). A folder that cannot be made is a UsageError."""
+    if getattr(args, "no_cache", False):
+        return None
+    from jrider._config import default_cache_dir, enable_compilation_cache
+    path = default_cache_dir()
+    try:
+        enable_compilation_cache(path)
+    except OSError as e:
+        raise UsageError(f"compilation cache folder {path}: {e.strerror}; set "
+                         f"JRIDER_CACHE_DIR or add --no-cache") from None
+    return path
+
+
 def resolve_out(args) -> str:
     out = args.out or os.path.join("results", args.case)
     out = os.path.abspath(out)
@@ -325,6 +344,7 @@ def validate(args) -> dict:
     settings = dict(out=resolve_out(args), weights=parse_weights(args.weights),
                     posture_deg=parse_posture(args.posture_deg))
     settings["device"] = check_device(args)
+    settings["cache"] = use_cache(args)
     if args.markers:
         settings["saddle"], settings["saddle_warnings"] = load_markers(args.markers, args.periodic)
     else:
@@ -519,7 +539,9 @@ def run(args, settings, command: str) -> int:
         problem = build_problem(args, settings)
         build_s = time.perf_counter() - t0
         progress(f"{problem.n_params} parameters; compiling and solving (the first solve "
-                 "compiles the solver: about 1-2 minutes on 2 CPU cores)")
+                 "compiles the solver: about 1 minute on 2 CPU cores, less when "
+                 + ("the compilation cache has it)" if settings.get("cache") else
+                    "cached, but --no-cache is set)"))
         sol, timings = solve(problem, args, progress)
         progress(f"solver: {sol.status_name}, J* = {float(sol.objective):.6g}, max violation "
                  f"{float(sol.max_violation):.2g}, {int(sol.outer_iterations)} outer / "

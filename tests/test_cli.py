@@ -23,12 +23,30 @@ FIGURES = ("angles.png", "torques.png", "horse_wrench.png", "posture_strip.png",
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("cli")
-    out = {}
+    # the command keeps compiled programs on disk by default: here, in the test's folder
+    mp = pytest.MonkeyPatch()
+    mp.setenv("JRIDER_CACHE_DIR", str(root / "xla"))
+    out = {"cache": root / "xla"}
     for case, extra in (("trot", ["--no-animation"]), ("stop", [])):
         folder = root / case
         rc = main([case, *CHEAP, *extra, "--out", str(folder)])
         out[case] = (rc, folder)
+    mp.undo()
     return out
+
+
+def test_compiled_programs_are_cached(runs):
+    assert any(runs["cache"].iterdir()), "the solver's compiled program was not cached"
+
+
+def test_unusable_cache_folder_is_a_clear_error(tmp_path, capsys, monkeypatch):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder")
+    monkeypatch.setenv("JRIDER_CACHE_DIR", str(blocker))
+    out = tmp_path / "o"
+    assert main(["trot", *CHEAP, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert str(blocker) in err and "--no-cache" in err and not out.exists()
 
 
 def _png(path):

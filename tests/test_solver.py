@@ -118,6 +118,50 @@ def test_convex_qp_with_active_inequalities():
                                rtol=1e-10)
 
 
+def test_convex_qp_both_inequality_models():
+    for model in ("piecewise", "active"):
+        sol = solve(QP, x0=jnp.zeros(3), options=dataclasses.replace(TIGHT, inequality_model=model))
+        _check_kkt(sol)
+        np.testing.assert_allclose(sol.params, QP_X, atol=1e-8)
+
+
+def test_step_qp_with_penalised_rows_is_optimal():
+    """The inner step's QP, min 1/2 dᵀMd + cᵀd + sum rho/2 max(0, g + G d)^2 s.t. A d <= s,
+    is convex: its answer must satisfy the KKT conditions, with rows switched both ways
+    (active at d = 0 and not at d*, and the reverse), and match SciPy's."""
+    from scipy.optimize import minimize
+    from jrider.solver.inner import solve_qp
+    rng = np.random.default_rng(3)
+    n, ni, nl = 6, 9, 4
+    B = rng.normal(size=(n, n))
+    M = B @ B.T + 0.1 * np.eye(n)
+    c = rng.normal(size=n)
+    G = rng.normal(size=(ni, n))
+    g = rng.normal(size=ni)
+    rho = 10.0 ** rng.uniform(0, 3, size=ni)
+    A = rng.normal(size=(nl, n))
+    s = rng.uniform(-0.2, 1.0, size=nl)           # d = 0 violates some limits
+    res = solve_qp(jnp.asarray(M), jnp.asarray(c), A, jnp.asarray(s), G=jnp.asarray(G),
+                   g=jnp.asarray(g), rho=jnp.asarray(rho), max_iter=100, tol=1e-13)
+    d, z = np.asarray(res.d), np.asarray(res.z)
+    u = np.maximum(g + G @ d, 0.0)
+    lag = M @ d + c + G.T @ (rho * u) + A.T @ z
+    assert np.max(np.abs(lag)) <= 1e-9
+    assert np.all(A @ d - s <= 1e-10) and np.all(z >= -1e-12)
+    assert np.max(np.abs(z * (A @ d - s))) <= 1e-9
+    on0, on = g > 0, g + G @ d > 1e-8
+    assert np.any(on0 & ~on) and np.any(~on0 & on)       # the kinks were crossed
+    assert np.any(A @ d - s > -1e-8)                       # and an affine limit is active
+
+    def phi(x):
+        return 0.5 * x @ M @ x + c @ x + 0.5 * np.sum(rho * np.maximum(g + G @ x, 0) ** 2)
+    ref = minimize(phi, np.zeros(n), method="SLSQP",
+                   constraints=[{"type": "ineq", "fun": lambda x: s - A @ x}],
+                   options={"ftol": 1e-14, "maxiter": 500})
+    assert phi(d) <= ref.fun + 1e-9 * (1 + abs(ref.fun))
+    np.testing.assert_allclose(d, ref.x, atol=1e-5)
+
+
 def test_start_outside_linear_limits():
     sol = solve(QP, x0=jnp.array([10.0, -10.0, 10.0]), options=TIGHT)
     _check_kkt(sol)
@@ -282,6 +326,8 @@ def test_options_and_status_api():
         SolverOptions(1e-8)                     # keyword-only
     with pytest.raises(ValueError):
         SolverOptions(inner_method="newton")
+    with pytest.raises(ValueError, match="inequality_model"):
+        SolverOptions(inequality_model="smooth")
     assert [s.name for s in Status] == ["CONVERGED", "INFEASIBLE", "MAX_ITERATIONS", "NON_FINITE"]
     assert issubclass(KKT, tuple) and "params" in Solution._fields
 

@@ -11,7 +11,10 @@ each step solves the damped model QP
     min_d  grad.d + 1/2 dᵀ(H + diag(tau)) d   s.t.  A d <= b - A a,   H = 2 JRᵀJR (+ S)
 
 by a dense Mehrotra interior-point method (n <= 100: one n x n Cholesky per QP
-iteration). Its multipliers nu are the affine-limit multipliers. S is an optional
+iteration). Its multipliers nu are the affine-limit multipliers. By default
+(``inequality_model="piecewise"``) the inequality rows are not in H: their penalty
+rho/2 max(0, g + mu/rho + G d)^2 of the linearised rows is a term of the QP itself, so
+the model is exact across the kinks a step crosses. S is an optional
 second-order part (exact constraint Hessians, or a structured Dennis-Gay-Welsch secant
 estimate of the residuals' and constraints' curvature built from the Jacobians the step
 needs anyway). The loop that uses these pieces (gain ratio, Nielsen damping, stopping)
@@ -37,8 +40,10 @@ class QPResult(NamedTuple):
 
 class _QPState(NamedTuple):
     d: jax.Array
-    w: jax.Array
-    z: jax.Array
+    w: jax.Array    # (nl,) slack of A d <= s
+    z: jax.Array    # (nl,) its multiplier
+    v: jax.Array    # (ni,) elastic variable of the penalised rows (>= 0)
+    zv: jax.Array   # (ni,) its multiplier
     it: jax.Array
     done: jax.Array
 
@@ -49,77 +54,108 @@ def _max_step(v, dv):
     return jnp.minimum(1.0, jnp.min(ratio, initial=jnp.inf))
 
 
-def solve_qp(M, c, A, s, *, max_iter: int, tol: float) -> QPResult:
-    """min 1/2 dᵀ M d + cᵀ d  s.t.  A d <= s, by a primal-dual (Mehrotra) interior point.
+def solve_qp(M, c, A, s, *, G=None, g=None, rho=None, max_iter: int, tol: float) -> QPResult:
+    """min 1/2 dᵀ M d + cᵀ d + sum_k rho_k/2 max(0, g_k + G_k d)^2  s.t.  A d <= s,
+    by a primal-dual (Mehrotra) interior point.
 
-    M: (n, n) symmetric positive definite; c: (n,); A: (nl, n) static; s: (nl,) may have
-    negative entries (the start d = 0 need not be feasible). Infeasible-start method on
-    slacks w = s - A d >= 0 and multipliers z >= 0.
+    M: (n, n) symmetric positive definite; c: (n,); A: (nl, n) static or None; s: (nl,)
+    may have negative entries (the start d = 0 need not be feasible). Optional penalised
+    rows G: (ni, n), g: (ni,), rho: (ni,) > 0: the piecewise-quadratic PHR penalty of
+    linearised inequalities, written smoothly as min over v >= 0 of rho/2 (g + G d + v)^2
+    (v = max(0, -(g + G d))), so the QP decides which rows the step switches on or off:
+    the model is exact across the penalty's kinks. Infeasible-start method on slacks
+    w = s - A d >= 0, v >= 0 and their multipliers z, zv >= 0; each iteration is one
+    (n, n) Cholesky (v is eliminated through its diagonal block).
     """
-    nl = A.shape[0]
-    A = jnp.asarray(A)
+    n = M.shape[0]
+    dt = M.dtype
+    A = jnp.zeros((0, n), dt) if A is None else jnp.asarray(A, dt)
+    s = jnp.zeros((0,), dt) if s is None else s
+    if G is None:
+        G, g, rho = jnp.zeros((0, n), dt), jnp.zeros((0,), dt), jnp.zeros((0,), dt)
+    nl, ni = A.shape[0], G.shape[0]
+    npair = max(nl + ni, 1)
     scale = 1.0 + jnp.max(jnp.abs(c))
-    s_scale = 1.0 + jnp.max(jnp.abs(s))
+    s_scale = 1.0 + jnp.max(jnp.abs(s), initial=0.0)
 
     def residuals(st):
-        r_d = M @ st.d + c + A.T @ st.z
+        u = g + G @ st.d + st.v
+        r_d = M @ st.d + c + G.T @ (rho * u) + A.T @ st.z
+        r_v = rho * u - st.zv
         r_p = A @ st.d + st.w - s
-        return r_d, r_p
+        return r_d, r_v, r_p
+
+    def gap(st):
+        return (jnp.dot(st.w, st.z) + jnp.dot(st.v, st.zv)) / npair
 
     def converged(st):
-        r_d, r_p = residuals(st)
-        gap = jnp.dot(st.w, st.z) / nl
+        r_d, r_v, r_p = residuals(st)
         return ((jnp.max(jnp.abs(r_d)) <= tol * scale)
-                & (jnp.max(jnp.abs(r_p)) <= tol * s_scale)
-                & (gap <= tol * scale))
+                & (jnp.max(jnp.abs(r_v), initial=0.0) <= tol * scale)
+                & (jnp.max(jnp.abs(r_p), initial=0.0) <= tol * s_scale)
+                & (gap(st) <= tol * scale))
 
     def body(st):
-        r_d, r_p = residuals(st)
-        w, z = st.w, st.z
-        mu = jnp.dot(w, z) / nl
-        K = M + A.T @ ((z / w)[:, None] * A)
+        r_d, r_v, r_p = residuals(st)
+        w, z, v, zv = st.w, st.z, st.v, st.zv
+        mu = gap(st)
+        Dv = zv / v
+        ev = rho / (rho + Dv)
+        K = M + A.T @ ((z / w)[:, None] * A) + G.T @ ((rho * Dv / (rho + Dv))[:, None] * G)
         L = jnp.linalg.cholesky(K)
 
-        def direction(r_c):
-            rhs = -r_d - A.T @ ((z * r_p - r_c) / w)
+        def direction(r_c, r_cv):
+            rhs = (-r_d - A.T @ ((z * r_p - r_c) / w)
+                   + G.T @ (ev * (r_v + r_cv / v)))
             dd = jax.scipy.linalg.cho_solve((L, True), rhs)
             dw = -r_p - A @ dd
             dz = (-r_c - z * dw) / w
-            return dd, dw, dz
+            dv = (-r_v - r_cv / v - rho * (G @ dd)) / (rho + Dv)
+            dzv = (-r_cv - zv * dv) / v
+            return dd, dw, dz, dv, dzv
 
-        dd, dw, dz = direction(w * z)                      # affine (predictor)
-        a_aff = jnp.minimum(_max_step(w, dw), _max_step(z, dz))
-        mu_aff = jnp.dot(w + a_aff * dw, z + a_aff * dz) / nl
+        dd, dw, dz, dv, dzv = direction(w * z, v * zv)          # affine (predictor)
+        a_aff = jnp.minimum(jnp.minimum(_max_step(w, dw), _max_step(z, dz)),
+                            jnp.minimum(_max_step(v, dv), _max_step(zv, dzv)))
+        mu_aff = (jnp.dot(w + a_aff * dw, z + a_aff * dz)
+                  + jnp.dot(v + a_aff * dv, zv + a_aff * dzv)) / npair
         sigma = (mu_aff / mu) ** 3
-        dd, dw, dz = direction(w * z + dw * dz - sigma * mu)   # centred corrector
-        alpha = 0.995 * jnp.minimum(_max_step(w, dw), _max_step(z, dz))
-        new = _QPState(st.d + alpha * dd, w + alpha * dw, z + alpha * dz, st.it + 1,
-                       st.done)
-        ok = jnp.all(jnp.isfinite(new.d)) & jnp.all(jnp.isfinite(new.z))
+        dd, dw, dz, dv, dzv = direction(w * z + dw * dz - sigma * mu,
+                                        v * zv + dv * dzv - sigma * mu)   # centred corrector
+        alpha = 0.995 * jnp.minimum(jnp.minimum(_max_step(w, dw), _max_step(z, dz)),
+                                    jnp.minimum(_max_step(v, dv), _max_step(zv, dzv)))
+        new = _QPState(st.d + alpha * dd, w + alpha * dw, z + alpha * dz, v + alpha * dv,
+                       zv + alpha * dzv, st.it + 1, st.done)
+        ok = (jnp.all(jnp.isfinite(new.d)) & jnp.all(jnp.isfinite(new.z))
+              & jnp.all(jnp.isfinite(new.zv)))
         new = jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, st)
         return new._replace(it=st.it + 1, done=(~ok) | converged(new))
 
-    n = M.shape[0]
-    st0 = _QPState(jnp.zeros(n, M.dtype), jnp.maximum(s, 1.0), jnp.ones(nl, M.dtype),
-                   jnp.asarray(0), jnp.asarray(False))
+    v0 = jnp.maximum(-g, 0.0) + 1.0
+    st0 = _QPState(jnp.zeros(n, dt), jnp.maximum(s, 1.0), jnp.ones(nl, dt), v0,
+                   rho * (g + v0), jnp.asarray(0), jnp.asarray(False))
     st = jax.lax.while_loop(lambda st: (~st.done) & (st.it < max_iter), body, st0)
-    _, r_p = residuals(st)
-    return QPResult(st.d, st.z, jnp.max(jnp.abs(r_p)), st.it)
+    _, _, r_p = residuals(st)
+    return QPResult(st.d, st.z, jnp.max(jnp.abs(r_p), initial=0.0), st.it)
 
 
-def damped_step(H, grad, tau, A, s, *, max_iter: int, tol: float):
-    """The LM step: QP with M = H + diag(tau) under the affine limits, or a Cholesky
-    solve. tau: (n,) damping per coordinate.
+def damped_step(H, grad, tau, A, s, *, max_iter: int, tol: float, penalised=None):
+    """The LM step: QP with M = H + diag(tau) under the affine limits (and the optional
+    penalised rows ``penalised = (G, g, rho)``, see :func:`solve_qp`), or a Cholesky
+    solve when there is neither. tau: (n,) damping per coordinate.
 
     Returns (d (n,), nu (nl,)). NaN in d (singular system) is left for the caller to
     reject.
     """
     M = H + jnp.diag(tau)
-    if A is None or A.shape[0] == 0:
+    no_lin = A is None or A.shape[0] == 0
+    if no_lin and penalised is None:
         L = jnp.linalg.cholesky(M)
         d = jax.scipy.linalg.cho_solve((L, True), -grad)
         return d, jnp.zeros((0,), H.dtype)
-    res = solve_qp(M, grad, A, s, max_iter=max_iter, tol=tol)
+    G, g, rho = (None, None, None) if penalised is None else penalised
+    res = solve_qp(M, grad, None if no_lin else A, None if no_lin else s, G=G, g=g, rho=rho,
+                   max_iter=max_iter, tol=tol)
     return res.d, res.z
 
 
@@ -188,16 +224,18 @@ class Proposal(NamedTuple):
 
     phi: jax.Array    # AL value at x
     grad: jax.Array   # (n,) AL gradient = scaled Lagrangian gradient at PHR multipliers
-    H: jax.Array      # (n, n) GN Hessian 2 JRᵀJR
+    H: jax.Array      # (n, n) model Hessian (without the penalised rows if kinks_in_qp)
     d: jax.Array      # (n,) step (may be non-finite: the caller rejects it)
     nu: jax.Array     # (nl,) affine-limit multipliers from the QP
     stat: jax.Array   # ||grad + Aᵀnu||_inf / max(1, ||grad f~||_inf)
     comp: jax.Array   # max |min(b - A x, nu)|
+    pred: jax.Array   # the model's predicted decrease of phi for d (undamped model)
 
 
 def propose(x, F, JF, tau_rel, al: ALData, *, A, m: int, ne: int, qp_max_iter: int,
             qp_tol: float, curvature: Callable | None = None,
-            marquardt: bool = True, kink: float = 0.0) -> Proposal:
+            marquardt: bool = True, kink: float = 0.0, ni: int = 0,
+            kinks_in_qp: bool = False) -> Proposal:
     """Model of phi at x (F, JF evaluated there) and the LM step with relative damping
     tau_rel * diag(H) (Marquardt; floored at 1e-8 max diag) or tau_rel * max(diag H)
     (Levenberg), the affine limits kept by the QP.
@@ -211,6 +249,12 @@ def propose(x, F, JF, tau_rel, al: ALData, *, A, m: int, ne: int, qp_max_iter: i
     solves crawled (n_p = 8 trot from a = 0, with the KKT-Newton acceleration after every
     outer iteration: certified after 4 outer and 757 inner iterations at J = 982 969.256,
     where the shift needed 8 and 1600 and stopped at another local optimum, 983 778.597).
+
+    kinks_in_qp: the ``ni`` inequality rows' penalty rho/2 max(0, g + mu/rho)^2 enters the
+    step's QP as a piecewise-quadratic term of the linearised rows (see :func:`solve_qp`)
+    instead of through the Gauss-Newton Hessian of the rows active at x: the model then
+    sees every row a step switches on or off, and the predicted decrease is that of the
+    piecewise model.
     """
     phi, grad, H, grad_f = gauss_newton(F, JF, al, m, ne, kink)
     dH = jnp.diag(H)
@@ -218,6 +262,18 @@ def propose(x, F, JF, tau_rel, al: ALData, *, A, m: int, ne: int, qp_max_iter: i
     # Marquardt: damp each coordinate by its own curvature, so the soft directions (the
     # cost's, ~1e-2) are not drowned by a damping sized for the stiff penalty ones (~1e3).
     tau = tau_rel * (jnp.maximum(dH, 1e-8 * big) if marquardt else jnp.full_like(dH, big))
+    penalised = None
+    c = grad
+    if kinks_in_qp and ni:
+        # the inequality rows leave the GN model and enter the QP as penalised rows
+        i0 = F.shape[0] - ni
+        G = JF[i0:]
+        ghat, rho = Ft_ineq(F, al, i0)
+        c = grad - G.T @ (rho * jnp.maximum(ghat, 0.0))
+        Ft, c2 = row_weights(F, al, m, ne)
+        wJ = c2[:i0, None] * JF[:i0]
+        H = 2.0 * (JF[:i0].T @ wJ)
+        penalised = (G, ghat, rho)
     if curvature is not None:
         H = H + curvature(x, F)
         H = 0.5 * (H + H.T)
@@ -229,7 +285,13 @@ def propose(x, F, JF, tau_rel, al: ALData, *, A, m: int, ne: int, qp_max_iter: i
         s = jnp.zeros((0,), x.dtype)
     else:
         s = al.b - jnp.asarray(A) @ x
-    d, nu = damped_step(H, grad, tau, A, s, max_iter=qp_max_iter, tol=qp_tol)
+    d, nu = damped_step(H, c, tau, A, s, max_iter=qp_max_iter, tol=qp_tol,
+                        penalised=penalised)
+    dd = jnp.where(jnp.isfinite(d), d, 0.0)
+    pred = -(c @ dd + 0.5 * dd @ (H @ dd))
+    if penalised is not None:
+        pen = lambda y: 0.5 * jnp.sum(rho * jnp.maximum(y, 0.0) ** 2)
+        pred = pred - (pen(ghat + G @ dd) - pen(ghat))
     scale = jnp.maximum(1.0, jnp.max(jnp.abs(grad_f), initial=0.0))
     if A is None or A.shape[0] == 0:
         lag = grad
@@ -238,12 +300,17 @@ def propose(x, F, JF, tau_rel, al: ALData, *, A, m: int, ne: int, qp_max_iter: i
         lag = grad + jnp.asarray(A).T @ nu
         comp = jnp.max(jnp.abs(jnp.minimum(s, nu)))
     stat = jnp.max(jnp.abs(lag), initial=0.0) / scale
-    return Proposal(phi, grad, H, d, nu, stat, comp)
+    return Proposal(phi, grad, H, d, nu, stat, comp, pred)
+
+
+def Ft_ineq(F, al: ALData, start: int):
+    """(g + mu/rho, rho) of the inequality rows F[start:]."""
+    return F[start:] + al.mu / al.rho_i, al.rho_i
 
 
 def gain_ratio(prop: Proposal, phi_trial):
-    """(actual / predicted decrease, predicted decrease) of the GN model for prop.d."""
-    pred = -(prop.grad @ prop.d + 0.5 * prop.d @ (prop.H @ prop.d))
+    """(actual / predicted decrease, predicted decrease) of the step's model for prop.d."""
+    pred = prop.pred
     return (prop.phi - phi_trial) / jnp.where(pred > 0, pred, 1.0), pred
 
 

@@ -65,7 +65,19 @@ class SolverOptions:
     damping:       "marquardt" (tau * diag(H), each coordinate damped by its own
                    curvature) or "levenberg" (tau * max(diag H) * I).
     damping_init:  initial relative LM damping.
-    kink_margin:   inequalities with g + mu/rho > -kink_margin enter the model Hessian
+    inequality_model: how the step's model sees the PHR penalty of the nonlinear
+                   inequalities, rho/2 max(0, g + mu/rho)^2: "piecewise" (each row
+                   linearised inside the max, the kinks kept: the QP decides which rows
+                   the step switches on or off) or "active" (Gauss-Newton curvature of the
+                   rows active at the current point only, the kinks ignored). Default
+                   "piecewise", by measurement on the trot from a = 0 (2-core CPU, warm):
+                   n_p = 12 (90 parameters) CONVERGED after 9 outer / 1800 inner
+                   iterations, 40 s, where "active" stopped at MAX_ITERATIONS after 40
+                   outer, 92 s; n_p = 8 CONVERGED both, 2.9 s (3 / 600) vs 3.0 s
+                   (4 / 757), at two different local optima (983 779 vs 982 969; IPOPT
+                   from a = 0: 996 381); the thesis' n_p = 4 INFEASIBLE both at
+                   violation 0.74, 0.45 s vs 0.15 s.
+    kink_margin:   ("active" only) inequalities with g + mu/rho > -kink_margin enter the model Hessian
                    (0: only those inside the penalty's active region).
     damping_max:   relative damping at which the inner solve gives up (no descent left).
     qp_max_iter, qp_tol: interior-point QP of each LM step.
@@ -101,6 +113,7 @@ class SolverOptions:
     hessian: str = "secant"
     damping: str = "marquardt"
     damping_init: float = 1e-3
+    inequality_model: str = "piecewise"
     kink_margin: float = 0.0
     damping_max: float = 1e14
     qp_max_iter: int = 50
@@ -115,6 +128,9 @@ class SolverOptions:
         if self.hessian not in ("gauss_newton", "constraints", "exact", "secant"):
             raise ValueError(f"hessian must be 'gauss_newton', 'constraints', 'exact' or "
                              f"'secant', not {self.hessian!r}")
+        if self.inequality_model not in ("piecewise", "active"):
+            raise ValueError(f"inequality_model must be 'piecewise' or 'active', "
+                             f"not {self.inequality_model!r}")
         if self.damping not in ("marquardt", "levenberg"):
             raise ValueError(f"damping must be 'marquardt' or 'levenberg', not {self.damping!r}")
         for name in ("tol_stationarity", "tol_feasibility", "tol_complementarity",
@@ -122,5 +138,7 @@ class SolverOptions:
                      "infeasible_violation"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive")
+        if self.kkt_newton_steps < 0:
+            raise ValueError("kkt_newton_steps must be >= 0")
         if not self.penalty_growth > 1:
             raise ValueError("penalty_growth must exceed 1")

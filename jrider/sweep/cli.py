@@ -55,6 +55,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
     p.add_argument("--no-figures", action="store_true")
     p.add_argument("--max-outer", type=int, default=None, help="solver: outer iterations")
+    p.add_argument("--no-cache", action="store_true",
+                   help="do not keep compiled programs on disk (default: $JRIDER_CACHE_DIR, "
+                        "else ~/.cache/jrider/xla)")
 
 
 def _log(msg: str) -> None:
@@ -94,6 +97,12 @@ def run(args) -> int:
         base = normalised_weights() if args.base == "normalised" else np.ones(12)
         W = _weights(args, base)
     except (ValueError, OSError) as e:
+        _log(f"jrider sweep: {e}")
+        return 2
+    from jrider.cli import UsageError, use_cache
+    try:
+        use_cache(args)
+    except UsageError as e:
         _log(f"jrider sweep: {e}")
         return 2
     make = jrider.sitting_trot if args.problem == "trot" else jrider.sudden_stop
