@@ -90,8 +90,8 @@ class SolverOptions:
                    practice); a point that passes the same first-order tests (and has
                    multipliers >= 0) ends the solve as CONVERGED, otherwise the augmented
                    Lagrangian goes on from where it was. 0 disables it (and its Hessian
-                   compile). On the n_p = 8 trot it certifies after 4 outer iterations
-                   (2.6 s warm) where the augmented Lagrangian alone stalls at
+                   compile). On the n_p = 8 trot it certifies after 3 outer iterations
+                   (2.9 s warm) where the augmented Lagrangian alone stalls at
                    stationarity ~1e-5 after 40.
     """
 

@@ -9,9 +9,11 @@ identified the active constraints, the first-order conditions of the scaled prob
 system, and Newton's method with the exact Hessian of the Lagrangian converges
 quadratically from the augmented Lagrangian's point. jrider.solver.outer tries it after
 every outer iteration. Measured on the n_p = 8 trot from a = 0: it fails after outer
-iterations 1-3 (the active set is not found yet: pure Newton steps from there diverge)
-and certifies after the 4th (stationarity 5e-16); the augmented Lagrangian alone stalls
-at stationarity ~1e-5 after 40 outer iterations.
+iterations 1-2 (the active set is not found yet: pure Newton steps from there diverge)
+and certifies after the 3rd (stationarity 2e-15); the augmented Lagrangian alone stalls
+at stationarity ~1e-5 after 40 outer iterations. Tried every 25 or 50 inner iterations
+as well (from the PHR multiplier estimates), it certified no earlier than after 100 inner
+iterations of the 3rd outer one, and cost more time than it saved (3.7 s, 2.9 s).
 
 The polished point is accepted only if it is a KKT point within the solver's tolerances:
 finite, feasible, stationary, inequality multipliers >= 0, the active set kept (no
