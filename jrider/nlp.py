@@ -34,6 +34,14 @@ class NLP:
                 the inverse dynamics once for the cost's and the torque limits' times): the
                 solver differentiates this one function, so its graph, and the compile
                 time of every derivative of it, is smaller.
+    stacked_jacobian: (a, p) -> ([r; h; g], its Jacobian (m+ne+ni, n)), or None (then
+                ``jax.jacfwd`` of ``stack``). Give it when the structure makes the
+                Jacobian cheaper than n forward-mode tangents (jrider's problems: 30
+                per-time tangents of the inverse dynamics instead of n).
+    inequality_pairs: True declares that the nonlinear inequalities are two-sided limits,
+                g = [u(a) - c1; -u(a) - c2]: the Jacobian's second half is exactly the
+                negated first half (the solver's QP then does half the work). A wrong
+                declaration gives the solver a wrong model: only set it when it holds.
     """
 
     n_params: int
@@ -44,6 +52,8 @@ class NLP:
     linear_b: Optional[Callable[[Any], Any]] = None
     params: Any = None
     stacked: Optional[Callable[[Any, Any], Any]] = None
+    stacked_jacobian: Optional[Callable[[Any, Any], Any]] = None
+    inequality_pairs: bool = False
 
     def stack(self, a, p):
         """[r; h; g] (m+ne+ni,) at (a, p)."""
@@ -57,6 +67,8 @@ class NLP:
 
     def stack_and_jacobian(self, a, p):
         """([r; h; g] (m+ne+ni,), its Jacobian (m+ne+ni, n)) from one forward-mode pass."""
+        if self.stacked_jacobian is not None:
+            return self.stacked_jacobian(a, p)
         JF, F = jax.jacfwd(lambda x: (self.stack(x, p),) * 2, has_aux=True)(a)
         return F, JF
 

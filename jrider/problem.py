@@ -315,10 +315,13 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
         return _weighted(out, p)
 
     def _weighted(out, p):
+        return _weighted_arrays(out.torques, out.horse_force, out.horse_moment, p)
+
+    def _weighted_arrays(torques, horse_force, horse_moment, p):
         sw = jnp.sqrt(p.weights)
-        rt = out.torques * sw[:10, None]
-        rm = out.horse_moment[None, :] * sw[10]
-        rf = out.horse_force * sw[11]
+        rt = torques * sw[:10, None]
+        rm = horse_moment[None, :] * sw[10]
+        rf = horse_force * sw[11]
         return (jnp.concatenate([rt, rm, rf], axis=0) * sqrt_wq).reshape(-1)
 
     def terms(a, p):
@@ -390,10 +393,51 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
             parts.append(_torque_limits(out.torques[:, nq:], p))
         return jnp.concatenate(parts)
 
+    # d(theta, theta', theta'')/da at every time (constant: the maps are affine in a),
+    # as (T, 30, n) with row r*10 + j = derivative order r of joint j.
+    T_all = t_all.size
+    dz_da = np.stack([m.G.reshape(T_all, 10, -1) for m in maps_all], axis=1)
+    dz_da = dz_da.reshape(T_all, 30, spec.n_params)
+    # The inverse dynamics at one time depends on a only through that time's 30 angles,
+    # rates and accelerations: 30 seeds of forward mode (each seeded at every time at
+    # once) give all the per-time Jacobians, and dz_da maps them to a.
+    seeds = np.broadcast_to(np.eye(30).reshape(30, 3, 10, 1), (30, 3, 10, T_all))
+
+    def _post(torques, horse_force, horse_moment, p):
+        """[r; g] from the dynamics outputs over t_all (the rows of stacked but h)."""
+        res = _weighted_arrays(torques[:, :nq], horse_force[:, :nq], horse_moment[:nq], p)
+        tl = _torque_limits(torques[:, nq:], p) if torque_constraints else res[:0]
+        return res, tl
+
+    def stacked_and_jacobian(a, p):
+        b = boundary_values(p.posture, p.rate, p.acceleration)
+        th, thd, thdd = (m(a, b) for m in maps_all)
+        base = p.saddle.state(jnp.asarray(t_all))
+        rows = BaseState(base.position.T, base.velocity.T, base.acceleration.T,
+                         base.angle, base.rate, base.angular_acceleration)
+
+        def dyn(z):
+            out = rnea_rows(p.model, rows, z[0], z[1], z[2])
+            return out.torques, out.horse_force, out.horse_moment
+
+        z = jnp.stack([th.T, thd.T, thdd.T])                  # (3, 10, T)
+        out, dyn_jvp = jax.linearize(dyn, z)
+        d_dz = jax.vmap(dyn_jvp)(jnp.asarray(seeds))          # (30, ..., T) per output
+        dz = jnp.asarray(dz_da)
+        d_da = tuple(jnp.einsum("k...t,tkn->...tn", d, dz) for d in d_dz)
+        (res, tl), post_jvp = jax.linearize(lambda *o: _post(*o, p), *out)
+        J_res, J_tl = jax.vmap(post_jvp, in_axes=-1, out_axes=-1)(*d_da)
+        h, J_h = jax.jacfwd(lambda x: (equality_live(x, p),) * 2, has_aux=True)(a)[::-1]
+        return jnp.concatenate([res, h, tl]), jnp.concatenate([J_res, J_h, J_tl])
+
     nlp = NLP(
         n_params=spec.n_params, residual=residual, equality=equality_live,
         inequality=torque_ineq if torque_constraints else None,
-        linear_A=A_lin, linear_b=linear_b, params=params, stacked=stacked)
+        linear_A=A_lin, linear_b=linear_b, params=params, stacked=stacked,
+        # 30 seeds beat n tangents only above n = 30 (measured per Jacobian, 2-core CPU:
+        # n = 50: 2.2 vs 3.9 ms; n = 10: 1.2 vs 0.6 ms)
+        stacked_jacobian=stacked_and_jacobian if spec.n_params > 30 else None,
+        inequality_pairs=True)       # _torque_limits: [T/lim - 1; -T/lim - 1]
     fns = {k: jax.jit(f) for k, f in (("objective", objective), ("terms", terms),
                                        ("residual", residual), ("inequality_all", inequality_all))}
     return Problem(name=name, spec=spec, params=params, grid=tg, torque_constraints=torque_constraints,

@@ -65,6 +65,38 @@ def test_gradients_match_finite_differences(trot8):
     _fd_check(lambda x: trot8.nlp.inequality(x, p), a)
 
 
+def test_structured_jacobian_equals_forward_mode(trot8):
+    """NLP.stacked_jacobian (30 per-time tangents mapped to a) against jax.jacfwd of the
+    stacked function: at a random point, with other weights and rider masses, and under
+    vmap over parameters (what a sweep does)."""
+    nlp = trot8.nlp
+    assert nlp.stacked_jacobian is not None
+    assert sitting_trot().nlp.stacked_jacobian is None          # n = 10 < 30: plain jacfwd
+    rng = np.random.default_rng(5)
+    a = jnp.asarray(rng.normal(size=50) * 0.1)
+    ps = [trot8.params,
+          trot8.params.replace(weights=jnp.asarray(rng.uniform(0.1, 3.0, size=12)),
+                               model=trot8.params.model.replace(
+                                   mass=trot8.params.model.mass * 1.1))]
+    ref = jax.jit(lambda x, p: (nlp.stack(x, p), jax.jacfwd(nlp.stack)(x, p)))
+    new = jax.jit(nlp.stacked_jacobian)
+    for p in ps:
+        (F, JF), (F_ref, JF_ref) = new(a, p), ref(a, p)
+        np.testing.assert_allclose(F, F_ref, rtol=1e-13, atol=1e-12)
+        np.testing.assert_allclose(JF, JF_ref, rtol=1e-12, atol=1e-12 * float(jnp.max(jnp.abs(JF_ref))))
+    # the torque limits are two-sided, as the NLP declares (the QP relies on it)
+    assert nlp.inequality_pairs
+    m_ne = nlp.residual(a, ps[0]).size + nlp.n_equality()
+    Jg = np.asarray(new(a, ps[1])[1][m_ne:])
+    h = Jg.shape[0] // 2
+    assert Jg.shape[0] == nlp.n_inequality() and np.array_equal(Jg[:h], -Jg[h:])
+    batched = jax.tree.map(lambda *l: jnp.stack(l), *ps)
+    JF_b = jax.jit(jax.vmap(nlp.stacked_jacobian, in_axes=(None, 0)))(a, batched)[1]
+    for i, p in enumerate(ps):
+        np.testing.assert_allclose(JF_b[i], ref(a, p)[1], rtol=1e-12,
+                                   atol=1e-12 * float(jnp.max(jnp.abs(JF_b[i]))))
+
+
 def test_check_grads_second_order(trot4):
     a = jnp.asarray(np.random.default_rng(2).normal(size=10) * 0.2)
     p = trot4.params

@@ -161,6 +161,16 @@ def test_step_qp_with_penalised_rows_is_optimal():
     assert phi(d) <= ref.fun + 1e-9 * (1 + abs(ref.fun))
     np.testing.assert_allclose(d, ref.x, atol=1e-5)
 
+    # two-sided rows (G = [G_h; -G_h]) and affine limits in +- pairs: the halved
+    # factorisation gives the same step as the full one
+    Gp, gp, rp = np.vstack([G, -G]), np.concatenate([g, -g - 1.0]), np.concatenate([rho, rho])
+    Ap, sp = np.vstack([A, -A]), np.concatenate([s, s + 2.0])
+    kw = dict(G=jnp.asarray(Gp), g=jnp.asarray(gp), rho=jnp.asarray(rp), max_iter=100, tol=1e-13)
+    full = solve_qp(jnp.asarray(M), jnp.asarray(c), jnp.asarray(Ap), jnp.asarray(sp), **kw)
+    half = solve_qp(jnp.asarray(M), jnp.asarray(c), Ap, jnp.asarray(sp), G_pairs=True, **kw)
+    np.testing.assert_allclose(half.d, full.d, rtol=1e-9, atol=1e-11)
+    np.testing.assert_allclose(half.z, full.z, rtol=1e-9, atol=1e-11)
+
 
 def test_start_outside_linear_limits():
     sol = solve(QP, x0=jnp.array([10.0, -10.0, 10.0]), options=TIGHT)

@@ -194,7 +194,8 @@ def solve_impl(nlp: NLP, x0, p, opt: SolverOptions) -> Solution:
                      curvature=((lambda x, F: jnp.where(st.use_S, st.S, 0.0))
                                 if opt.hessian == "secant" else _curvature(al)),
                      marquardt=opt.damping == "marquardt", kink=opt.kink_margin,
-                     ni=sz.ni, kinks_in_qp=opt.inequality_model == "piecewise")
+                     ni=sz.ni, kinks_in_qp=opt.inequality_model == "piecewise",
+                     ineq_pairs=nlp.inequality_pairs)
         # x is unchanged across rejected steps: keep the best affine-multiplier estimate
         # seen at x (a heavily damped QP gives a poor one), so the test does not drift.
         better = st.fresh | (jnp.maximum(pr.stat, pr.comp) < jnp.maximum(st.x_stat, st.x_comp))
