@@ -76,7 +76,8 @@ class SolverOptions:
                    outer, 92 s; n_p = 8 CONVERGED both, 2.9 s (3 / 600) vs 3.0 s
                    (4 / 757), at two different local optima (983 779 vs 982 969; IPOPT
                    from a = 0: 996 381); the thesis' n_p = 4 INFEASIBLE both at
-                   violation 0.74, 0.45 s vs 0.15 s.
+                   violation 0.74, 0.45 s vs 0.15 s. In a sweep of 4 weightings at n_p = 8
+                   it converged all 4 where "active" called one falsely INFEASIBLE.
     kink_margin:   ("active" only) inequalities with g + mu/rho > -kink_margin enter the model Hessian
                    (0: only those inside the penalty's active region).
     damping_max:   relative damping at which the inner solve gives up (no descent left).
