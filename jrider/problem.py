@@ -434,8 +434,10 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
         n_params=spec.n_params, residual=residual, equality=equality_live,
         inequality=torque_ineq if torque_constraints else None,
         linear_A=A_lin, linear_b=linear_b, params=params, stacked=stacked,
-        # 30 seeds beat n tangents only above n = 30 (measured per Jacobian, 2-core CPU:
-        # n = 50: 2.2 vs 3.9 ms; n = 10: 1.2 vs 0.6 ms)
+        # 30 seeds beat n tangents only above n = 30 (per Jacobian, 2-core CPU: n = 50:
+        # 2.2 vs 2.8 ms alone, 1.0 vs 1.5 ms inside a loop; n = 90: 5.8 vs 9.0 ms alone;
+        # n = 10: 1.2 vs 0.6 ms). A whole solver iteration was not measurably faster for
+        # it (benchmarks/inner_cost.py): the rest of the iteration dominates.
         stacked_jacobian=stacked_and_jacobian if spec.n_params > 30 else None,
         inequality_pairs=True)       # _torque_limits: [T/lim - 1; -T/lim - 1]
     fns = {k: jax.jit(f) for k, f in (("objective", objective), ("terms", terms),

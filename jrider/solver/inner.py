@@ -80,7 +80,8 @@ def solve_qp(M, c, A, s, *, G=None, g=None, rho=None, G_pairs: bool = False,
 
     Two-sided limits give rows in +- pairs (second half = -first half). A static numpy A
     is checked for it; G_pairs=True declares it for G. Either halves the cost of forming
-    the Cholesky's matrix, the bulk of an iteration (n = 50: 0.16 -> 0.07 ms).
+    the Cholesky's matrix, the bulk of an iteration (trot, n = 50: 0.16 -> 0.07 ms; the
+    whole QP 3.6 -> 2.5 ms).
     """
     n = M.shape[0]
     dt = M.dtype
@@ -291,7 +292,7 @@ def propose(x, F, JF, tau_rel, al: ALData, *, A, m: int, ne: int, qp_max_iter: i
         G = JF[i0:]
         ghat, rho = Ft_ineq(F, al, i0)
         c = grad - G.T @ (rho * jnp.maximum(ghat, 0.0))
-        Ft, c2 = row_weights(F, al, m, ne)
+        _, c2 = row_weights(F, al, m, ne)
         wJ = c2[:i0, None] * JF[:i0]
         H = 2.0 * (JF[:i0].T @ wJ)
         penalised = (G, ghat, rho)
