@@ -70,14 +70,16 @@ class SolverOptions:
                    linearised inside the max, the kinks kept: the QP decides which rows
                    the step switches on or off) or "active" (Gauss-Newton curvature of the
                    rows active at the current point only, the kinks ignored). Default
-                   "piecewise", by measurement on the trot from a = 0 (2-core CPU, warm):
-                   n_p = 12 (90 parameters) CONVERGED after 9 outer / 1800 inner
-                   iterations, 40 s, where "active" stopped at MAX_ITERATIONS after 40
-                   outer, 92 s; n_p = 8 CONVERGED both, 2.9 s (3 / 600) vs 3.0 s
-                   (4 / 757), at two different local optima (983 779 vs 982 969; IPOPT
-                   from a = 0: 996 381); the thesis' n_p = 4 INFEASIBLE both at
-                   violation 0.74, 0.45 s vs 0.15 s. In a sweep of 4 weightings at n_p = 8
-                   it converged all 4 where "active" called one falsely INFEASIBLE.
+                   "piecewise", by measurement on the trot from a = 0 (2-core CPU; times
+                   from separate runs on a noisy machine, the iteration counts are what
+                   decides): n_p = 12 (90 parameters) CONVERGED after 9 outer / 1800
+                   inner iterations, 40 s, where "active" stopped at MAX_ITERATIONS after
+                   40 outer, 92 s; n_p = 8 CONVERGED both, 3 / 600 vs 4 / 757 iterations
+                   (2.9 s vs 3.0 s), at two different local optima (983 779 vs 982 969;
+                   IPOPT from a = 0: 996 381); the thesis' n_p = 4 INFEASIBLE both at
+                   violation 0.74, 5 / 268 vs 5 / 104 iterations (0.45 s vs 0.19 s). In a
+                   sweep of 4 weightings at n_p = 8 it converged all 4 where "active"
+                   called one falsely INFEASIBLE.
     kink_margin:   ("active" only) inequalities with g + mu/rho > -kink_margin enter the model Hessian
                    (0: only those inside the penalty's active region).
     damping_max:   relative damping at which the inner solve gives up (no descent left).
