@@ -1,4 +1,6 @@
 """Numerical configuration applied on import: jrider computes in float64 throughout."""
+import os
+
 import jax
 
 jax.config.update("jax_enable_x64", True)
@@ -7,7 +9,6 @@ jax.config.update("jax_enable_x64", True)
 def default_cache_dir() -> str:
     """Where the command line keeps compiled XLA programs: $JRIDER_CACHE_DIR, else
     $XDG_CACHE_HOME/jrider/xla, else ~/.cache/jrider/xla."""
-    import os
     env = os.environ.get("JRIDER_CACHE_DIR")
     if env:
         return env
@@ -20,7 +21,6 @@ def enable_compilation_cache(path: str, *, min_compile_secs: float = 1.0) -> Non
     (JAX's persistent compilation cache), so a later process with the same problem
     shapes, options and JAX version loads it instead of compiling again. The library
     never turns this on by itself; the ``jrider`` command does (``--no-cache`` off)."""
-    import os
     os.makedirs(path, exist_ok=True)
     jax.config.update("jax_compilation_cache_dir", path)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", float(min_compile_secs))

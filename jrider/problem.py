@@ -270,12 +270,18 @@ def limit_violations(ev: Evaluation, p: ProblemParams) -> dict:
 
 
 # ---------------------------------------------------------------- evaluation core
-def _dynamics_at(maps, t, a, b, p: ProblemParams):
-    """theta, rates, accelerations (T, 10) and inverse dynamics at the static times t."""
-    th, thd, thdd = (m(a, b) for m in maps)
+def _saddle_rows(p: ProblemParams, t):
+    """The saddle's state at the static times t, and the same in rnea_rows' layout."""
     base = p.saddle.state(jnp.asarray(t))
     rows = BaseState(base.position.T, base.velocity.T, base.acceleration.T,
                      base.angle, base.rate, base.angular_acceleration)
+    return base, rows
+
+
+def _dynamics_at(maps, t, a, b, p: ProblemParams):
+    """theta, rates, accelerations (T, 10) and inverse dynamics at the static times t."""
+    th, thd, thdd = (m(a, b) for m in maps)
+    base, rows = _saddle_rows(p, t)
     out = rnea_rows(p.model, rows, th.T, thd.T, thdd.T)
     return th, thd, thdd, base, out
 
@@ -384,14 +390,18 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
     live = np.flatnonzero((np.abs(vals).max(0) > 1e-12) | (np.abs(jacs).max(axis=(0, 2)) > 1e-12))
     equality_live = (lambda a, p: equality(a, p)[live]) if live.size < vals.shape[1] else equality
 
+    def _post(torques, horse_force, horse_moment, p):
+        """(r, g) from the dynamics outputs over t_all: the rows of stacked but h. The
+        one place that lays them out, for stacked and for its Jacobian."""
+        res = _weighted_arrays(torques[:, :nq], horse_force[:, :nq], horse_moment[:nq], p)
+        tl = _torque_limits(torques[:, nq:], p) if torque_constraints else res[:0]
+        return res, tl
+
     def stacked(a, p):
         b = boundary_values(p.posture, p.rate, p.acceleration)
         out = _dynamics_at(maps_all, t_all, a, b, p)[-1]
-        quad = jax.tree.map(lambda v: v[..., :nq], out)
-        parts = [_weighted(quad, p), equality_live(a, p)]
-        if torque_constraints:
-            parts.append(_torque_limits(out.torques[:, nq:], p))
-        return jnp.concatenate(parts)
+        res, tl = _post(out.torques, out.horse_force, out.horse_moment, p)
+        return jnp.concatenate([res, equality_live(a, p), tl])
 
     # d(theta, theta', theta'')/da at every time (constant: the maps are affine in a),
     # as (T, 30, n) with row r*10 + j = derivative order r of joint j.
@@ -403,18 +413,10 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
     # once) give all the per-time Jacobians, and dz_da maps them to a.
     seeds = np.broadcast_to(np.eye(30).reshape(30, 3, 10, 1), (30, 3, 10, T_all))
 
-    def _post(torques, horse_force, horse_moment, p):
-        """[r; g] from the dynamics outputs over t_all (the rows of stacked but h)."""
-        res = _weighted_arrays(torques[:, :nq], horse_force[:, :nq], horse_moment[:nq], p)
-        tl = _torque_limits(torques[:, nq:], p) if torque_constraints else res[:0]
-        return res, tl
-
     def stacked_and_jacobian(a, p):
         b = boundary_values(p.posture, p.rate, p.acceleration)
         th, thd, thdd = (m(a, b) for m in maps_all)
-        base = p.saddle.state(jnp.asarray(t_all))
-        rows = BaseState(base.position.T, base.velocity.T, base.acceleration.T,
-                         base.angle, base.rate, base.angular_acceleration)
+        _, rows = _saddle_rows(p, t_all)
 
         def dyn(z):
             out = rnea_rows(p.model, rows, z[0], z[1], z[2])

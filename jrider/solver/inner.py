@@ -290,9 +290,9 @@ def propose(x, F, JF, tau_rel, al: ALData, *, A, m: int, ne: int, qp_max_iter: i
         # the inequality rows leave the GN model and enter the QP as penalised rows
         i0 = F.shape[0] - ni
         G = JF[i0:]
-        ghat, rho = Ft_ineq(F, al, i0)
+        Ft, c2 = row_weights(F, al, m, ne)
+        ghat, rho = Ft[i0:], al.rho_i                 # g + mu/rho
         c = grad - G.T @ (rho * jnp.maximum(ghat, 0.0))
-        _, c2 = row_weights(F, al, m, ne)
         wJ = c2[:i0, None] * JF[:i0]
         H = 2.0 * (JF[:i0].T @ wJ)
         penalised = (G, ghat, rho)
@@ -323,11 +323,6 @@ def propose(x, F, JF, tau_rel, al: ALData, *, A, m: int, ne: int, qp_max_iter: i
         comp = jnp.max(jnp.abs(jnp.minimum(s, nu)))
     stat = jnp.max(jnp.abs(lag), initial=0.0) / scale
     return Proposal(phi, grad, H, d, nu, stat, comp, pred)
-
-
-def Ft_ineq(F, al: ALData, start: int):
-    """(g + mu/rho, rho) of the inequality rows F[start:]."""
-    return F[start:] + al.mu / al.rho_i, al.rho_i
 
 
 def gain_ratio(prop: Proposal, phi_trial):
