@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jrider import model as _m
-from jrider.kinematics import link_kinematics_rows, to_rows
+from jrider.kinematics import _col, _lead, link_kinematics_compact, link_kinematics_rows, to_rows
 from jrider.model import RiderModel, check_joint_vector
 from jrider.types import BaseState
 
@@ -113,6 +113,63 @@ def rnea_rows(model: RiderModel, base: BaseState, q, qd, qdd) -> DynamicsResult:
         joint_forces=jnp.stack([_stack_rows(fx[1:]), _stack_rows(fy[1:])], axis=1),
         horse_force=_stack_rows([fx[0], fy[0]]),
         horse_moment=n[0],
+    )
+
+
+# Static incidence of the compact form: which link each load acts on (11, 4); the
+# frame its direction is given in (4, 11) one-hot, and which loads have one at all.
+_LOAD_ON_LINK = np.eye(_m.N_LINKS)[:, _m.LOAD_LINK]
+_LOAD_AT_LINK = np.eye(_m.N_LINKS)[_m.LOAD_LINK]
+_LOAD_FRAME_OF = np.eye(_m.N_LINKS)[np.maximum(_m.LOAD_FRAME, 0)]
+_LOAD_IN_LINK_FRAME = (_m.LOAD_FRAME >= 0).astype(np.float64)
+_ROOT = np.eye(_m.N_LINKS)[0]
+# SUBTREE_LINKS[i, k] = 1: link k is carried by link i (itself included; row 0: all)
+_SUBTREE_LINKS = np.vstack([np.ones((1, _m.N_LINKS)), _m.SUBTREE])
+
+
+def rnea_rows_compact(model: RiderModel, base: BaseState, q, qd, qdd) -> DynamicsResult:
+    """:func:`rnea_rows` (same layouts, same numbers to rounding) in compact form: whole
+    (11, *batch) link arrays and static incidence matrices instead of a walk link by
+    link (see :func:`jrider.kinematics.link_kinematics_compact` for why both exist).
+    """
+    k = link_kinematics_compact(model, base, q, qd, qdd)
+    col = lambda v: _col(v, q.ndim - 1)
+    gx, gy = model.gravity[0], model.gravity[1]
+    m = col(model.mass)
+    fx = m * (k.cax - gx)
+    fy = m * (k.cay - gy)
+    n = col(model.inertia) * k.al + k.cx * fy - k.cy * fx
+
+    # the saddle, carried by link 1
+    c0, s0, w0, al0 = k.c[0], k.s[0], k.w[0], k.al[0]
+    ex, ey = _rot(c0, s0, model.saddle_com[0], model.saddle_com[1])
+    ms = model.saddle_mass
+    sfx = ms * (base.acceleration[0] - al0 * ey - w0 * w0 * ex - gx)
+    sfy = ms * (base.acceleration[1] + al0 * ex - w0 * w0 * ey - gy)
+    sn = model.saddle_inertia * al0 + ex * sfy - ey * sfx
+
+    # applied loads: point in the loaded link's frame, direction in LOAD_FRAME's (or world)
+    cl, sl = _lead(_LOAD_AT_LINK, k.c), _lead(_LOAD_AT_LINK, k.s)
+    px, py = _rot(cl, sl, col(model.load_point[:, 0]), col(model.load_point[:, 1]))
+    px = px + _lead(_LOAD_AT_LINK, k.ox)
+    py = py + _lead(_LOAD_AT_LINK, k.oy)
+    in_frame = col(jnp.asarray(_LOAD_IN_LINK_FRAME))
+    cf = in_frame * _lead(_LOAD_FRAME_OF, k.c) + (1.0 - in_frame)
+    sf = in_frame * _lead(_LOAD_FRAME_OF, k.s)
+    ux, uy = _rot(cf, sf, col(model.load_direction[:, 0]), col(model.load_direction[:, 1]))
+    mag = col(model.load_magnitude[_m.LOAD_KIND])
+    lfx, lfy = mag * ux, mag * uy
+    root = col(jnp.asarray(_ROOT))
+    fx = fx + root * sfx[None] - _lead(_LOAD_ON_LINK, lfx)
+    fy = fy + root * sfy[None] - _lead(_LOAD_ON_LINK, lfy)
+    n = n + root * sn[None] - _lead(_LOAD_ON_LINK, px * lfy - py * lfx)
+
+    Fx, Fy, N = (_lead(_SUBTREE_LINKS, x) for x in (fx, fy, n))
+    return DynamicsResult(
+        torques=N[1:] - (k.ox[1:] * Fy[1:] - k.oy[1:] * Fx[1:]),
+        joint_forces=jnp.stack([Fx[1:], Fy[1:]], axis=1),
+        horse_force=jnp.stack([Fx[0], Fy[0]]),
+        horse_moment=N[0],
     )
 
 

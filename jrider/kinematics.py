@@ -12,6 +12,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jrider import model as _m
 from jrider._sincos import sincos
@@ -117,6 +118,56 @@ def link_kinematics_rows(model: RiderModel, base: BaseState, q, qd, qdd) -> Link
         cay.append(oay[i] + al[i] * ex - ww * ey)
     return LinkKinematics(phi=phi, c=c, s=s, w=w, al=al, ox=ox, oy=oy, ovx=ovx, ovy=ovy,
                           oax=oax, oay=oay, cx=cx, cy=cy, cvx=cvx, cvy=cvy, cax=cax, cay=cay)
+
+
+def _lead(M, x):
+    """Static matrix M (k, l) applied along the leading (link) axis of x (l, *batch)."""
+    return jnp.tensordot(jnp.asarray(M, x.dtype), x, axes=1)
+
+
+def _col(v, ndim_batch: int):
+    """(k,) parameter as (k, 1, ..., 1), to broadcast against (k, *batch)."""
+    return jnp.reshape(v, jnp.shape(v) + (1,) * ndim_batch)
+
+
+_PARENT_OF_JOINT = np.eye(_m.N_LINKS)[_JP]      # (10, 11) one-hot: row j picks link JP[j]
+
+
+def link_kinematics_compact(model: RiderModel, base: BaseState, q, qd, qdd) -> LinkKinematics:
+    """The same kinematics as :func:`link_kinematics_rows`, each field one (11, *batch)
+    array, written with the static ancestry matrix along the link axis instead of a walk
+    link by link.
+
+    Why both: this form traces to a third of the operations, so its derivatives compile
+    about 4x faster (trot, n_p = 8: Hessian of the stacked function 18 s -> 3 s), but the
+    dense (11 x 10) products cost more flops than the walk's adds, and its Jacobian runs
+    about 1.5x slower on CPU. jrider uses it where compile time dominates (second-order
+    derivatives, a few evaluations per solve) and the walk in the solver's hot loop.
+    """
+    nb = q.ndim - 1
+    col = lambda v: _col(v, nb)
+    phi = base.angle[None] + _lead(_m.ANCESTRY, q + col(model.joint_offset))
+    w = base.rate[None] + _lead(_m.ANCESTRY, qd)
+    al = base.angular_acceleration[None] + _lead(_m.ANCESTRY, qdd)
+    s, c = sincos(phi)
+    cp, sp, wp, alp = (_lead(_PARENT_OF_JOINT, x) for x in (c, s, w, al))
+    rx, ry = col(model.joint_placement[:, 0]), col(model.joint_placement[:, 1])
+    dx = cp * rx - sp * ry                          # joint j's origin from its parent's
+    dy = sp * rx + cp * ry
+    w2 = wp * wp
+    ox, oy = _lead(_m.ANCESTRY, dx), _lead(_m.ANCESTRY, dy)
+    ovx = base.velocity[0][None] + _lead(_m.ANCESTRY, -wp * dy)
+    ovy = base.velocity[1][None] + _lead(_m.ANCESTRY, wp * dx)
+    oax = base.acceleration[0][None] + _lead(_m.ANCESTRY, -alp * dy - w2 * dx)
+    oay = base.acceleration[1][None] + _lead(_m.ANCESTRY, alp * dx - w2 * dy)
+    kx, ky = col(model.com[:, 0]), col(model.com[:, 1])
+    ex = c * kx - s * ky
+    ey = s * kx + c * ky
+    ww = w * w
+    return LinkKinematics(
+        phi=phi, c=c, s=s, w=w, al=al, ox=ox, oy=oy, ovx=ovx, ovy=ovy, oax=oax, oay=oay,
+        cx=ox + ex, cy=oy + ey, cvx=ovx - w * ey, cvy=ovy + w * ex,
+        cax=oax - al * ey - ww * ex, cay=oay + al * ex - ww * ey)
 
 
 def to_rows(base: BaseState, *joint_arrays):

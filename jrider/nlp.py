@@ -38,6 +38,12 @@ class NLP:
                 ``jax.jacfwd`` of ``stack``). Give it when the structure makes the
                 Jacobian cheaper than n forward-mode tangents (jrider's problems: 30
                 per-time tangents of the inverse dynamics instead of n).
+    stacked_compact: the same function as ``stacked``, written to trace to few operations
+                rather than to run fast, or None (then ``stack``). The solver uses it
+                where compile time dominates run time: second derivatives and the few
+                evaluations of the KKT-Newton acceleration (jrider's problems: the
+                inverse dynamics on whole link arrays; the trot's Hessian compiles in
+                3 s instead of 18 s, and runs about 1.3x slower).
     inequality_pairs: True declares that the nonlinear inequalities are two-sided limits,
                 g = [u(a) - c1; -u(a) - c2]: the Jacobian's second half is exactly the
                 negated first half (the solver's QP then does half the work). A wrong
@@ -53,6 +59,7 @@ class NLP:
     params: Any = None
     stacked: Optional[Callable[[Any, Any], Any]] = None
     stacked_jacobian: Optional[Callable[[Any, Any], Any]] = None
+    stacked_compact: Optional[Callable[[Any, Any], Any]] = None
     inequality_pairs: bool = False
 
     def stack(self, a, p):
@@ -70,6 +77,20 @@ class NLP:
         if self.stacked_jacobian is not None:
             return self.stacked_jacobian(a, p)
         JF, F = jax.jacfwd(lambda x: (self.stack(x, p),) * 2, has_aux=True)(a)
+        return F, JF
+
+    def stack_compact(self, a, p):
+        """[r; h; g] from ``stacked_compact`` (or ``stack``): for derivatives whose
+        compile time matters more than their run time."""
+        if self.stacked_compact is not None:
+            return self.stacked_compact(a, p)
+        return self.stack(a, p)
+
+    def stack_and_jacobian_compact(self, a, p):
+        """``stack_compact`` and its ``jacfwd`` Jacobian, from one forward-mode pass."""
+        if self.stacked_compact is None:
+            return self.stack_and_jacobian(a, p)
+        JF, F = jax.jacfwd(lambda x: (self.stacked_compact(x, p),) * 2, has_aux=True)(a)
         return F, JF
 
     # Convenience evaluations at the default parameters.

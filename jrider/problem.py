@@ -28,7 +28,7 @@ import numpy as np
 
 from jrider import data
 from jrider import model as _m
-from jrider.dynamics import rnea_rows
+from jrider.dynamics import rnea_rows, rnea_rows_compact
 from jrider.kinematics import foot_com_offset, rider_com_offset
 from jrider.model import RiderModel, default_model
 from jrider.nlp import NLP
@@ -278,11 +278,12 @@ def _saddle_rows(p: ProblemParams, t):
     return base, rows
 
 
-def _dynamics_at(maps, t, a, b, p: ProblemParams):
-    """theta, rates, accelerations (T, 10) and inverse dynamics at the static times t."""
+def _dynamics_at(maps, t, a, b, p: ProblemParams, rnea=rnea_rows):
+    """theta, rates, accelerations (T, 10) and inverse dynamics at the static times t
+    (``rnea``: jrider.dynamics.rnea_rows, or its compact form)."""
     th, thd, thdd = (m(a, b) for m in maps)
     base, rows = _saddle_rows(p, t)
-    out = rnea_rows(p.model, rows, th.T, thd.T, thdd.T)
+    out = rnea(p.model, rows, th.T, thd.T, thdd.T)
     return th, thd, thdd, base, out
 
 
@@ -397,11 +398,15 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
         tl = _torque_limits(torques[:, nq:], p) if torque_constraints else res[:0]
         return res, tl
 
-    def stacked(a, p):
-        b = boundary_values(p.posture, p.rate, p.acceleration)
-        out = _dynamics_at(maps_all, t_all, a, b, p)[-1]
-        res, tl = _post(out.torques, out.horse_force, out.horse_moment, p)
-        return jnp.concatenate([res, equality_live(a, p), tl])
+    def stacked_with(rnea):
+        def stacked(a, p):
+            b = boundary_values(p.posture, p.rate, p.acceleration)
+            out = _dynamics_at(maps_all, t_all, a, b, p, rnea)[-1]
+            res, tl = _post(out.torques, out.horse_force, out.horse_moment, p)
+            return jnp.concatenate([res, equality_live(a, p), tl])
+        return stacked
+
+    stacked = stacked_with(rnea_rows)
 
     # d(theta, theta', theta'')/da at every time (constant: the maps are affine in a),
     # as (T, 30, n) with row r*10 + j = derivative order r of joint j.
@@ -436,6 +441,7 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
         n_params=spec.n_params, residual=residual, equality=equality_live,
         inequality=torque_ineq if torque_constraints else None,
         linear_A=A_lin, linear_b=linear_b, params=params, stacked=stacked,
+        stacked_compact=stacked_with(rnea_rows_compact),
         # 30 seeds beat n tangents only above n = 30 (per Jacobian, 2-core CPU: n = 50:
         # 2.2 vs 2.8 ms alone, 1.0 vs 1.5 ms inside a loop; n = 90: 5.8 vs 9.0 ms alone;
         # n = 10: 1.2 vs 0.6 ms). A whole solver iteration was not measurably faster for

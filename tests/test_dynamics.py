@@ -7,7 +7,8 @@ from jax.test_util import check_grads
 
 import jrider
 from jrider import model as M
-from jrider.dynamics import inverse_dynamics, rnea
+from jrider.dynamics import inverse_dynamics, rnea, rnea_rows, rnea_rows_compact
+from jrider.kinematics import to_rows
 from jrider.kinematics import forward_kinematics, rider_com_offset
 from jrider.model import default_model
 from jrider.types import BaseState
@@ -91,6 +92,39 @@ def test_matches_pinocchio_rnea(loads):
         for j, n in enumerate(M.JOINT_NAMES):
             np.testing.assert_allclose(pd.oMi[pm.getJointId(n)].translation[:2],
                                        kin.joint_position[j], atol=1e-12)
+
+
+def test_compact_form_matches_pinocchio_and_the_walk():
+    """rnea_rows_compact (whole link arrays, incidence matrices) against Pinocchio and the
+    link-by-link walk rnea_rows: values in both layouts (one sample, a time batch),
+    first and second derivatives, and vmap over riders."""
+    model = default_model(loads=True)
+    pm = _pin_model(model)
+    rng = np.random.default_rng(11)
+    for _ in range(3):
+        base, q, qd, qdd = random_state(rng)
+        out = rnea_rows_compact(model, *to_rows(BaseState(*map(jnp.asarray, base)), q, qd, qdd))
+        T, F, Mz, _ = _pin_rnea(model, pm, base, q, qd, qdd)
+        np.testing.assert_allclose(out.torques, T, rtol=0, atol=1e-8)
+        np.testing.assert_allclose(out.horse_force, F, rtol=0, atol=1e-8)
+        np.testing.assert_allclose(out.horse_moment, Mz, rtol=0, atol=1e-8)
+    base, q, qd, qdd = random_state(rng, batch=(7,))
+    rows = to_rows(BaseState(*map(jnp.asarray, base)), q, qd, qdd)
+    for a, b in zip(rnea_rows_compact(model, *rows), rnea_rows(model, *rows)):
+        assert a.shape == b.shape and a.dtype == jnp.float64
+        np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-11)
+
+    def flat(fn, mdl):
+        return lambda qq: jnp.concatenate([jnp.ravel(x) for x in fn(mdl, rows[0], qq, *rows[2:])])
+    q_rows = rows[1]
+    for order in (jax.jacfwd, lambda f: jax.jacfwd(jax.jacrev(lambda x: jnp.sum(f(x) ** 2)))):
+        np.testing.assert_allclose(order(flat(rnea_rows_compact, model))(q_rows),
+                                   order(flat(rnea_rows, model))(q_rows), rtol=1e-11, atol=1e-8)
+    models = jax.vmap(lambda s: model.replace(mass=model.mass * s))(jnp.linspace(0.8, 1.2, 3))
+    batched = jax.vmap(rnea_rows_compact, in_axes=(0, None, None, None, None))(models, *rows)
+    for i in range(3):
+        ref = rnea_rows(jax.tree.map(lambda x: x[i], models), *rows)
+        np.testing.assert_allclose(batched.torques[i], ref.torques, rtol=1e-13, atol=1e-11)
 
 
 def test_urdf_names_and_angles():

@@ -97,6 +97,26 @@ def test_structured_jacobian_equals_forward_mode(trot8):
                                    atol=1e-12 * float(jnp.max(jnp.abs(JF_b[i]))))
 
 
+def test_compact_stacked_equals_stacked(trot8):
+    """NLP.stacked_compact (the inverse dynamics on whole link arrays, for the solver's
+    second derivatives) is the same function as stacked: values, Jacobian and the
+    Hessian of a weighted sum, at other parameters too."""
+    nlp = trot8.nlp
+    assert nlp.stacked_compact is not None and nlp.stacked_compact is not nlp.stacked
+    rng = np.random.default_rng(6)
+    a = jnp.asarray(rng.normal(size=50) * 0.1)
+    p = trot8.params.replace(weights=jnp.asarray(rng.uniform(0.1, 3.0, size=12)),
+                             model=trot8.params.model.replace(mass=trot8.params.model.mass * 0.9))
+    F, JF = jax.jit(nlp.stack_and_jacobian_compact)(a, p)
+    F_ref, JF_ref = jax.jit(nlp.stack_and_jacobian)(a, p)
+    np.testing.assert_allclose(F, F_ref, rtol=1e-13, atol=1e-12)
+    np.testing.assert_allclose(JF, JF_ref, rtol=1e-12, atol=1e-12 * float(jnp.max(jnp.abs(JF_ref))))
+    w = jnp.asarray(rng.normal(size=F.shape[0]))
+    hess = lambda fn: jax.jit(jax.hessian(lambda x: w @ fn(x, p)))(a)
+    H, H_ref = hess(nlp.stack_compact), hess(nlp.stack)
+    np.testing.assert_allclose(H, H_ref, rtol=1e-11, atol=1e-11 * float(jnp.max(jnp.abs(H_ref))))
+
+
 def test_check_grads_second_order(trot4):
     a = jnp.asarray(np.random.default_rng(2).normal(size=10) * 0.2)
     p = trot4.params

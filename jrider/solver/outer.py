@@ -127,7 +127,6 @@ def solve_impl(nlp: NLP, x0, p, opt: SolverOptions) -> Solution:
     dt = jnp.float64
     A = None if sz.nl == 0 else np.asarray(nlp.linear_A, dtype=np.float64)
     b = jnp.zeros((0,), dt) if sz.nl == 0 else jnp.ravel(jnp.asarray(nlp.linear_b(p), dt))
-    F_fn = lambda a: nlp.stack(a, p)
     evaluate = lambda a: nlp.stack_and_jacobian(a, p)
 
     def _curvature(al):
@@ -141,7 +140,7 @@ def solve_impl(nlp: NLP, x0, p, opt: SolverOptions) -> Solution:
             w = [al.lam + al.rho_e * h, jnp.maximum(0.0, al.mu + al.rho_i * g)]
             if exact:
                 w = jnp.concatenate([2.0 * al.inv_J0 * r] + w)
-                fn = F_fn
+                fn = F_compact
             else:
                 w = jnp.concatenate(w)
                 fn = C_fn
@@ -149,8 +148,11 @@ def solve_impl(nlp: NLP, x0, p, opt: SolverOptions) -> Solution:
             return jax.hessian(lambda a: jnp.dot(w, fn(a)))(x)
         return S
 
+    # second derivatives from the compact form: a much shorter compile (NLP docstring)
+    F_compact = lambda a: nlp.stack_compact(a, p)
+
     def C_fn(a):
-        return F_fn(a)[sz.m:]
+        return F_compact(a)[sz.m:]
 
     x0 = jnp.asarray(x0, dt).reshape(sz.n)
     x0 = jnp.where(jnp.isfinite(x0), x0, 0.0)

@@ -47,8 +47,9 @@ def kkt_polish(nlp, sol: Solution, params, opt: SolverOptions) -> Solution:
 
     def evaluate(x):
         """r, c = [h; g; A x - b], grad f~, C = dc/dx, dr/dx: one forward pass of the
-        NLP's stacked function (traced twice: in the Newton loop and the final test)."""
-        F, JF = nlp.stack_and_jacobian(x, params)
+        NLP's compact stacked function (traced twice: in the Newton loop and the final
+        test; a handful of runs per solve, so its short compile is what counts)."""
+        F, JF = nlp.stack_and_jacobian_compact(x, params)
         r, Jr = F[:m_r], JF[:m_r]
         c = jnp.concatenate([F[m_r:], A @ x - b])
         C = jnp.concatenate([JF[m_r:], A])
@@ -58,7 +59,7 @@ def kkt_polish(nlp, sol: Solution, params, opt: SolverOptions) -> Solution:
         """Hessian of the scaled Lagrangian: the Gauss-Newton part plus the stacked
         function's second order weighted by [2 r / J0; nu] (affine rows have none)."""
         w = jax.lax.stop_gradient(jnp.concatenate([2.0 * r / J0, nu[:ne + ni]]))
-        return 2.0 * (Jr.T @ Jr) / J0 + jax.hessian(lambda a: w @ nlp.stack(a, params))(x)
+        return 2.0 * (Jr.T @ Jr) / J0 + jax.hessian(lambda a: w @ nlp.stack_compact(a, params))(x)
 
     # equalities always, inequalities as the augmented Lagrangian left them
     m = jnp.concatenate([jnp.ones((ne,), bool), sol.active_ineq,
