@@ -220,23 +220,27 @@ def phi_value(F, al, m, ne):
             + jnp.sum(psi))
 
 
-def gauss_newton(F, JF, al, m, ne, kink: float = 0.0):
-    """(phi, grad (n,), H (n, n), grad_f (n,)): the AL value, its gradient (= gradient of
-    the scaled Lagrangian at the PHR-updated multipliers), the GN Hessian 2 JRᵀJR, and
-    the scaled cost's gradient (for the relative stationarity scale).
+def gauss_newton(F, JF, al, m, ne, kink: float = 0.0, model_rows: int | None = None):
+    """(phi, grad (n,), H (n, n), grad_f (n,), diag (n,)): the AL value, its gradient
+    (= gradient of the scaled Lagrangian at the PHR-updated multipliers), the GN Hessian
+    2 JRᵀJR, the scaled cost's gradient (for the relative stationarity scale), and the
+    diagonal of the full GN Hessian (for the Marquardt damping).
 
     kink > 0: inequalities within ``kink`` of the max(0, .) switch (g + mu/rho > -kink)
     count in H (not in grad): the model then sees the penalty a step would switch on.
+    model_rows: H from the first ``model_rows`` rows of R only (the others are the QP's
+    penalised rows); ``diag`` always counts every row.
     """
     Ft, c2 = row_weights(F, al, m, ne)
     grad = 2.0 * (JF.T @ (c2 * Ft))
     if kink > 0:
         gi = Ft[m + ne:]
         c2 = c2.at[m + ne:].set(jnp.where(gi > -kink, 0.5 * al.rho_i, 0.0))
-    wJ = c2[:, None] * JF
-    H = 2.0 * (JF.T @ wJ)
+    diag = 2.0 * (c2 @ (JF * JF))
+    k = F.shape[0] if model_rows is None else model_rows
+    H = 2.0 * (JF[:k].T @ (c2[:k, None] * JF[:k]))
     grad_f = 2.0 * al.inv_J0 * (JF[:m].T @ F[:m])
-    return phi_value(F, al, m, ne), grad, H, grad_f
+    return phi_value(F, al, m, ne), grad, H, grad_f, diag
 
 
 # ------------------------------------------------------------------- the LM step ---
@@ -278,23 +282,23 @@ def propose(x, F, JF, tau_rel, al: ALData, *, A, m: int, ne: int, qp_max_iter: i
     sees every row a step switches on or off, and the predicted decrease is that of the
     piecewise model.
     """
-    phi, grad, H, grad_f = gauss_newton(F, JF, al, m, ne, kink)
-    dH = jnp.diag(H)
+    pw = kinks_in_qp and ni > 0
+    i0 = F.shape[0] - ni
+    # the piecewise model's H leaves the inequality rows to the QP; the damping still
+    # scales with the full diagonal (the rows active at x included)
+    phi, grad, H, grad_f, dH = gauss_newton(F, JF, al, m, ne, kink,
+                                            model_rows=i0 if pw else None)
     big = jnp.maximum(jnp.max(dH), 1e-300)
     # Marquardt: damp each coordinate by its own curvature, so the soft directions (the
     # cost's, ~1e-2) are not drowned by a damping sized for the stiff penalty ones (~1e3).
     tau = tau_rel * (jnp.maximum(dH, 1e-8 * big) if marquardt else jnp.full_like(dH, big))
     penalised = None
     c = grad
-    if kinks_in_qp and ni:
-        # the inequality rows leave the GN model and enter the QP as penalised rows
-        i0 = F.shape[0] - ni
+    if pw:
+        # the inequality rows enter the QP as penalised rows
         G = JF[i0:]
-        Ft, c2 = row_weights(F, al, m, ne)
-        ghat, rho = Ft[i0:], al.rho_i                 # g + mu/rho
+        ghat, rho = row_weights(F, al, m, ne)[0][i0:], al.rho_i     # g + mu/rho
         c = grad - G.T @ (rho * jnp.maximum(ghat, 0.0))
-        wJ = c2[:i0, None] * JF[:i0]
-        H = 2.0 * (JF[:i0].T @ wJ)
         penalised = (G, ghat, rho)
     if curvature is not None:
         H = H + curvature(x, F)
