@@ -47,8 +47,8 @@ def kkt_polish(nlp, sol: Solution, params, opt: SolverOptions) -> Solution:
 
     def evaluate(x):
         """r, c = [h; g; A x - b], grad f~, C = dc/dx, dr/dx: one forward pass of the
-        NLP's compact stacked function (traced twice: in the Newton loop and the final
-        test; a handful of runs per solve, so its short compile is what counts)."""
+        NLP's compact stacked function (a handful of runs per solve, so its short
+        compile is what counts)."""
         F, JF = nlp.stack_and_jacobian_compact(x, params)
         r, Jr = F[:m_r], JF[:m_r]
         c = jnp.concatenate([F[m_r:], A @ x - b])
@@ -67,20 +67,29 @@ def kkt_polish(nlp, sol: Solution, params, opt: SolverOptions) -> Solution:
     nu0 = m * jnp.concatenate([sol.multipliers_eq, sol.multipliers_ineq,
                                sol.multipliers_linear]) / J0
 
-    def step(carry, _):
+    steps = opt.kkt_newton_steps
+
+    def step(carry, i):
+        """Evaluate at x; unless this is the last pass, take the Newton step. The last
+        pass only evaluates, for the test: one trace of the evaluation (its compile is
+        the polish's largest part after the Hessian's)."""
         x, nu = carry
         r, c, grad_f, C, Jr = evaluate(x)
-        F = jnp.concatenate([grad_f + C.T @ (nu * m), m * c + (1.0 - m) * nu])
-        K = jnp.block([[hessian(x, r, Jr, nu * m), C.T * m[None, :]],
-                       [C * m[:, None], jnp.diag(1.0 - m)]])
-        d = jnp.linalg.solve(K, -F)
-        x_new, nu_new = x + d[:n], nu + d[n:]
-        ok = jnp.all(jnp.isfinite(x_new)) & jnp.all(jnp.isfinite(nu_new))
-        return (jnp.where(ok, x_new, x), jnp.where(ok, nu_new, nu)), None
 
-    (x, nu), _ = jax.lax.scan(step, (x0, nu0), None, length=opt.kkt_newton_steps)
+        def newton(_):
+            F = jnp.concatenate([grad_f + C.T @ (nu * m), m * c + (1.0 - m) * nu])
+            K = jnp.block([[hessian(x, r, Jr, nu * m), C.T * m[None, :]],
+                           [C * m[:, None], jnp.diag(1.0 - m)]])
+            d = jnp.linalg.solve(K, -F)
+            x_new, nu_new = x + d[:n], nu + d[n:]
+            ok = jnp.all(jnp.isfinite(x_new)) & jnp.all(jnp.isfinite(nu_new))
+            return jnp.where(ok, x_new, x), jnp.where(ok, nu_new, nu)
 
-    r, c, grad_f, C, _ = evaluate(x)
+        # i is the scan counter, never batched: a real branch under vmap too
+        return jax.lax.cond(i < steps, newton, lambda _: (x, nu), None), (r, c, grad_f, C)
+
+    (x, nu), evals = jax.lax.scan(step, (x0, nu0), jnp.arange(steps + 1))
+    r, c, grad_f, C = jax.tree.map(lambda v: v[-1], evals)
     stat = jnp.max(jnp.abs(grad_f + C.T @ (nu * m)), initial=0.0)
     stat_rel = stat / jnp.maximum(1.0, jnp.max(jnp.abs(grad_f), initial=0.0))
     feas = jnp.maximum(jnp.max(jnp.abs(c[:ne]), initial=0.0), jnp.max(c[ne:], initial=0.0))
