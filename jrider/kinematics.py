@@ -81,21 +81,20 @@ def link_kinematics_rows(model: RiderModel, base: BaseState, q, qd, qdd) -> Link
     """
     zero = jnp.zeros_like(base.angle)
     phi, w, al = [base.angle], [base.rate], [base.angular_acceleration]
+    ox, oy = [zero], [zero]
+    ovx, ovy = [base.velocity[0]], [base.velocity[1]]
+    oax, oay = [base.acceleration[0]], [base.acceleration[1]]
+    s0, c0 = sincos(phi[0])
+    c, s = [c0], [s0]
+    rx, ry = model.joint_placement[:, 0], model.joint_placement[:, 1]
     for j in range(10):
         p = int(_JP[j])
         phi.append(phi[p] + q[j] + model.joint_offset[j])
         w.append(w[p] + qd[j])
         al.append(al[p] + qdd[j])
-    # one sine/cosine call on all 11 angles instead of 11 calls: the same numbers, and
-    # the trot's Jacobian (n_p = 8) compiles in 5.8 s instead of 10.2 s, run time equal
-    s_all, c_all = sincos(jnp.stack(jnp.broadcast_arrays(*phi)))
-    s, c = list(s_all), list(c_all)
-    ox, oy = [zero], [zero]
-    ovx, ovy = [base.velocity[0]], [base.velocity[1]]
-    oax, oay = [base.acceleration[0]], [base.acceleration[1]]
-    rx, ry = model.joint_placement[:, 0], model.joint_placement[:, 1]
-    for j in range(10):
-        p = int(_JP[j])
+        sj, cj = sincos(phi[-1])
+        c.append(cj)
+        s.append(sj)
         dx = c[p] * rx[j] - s[p] * ry[j]
         dy = s[p] * rx[j] + c[p] * ry[j]
         w2 = w[p] * w[p]

@@ -1,0 +1,92 @@
+"""Compile time of the solver and of the derivatives it traces, side by side in one run.
+
+    python benchmarks/compile.py                  # n_pieces 8 (50 parameters)
+    python benchmarks/compile.py --pieces 4 8 12 --repeats 2
+
+For each size: XLA compile (lower + compile) of
+  * the stacked function's Jacobian (the solver's hot loop) and the Hessian of a
+    weighted sum of it, from the link-by-link walk (``NLP.stacked``) and from the
+    compact form (``NLP.stacked_compact``);
+  * the whole solver as shipped (second derivatives from the compact form), the same
+    with the compact form switched off (the walk everywhere), and without the KKT-Newton
+    polish (no second derivatives at all);
+and the warm run time of each derivative (median of 30 calls), since the compact form
+trades run time for compile time. Every compile is a fresh function (no cache), and the
+variants alternate within each repeat; medians over the repeats.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import statistics
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jrider
+from jrider.solver import SolverOptions
+from jrider.solver.outer import solve_impl
+
+
+def _compile(fn, *args):
+    t = time.perf_counter()
+    exe = jax.jit(fn).lower(*args).compile()
+    return exe, time.perf_counter() - t
+
+
+def _run_ms(exe, *args, n=30):
+    jax.block_until_ready(exe(*args))
+    ts = []
+    for _ in range(n):
+        t = time.perf_counter()
+        jax.block_until_ready(exe(*args))
+        ts.append(time.perf_counter() - t)
+    return 1e3 * statistics.median(ts)
+
+
+def variants(prob):
+    nlp, p = prob.nlp, prob.params
+    walk = dataclasses.replace(nlp, stacked_compact=None)
+    a = jnp.asarray(np.random.default_rng(0).normal(size=prob.n_params) * 0.05)
+    w = jnp.asarray(np.random.default_rng(1).normal(size=nlp.stack(a, p).shape[0]))
+    hess = lambda f: (lambda x, pp, ww: jax.hessian(lambda y: ww @ f(y, pp))(x))
+    x0 = jnp.zeros(prob.n_params)
+    return {
+        "jacobian (walk)": (lambda x, pp, ww: nlp.stack_and_jacobian(x, pp), (a, p, w), True),
+        "jacobian (compact)": (lambda x, pp, ww: nlp.stack_and_jacobian_compact(x, pp), (a, p, w), True),
+        "hessian (walk)": (hess(nlp.stack), (a, p, w), True),
+        "hessian (compact)": (hess(nlp.stack_compact), (a, p, w), True),
+        "solver (shipped)": (lambda x, pp: solve_impl(nlp, x, pp, SolverOptions()), (x0, p), False),
+        "solver (walk only)": (lambda x, pp: solve_impl(walk, x, pp, SolverOptions()), (x0, p), False),
+        "solver (no polish)": (lambda x, pp: solve_impl(nlp, x, pp, SolverOptions(kkt_newton_steps=0)),
+                               (x0, p), False),
+    }
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--pieces", type=int, nargs="+", default=[8])
+    ap.add_argument("--repeats", type=int, default=1)
+    args = ap.parse_args(argv)
+    print(f"jax {jax.__version__}, {jax.devices()[0].platform}; compile s (median of {args.repeats}), run ms")
+    for n_p in args.pieces:
+        prob = jrider.sitting_trot(n_pieces=n_p)
+        vs = variants(prob)
+        comp = {k: [] for k in vs}
+        run = {}
+        for _ in range(args.repeats):
+            for name, (fn, xs, timed_run) in vs.items():
+                exe, c = _compile(fn, *xs)
+                comp[name].append(c)
+                if timed_run and name not in run:
+                    run[name] = _run_ms(exe, *xs)
+        print(f"\nn_pieces {n_p} ({prob.n_params} parameters)")
+        for name in vs:
+            r = f"   run {run[name]:7.2f} ms" if name in run else ""
+            print(f"  {name:22s} compile {statistics.median(comp[name]):6.1f} s{r}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
