@@ -10,6 +10,12 @@ for every link k the net wrench it needs, f_k = m_k (a_Ck - g) - F_ext,k and, ab
 n_k = I_k alpha_k + r_Ck x m_k (a_Ck - g) - sum r_e x F_e. The wrench a joint transmits is
 the sum over the subtree it carries, so with the static subtree matrix S:
 F_j = S f, T_j = S n - r_j x F_j; the horse supplies the total.
+
+Two forms of the same algorithm: :func:`rnea_rows` walks the tree link by link (fast to
+run: XLA fuses the walk into a few loops), :func:`rnea_rows_compact` works on whole link
+arrays with static incidence matrices (a third of the operations: its derivatives compile
+about 7x faster, its Jacobian runs about 2x slower). The solver's hot loop uses the first,
+its second derivatives the second (``python benchmarks/compile.py``).
 """
 from __future__ import annotations
 

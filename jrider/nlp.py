@@ -43,7 +43,7 @@ class NLP:
                 where compile time dominates run time: second derivatives and the few
                 evaluations of the KKT-Newton acceleration (jrider's problems: the
                 inverse dynamics on whole link arrays; the trot's Hessian compiles in
-                3 s instead of 18 s, and runs about 1.3x slower).
+                2.6 s instead of 19 s, and runs about 1.2x slower).
     inequality_pairs: True declares that the nonlinear inequalities are two-sided limits,
                 g = [u(a) - c1; -u(a) - c2]: the Jacobian's second half is exactly the
                 negated first half (the solver's QP then does half the work). A wrong

@@ -61,7 +61,12 @@ class SolverOptions:
                    J = 983 779 where GN was at 985 644 after 15 outer iterations; "exact"
                    (compile 28 s, n_p = 8) was at J = 1.16e6 after 10 outer iterations of
                    50 inner, and "constraints" (compile 58 s, n_p = 12) ended at
-                   J = 1.07e6 after 40, where "secant" reached 1.03e6.
+                   J = 1.07e6 after 40, where "secant" reached 1.03e6. Rerun in the
+                   fourth session with the compact second derivatives (NLP.stacked_compact,
+                   compile 27 s for both at n_p = 8): "exact" CONVERGED at J = 1 048 413
+                   after 5 outer / 592 inner iterations (8.0 s), "constraints" at 1 048 731
+                   after 4 / 432 (7.4 s), "secant" in that run at 983 694 after 3 / 600 (3.4 s): the
+                   exact models need as many inner iterations and end higher.
     damping:       "marquardt" (tau * diag(H), each coordinate damped by its own
                    curvature) or "levenberg" (tau * max(diag H) * I).
     damping_init:  initial relative LM damping.
