@@ -122,10 +122,11 @@ def rnea_rows(model: RiderModel, base: BaseState, q, qd, qdd) -> DynamicsResult:
     )
 
 
-# Static incidence of the compact form: which link each load acts on (11, 4); the
-# frame its direction is given in (4, 11) one-hot, and which loads have one at all.
-_LOAD_ON_LINK = np.eye(_m.N_LINKS)[:, _m.LOAD_LINK]
+# Static incidence of the compact form: the link each load acts on, (4, 11) one-hot (its
+# transpose adds the loads to their links); the frame its direction is given in, (4, 11)
+# one-hot, and which loads have one at all.
 _LOAD_AT_LINK = np.eye(_m.N_LINKS)[_m.LOAD_LINK]
+_LOAD_ON_LINK = _LOAD_AT_LINK.T
 _LOAD_FRAME_OF = np.eye(_m.N_LINKS)[np.maximum(_m.LOAD_FRAME, 0)]
 _LOAD_IN_LINK_FRAME = (_m.LOAD_FRAME >= 0).astype(np.float64)
 _ROOT = np.eye(_m.N_LINKS)[0]

@@ -141,8 +141,9 @@ def link_kinematics_compact(model: RiderModel, base: BaseState, q, qd, qdd) -> L
     Why both: this form traces to a third of the operations, so its derivatives compile
     about 7x faster (trot, n_p = 8: Hessian of the stacked function 19.0 s -> 2.6 s), but
     the dense (11 x 10) products cost more flops than the walk's adds: its Jacobian runs
-    about 2x slower on CPU (3.1 vs 1.6 ms; ``python benchmarks/compile.py``). jrider uses it where compile time dominates (second-order
-    derivatives, a few evaluations per solve) and the walk in the solver's hot loop.
+    about 2x slower on CPU (3.1 vs 1.6 ms; ``python benchmarks/compile.py``). jrider uses
+    it where compile time dominates (second-order derivatives, a few evaluations per
+    solve) and the walk in the solver's hot loop.
     """
     nb = q.ndim - 1
     col = lambda v: _col(v, nb)

@@ -19,6 +19,12 @@ import jax.numpy as jnp
 import numpy as np
 
 
+def _value_and_jacfwd(fn, a):
+    """(fn(a), its jacfwd Jacobian) from one forward-mode pass."""
+    JF, F = jax.jacfwd(lambda x: (fn(x),) * 2, has_aux=True)(a)
+    return F, JF
+
+
 @dataclasses.dataclass(frozen=True)
 class NLP:
     """A constrained least-squares problem (see module docstring).
@@ -76,8 +82,7 @@ class NLP:
         """([r; h; g] (m+ne+ni,), its Jacobian (m+ne+ni, n)) from one forward-mode pass."""
         if self.stacked_jacobian is not None:
             return self.stacked_jacobian(a, p)
-        JF, F = jax.jacfwd(lambda x: (self.stack(x, p),) * 2, has_aux=True)(a)
-        return F, JF
+        return _value_and_jacfwd(lambda x: self.stack(x, p), a)
 
     def stack_compact(self, a, p):
         """[r; h; g] from ``stacked_compact`` (or ``stack``): for derivatives whose
@@ -90,8 +95,7 @@ class NLP:
         """``stack_compact`` and its ``jacfwd`` Jacobian, from one forward-mode pass."""
         if self.stacked_compact is None:
             return self.stack_and_jacobian(a, p)
-        JF, F = jax.jacfwd(lambda x: (self.stacked_compact(x, p),) * 2, has_aux=True)(a)
-        return F, JF
+        return _value_and_jacfwd(lambda x: self.stacked_compact(x, p), a)
 
     # Convenience evaluations at the default parameters.
     def objective(self, a, params=None):

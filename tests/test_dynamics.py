@@ -8,8 +8,7 @@ from jax.test_util import check_grads
 import jrider
 from jrider import model as M
 from jrider.dynamics import inverse_dynamics, rnea, rnea_rows, rnea_rows_compact
-from jrider.kinematics import to_rows
-from jrider.kinematics import forward_kinematics, rider_com_offset
+from jrider.kinematics import forward_kinematics, rider_com_offset, to_rows
 from jrider.model import default_model
 from jrider.types import BaseState
 
