@@ -249,6 +249,34 @@ def test_infeasible_mixed_keeps_linear_limits():
     np.testing.assert_allclose(sol.max_violation, 2.0, atol=1e-8)
 
 
+# A feasible problem (optimum x = 1) on which the augmented Lagrangian, with penalties
+# and multipliers capped this low, can only reach a stationary point at x ~ 1.2.
+CAPPED = NLP(n_params=1, residual=lambda a, p: a - 3.0, inequality=lambda a, p: a - 1.0)
+CAPPED_OPTIONS = dict(penalty_init=1.0, penalty_max=2.0, multiplier_max=0.01, max_outer=12)
+
+
+def test_restoration_overturns_a_false_infeasible_verdict():
+    stuck = solve(CAPPED, x0=jnp.zeros(1),
+                  options=SolverOptions(feasibility_restoration=False, **CAPPED_OPTIONS))
+    assert int(stuck.status) == Status.INFEASIBLE      # the verdict without restoration
+    assert float(stuck.max_violation) > 0.1
+    sol = solve(CAPPED, x0=jnp.zeros(1), options=SolverOptions(**CAPPED_OPTIONS))
+    # restoration reaches x <= 1; from there the KKT-Newton step certifies the optimum
+    _check_kkt(sol)
+    np.testing.assert_allclose(sol.params, [1.0], atol=1e-10)
+    np.testing.assert_allclose(sol.multipliers_ineq, [4.0], rtol=1e-8)    # -dJ/dx at 1
+
+
+def test_restoration_verdict_is_a_stationary_point_of_the_violation():
+    # x <= -1 and x >= 1: |g+|^2 / 2 is least at x = 0 (violation 1), where the
+    # restoration stops; without it the verdict came 1e-11..1e-2 away from there
+    sol = solve(INFEASIBLE, x0=jnp.array([0.7]))
+    assert int(sol.status) == Status.INFEASIBLE
+    np.testing.assert_allclose(sol.params, [0.0], atol=1e-8)
+    np.testing.assert_allclose(sol.max_violation, 1.0, atol=1e-8)
+    assert int(sol.outer_iterations) < SolverOptions().max_outer
+
+
 # --------------------------------------------------------------------- jit / vmap ---
 
 def test_vmap_over_params_equals_separate_solves():
@@ -338,6 +366,8 @@ def test_options_and_status_api():
         SolverOptions(inner_method="newton")
     with pytest.raises(ValueError, match="inequality_model"):
         SolverOptions(inequality_model="smooth")
+    with pytest.raises(ValueError, match="feasibility_restoration"):
+        SolverOptions(feasibility_restoration="yes")
     assert [s.name for s in Status] == ["CONVERGED", "INFEASIBLE", "MAX_ITERATIONS", "NON_FINITE"]
     assert issubclass(KKT, tuple) and "params" in Solution._fields
 

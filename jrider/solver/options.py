@@ -33,13 +33,22 @@ class SolverOptions:
                           to the stationarity/complementarity tolerance.
     infeasible_patience:  outer iterations without a 1% fall of the best violation, with
                           every violated constraint's penalty at its cap, before INFEASIBLE.
-    infeasible_violation: ... and only if that best violation exceeds this. A violation
+    infeasible_violation: ... and only if that best violation exceeds this: then the
+                          feasibility restoration starts (below). A violation
                           stuck below it is an inner solve that stopped short, not
                           infeasibility: the solve goes on (MAX_ITERATIONS if it never
                           converges). 1e-3: the 90-parameter trot stalled at 1.8e-5 for
                           3 outer iterations and was wrongly called INFEASIBLE with the
                           old threshold 1e3 * tol_feasibility; the infeasible thesis default
                           stops at 0.74.
+    feasibility_restoration: when the augmented Lagrangian is stuck as above, minimise the
+                          violation alone (|h|^2/2 + |g+|^2/2 under A a <= b) from its
+                          point: INFEASIBLE only if that ends at a violation above
+                          ``infeasible_violation`` (a stationary point of the violation,
+                          or less than 1 % fall per round of ``max_inner`` steps);
+                          otherwise the augmented Lagrangian goes on from the restored
+                          point and that solve never reports INFEASIBLE. False: the
+                          verdict as soon as it is stuck (before the fifth session).
 
     Inner loop:
 
@@ -117,6 +126,7 @@ class SolverOptions:
     inner_tol_decrease: float = 0.1
     infeasible_patience: int = 3
     infeasible_violation: float = 1e-3
+    feasibility_restoration: bool = True
     inner_method: str = "lm"
     hessian: str = "secant"
     damping: str = "marquardt"
@@ -146,6 +156,9 @@ class SolverOptions:
                      "infeasible_violation"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive")
+        if not isinstance(self.feasibility_restoration, bool):
+            raise ValueError(f"feasibility_restoration must be True or False, "
+                             f"not {self.feasibility_restoration!r}")
         if self.kkt_newton_steps < 0:
             raise ValueError("kkt_newton_steps must be >= 0")
         if not self.penalty_growth > 1:

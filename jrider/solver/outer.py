@@ -16,7 +16,21 @@ iteration either
       |max(g, -mu/rho)| did not fall by ``violation_decrease`` (and exceeds tolerance),
       capped at penalty_max;
     - inner tolerance eps_{k+1} = max(floor, decrease * eps_k); damping carried over;
-    - least-violation bookkeeping and the INFEASIBLE verdict.
+    - least-violation bookkeeping, and the feasibility restoration that decides the
+      INFEASIBLE verdict (below).
+
+Feasibility restoration (IPOPT practice). When the augmented Lagrangian stalls at a
+violation above ``infeasible_violation`` with its penalties capped, that only shows a
+stationary point of the augmented Lagrangian: a feasible problem can have one too (the
+90-parameter trot reached one at violation 3.6e-2 after a rounding-level change of its
+Jacobian, where IPOPT finds feasible points). So the loop then switches to minimising the
+violation alone, 1/2 |h|^2 + 1/2 |g+|^2 subject to A a <= b, with the same LM steps (the
+objective, the multipliers and the penalties dropped from the step's data). If that
+reaches a violation <= infeasible_violation, the augmented Lagrangian goes on from there
+and INFEASIBLE is never declared in that solve (a point that feasible exists); if it
+reaches a stationary point of the violation above it (or stops lowering it by 1 % per
+round), the verdict is INFEASIBLE: a point where no first-order change of a lowers the
+violation, IPOPT's "local infeasibility".
 
 Why flat rather than nested loops: the problem functions are traced once (small graph,
 short compile), and under ``vmap`` members do not wait for each other's inner loops
@@ -98,6 +112,10 @@ class LoopState(NamedTuple):
     status: jax.Array
     done: jax.Array
     pause: jax.Array      # an outer update just happened: end of a round (see solve_impl)
+    # feasibility restoration (module docstring)
+    restoring: jax.Array  # the steps minimise the violation alone
+    restored: jax.Array   # a restoration reached violation <= infeasible_violation
+    rest_feas: jax.Array  # violation at the start of the current restoration round
 
 
 def sizes(nlp: NLP, p) -> Sizes:
@@ -119,6 +137,16 @@ def feasibility(F, x, A, b, sz: Sizes):
 
 def _where(c, new, old):
     return jax.tree.map(lambda a, o: jnp.where(c, a, o), new, old)
+
+
+def _step_data(st: LoopState, b) -> ALData:
+    """The data of the inner steps: the augmented Lagrangian's, or in restoration the
+    violation alone (no objective, no multipliers, unit penalties: phi = |h|^2/2 +
+    |g+|^2/2)."""
+    r = st.restoring
+    return ALData(jnp.where(r, 0.0, st.lam), jnp.where(r, 0.0, st.mu),
+                  jnp.where(r, 1.0, st.rho_e), jnp.where(r, 1.0, st.rho_i),
+                  jnp.where(r, 0.0, st.inv_J0), b)
 
 
 def solve_impl(nlp: NLP, x0, p, opt: SolverOptions) -> Solution:
@@ -187,13 +215,15 @@ def solve_impl(nlp: NLP, x0, p, opt: SolverOptions) -> Solution:
         best_feas=s(jnp.inf), best_stat=s(jnp.inf), best_comp=s(jnp.inf), stall=i0,
         k=i0, inner_total=i0, started=jnp.asarray(False),
         status=jnp.where(lin_ok, int(Status.MAX_ITERATIONS), int(Status.INFEASIBLE)),
-        done=~lin_ok, pause=jnp.asarray(False))
+        done=~lin_ok, pause=jnp.asarray(False), restoring=jnp.asarray(False),
+        restored=jnp.asarray(False), rest_feas=s(jnp.inf))
 
     def body(st: LoopState) -> LoopState:
-        al = ALData(st.lam, st.mu, st.rho_e, st.rho_i, st.inv_J0, b)
+        al = _step_data(st, b)
         pr = propose(st.x, st.F, st.JF, st.tau_rel, al, A=A, m=sz.m, ne=sz.ne,
                      qp_max_iter=opt.qp_max_iter, qp_tol=opt.qp_tol,
-                     curvature=((lambda x, F: jnp.where(st.use_S, st.S, 0.0))
+                     # the secant estimate is the AL's curvature: Gauss-Newton in restoration
+                     curvature=((lambda x, F: jnp.where(st.use_S & ~st.restoring, st.S, 0.0))
                                 if opt.hessian == "secant" else _curvature(al)),
                      marquardt=opt.damping == "marquardt", kink=opt.kink_margin,
                      ni=sz.ni, kinks_in_qp=opt.inequality_model == "piecewise",
@@ -209,7 +239,8 @@ def solve_impl(nlp: NLP, x0, p, opt: SolverOptions) -> Solution:
                                    | (st.tau_rel >= opt.damping_max)
                                    | (st.inner_it >= opt.max_inner) | st.stalled)
         lm = _lm_branch(st, pr, al, inner_done)
-        out = _outer_branch(st, pr, sz, A, b, opt, tol_floor)
+        out = _where(st.restoring, _restoration_end(st, pr, sz, A, b, opt),
+                     _outer_branch(st, pr, sz, A, b, opt, tol_floor))
         new = _where(inner_done, out, lm)
         if _DEBUG:
             jax.debug.print("k {k} it {i} stat {s:.2e} comp {c:.2e} feas {f:.2e} J {J:.8e} tau {t:.1e}",
@@ -226,7 +257,8 @@ def solve_impl(nlp: NLP, x0, p, opt: SolverOptions) -> Solution:
         J_start = jnp.sum(Ft[:sz.m] ** 2)
         inv_J0 = jnp.where(st.started, st.inv_J0,
                            1.0 / jnp.where(finite & (J_start > 1e-12), J_start, 1.0))
-        phit = phi_value(Ft, al._replace(inv_J0=inv_J0), sz.m, sz.ne)
+        phit = phi_value(Ft, al._replace(inv_J0=jnp.where(st.started, al.inv_J0, inv_J0)),
+                         sz.m, sz.ne)
         gain, pred = gain_ratio(pr, phit)
         # At the rounding floor the gain ratio is noise: trust the GN model there (this
         # is what polishes stationarity below sqrt(machine eps)), unless phi rose.
@@ -253,13 +285,13 @@ def solve_impl(nlp: NLP, x0, p, opt: SolverOptions) -> Solution:
             w = second_order_weights(Ft, alt, sz.m, sz.ne)
             y = al_gradient(Ft, JFt, alt, sz.m, sz.ne) - al_gradient(st.F, st.JF, alt, sz.m, sz.ne)
             S_new = secant_update(st.S, xt - st.x, y, (JFt - st.JF).T @ w)
-            S = jnp.where(st.started & accept_step, S_new, st.S)
+            S = jnp.where(st.started & accept_step & ~st.restoring, S_new, st.S)
             # NL2SOL: next step with whichever model (GN or GN+S) predicted this one better
             q = 0.5 * pr.d @ (st.S @ pr.d)
             pred_gn = jnp.where(st.use_S, pred + q, pred)
             pred_aug = jnp.where(st.use_S, pred, pred - q)
             actual = pr.phi - phit
-            use_S = jnp.where(d_ok & finite & st.started,
+            use_S = jnp.where(d_ok & finite & st.started & ~st.restoring,
                               jnp.abs(actual - pred_aug) < jnp.abs(actual - pred_gn), st.use_S)
         else:
             use_S = st.use_S
@@ -316,14 +348,18 @@ def _outer_branch(st: LoopState, pr, sz: Sizes, A, b, opt: SolverOptions, tol_fl
     rho_e = jnp.where(grow_e, cap(st.rho_e), st.rho_e)
     rho_i = jnp.where(grow_i, cap(st.rho_i), st.rho_i)
 
-    better = feas < 0.99 * st.best_feas
+    better = feas < st.best_feas
     keep = lambda new, old: jnp.where(better, new, old)
-    stall = jnp.where(better, 0, st.stall + 1)
+    stall = jnp.where(feas < 0.99 * st.best_feas, 0, st.stall + 1)
     capped = (jnp.all(jnp.where(V_e > opt.tol_feasibility, st.rho_e >= opt.penalty_max, True))
               & jnp.all(jnp.where(V_i > opt.tol_feasibility, st.rho_i >= opt.penalty_max, True)))
     # a violation stuck near tolerance is a precision limit, not infeasibility
-    infeasible = ((jnp.minimum(feas, st.best_feas) > opt.infeasible_violation) & capped
-                  & (stall >= opt.infeasible_patience))
+    stuck = ((jnp.minimum(feas, st.best_feas) > opt.infeasible_violation) & capped
+             & (stall >= opt.infeasible_patience) & ~converged)
+    # stuck: restore feasibility (the verdict is the restoration's, _restoration_end),
+    # unless a restoration has already found a point that is feasible enough
+    restore = stuck & ~st.restored & bool(opt.feasibility_restoration)
+    infeasible = stuck & ~st.restored & (not opt.feasibility_restoration)
 
     k = st.k + 1
     status = jnp.where(converged, int(Status.CONVERGED),
@@ -344,7 +380,38 @@ def _outer_branch(st: LoopState, pr, sz: Sizes, A, b, opt: SolverOptions, tol_fl
         best_mu=keep(mu_hat, st.best_mu), best_feas=jnp.minimum(feas, st.best_feas),
         best_stat=keep(pr.stat, st.best_stat), best_comp=keep(comp, st.best_comp),
         stall=stall, k=k, inner_total=st.inner_total + st.inner_it, status=status,
-        done=done, pause=jnp.asarray(True))
+        done=done, pause=jnp.asarray(True), restoring=restore,
+        rest_feas=jnp.where(restore, feas, st.rest_feas))
+
+
+def _restoration_end(st: LoopState, pr, sz: Sizes, A, b, opt: SolverOptions):
+    """End of a restoration round (its inner solve is done): back to the augmented
+    Lagrangian if the violation is <= infeasible_violation; INFEASIBLE if the round ended
+    at a stationary point of the violation (or lowered it by less than 1 %); otherwise
+    another round."""
+    feas = feasibility(st.F, st.x, A, b, sz)
+    success = feas <= opt.infeasible_violation
+    stationary = st.inner_it < opt.max_inner      # stopped by its tests, not by the cap
+    verdict = ~success & (stationary | (feas > 0.99 * st.rest_feas))
+    k = st.k + 1
+    better = feas < st.best_feas
+    keep = lambda new, old: jnp.where(better, new, old)
+    status = jnp.where(verdict, int(Status.INFEASIBLE), int(Status.MAX_ITERATIONS))
+    return st._replace(
+        restoring=~success & ~verdict, restored=st.restored | success, rest_feas=feas,
+        # the augmented Lagrangian restarts its violation and stall bookkeeping here
+        viol_e=jnp.where(success, jnp.inf, st.viol_e),
+        viol_i=jnp.where(success, jnp.inf, st.viol_i), stall=jnp.asarray(0),
+        tau_rel=jnp.asarray(opt.damping_init, st.x.dtype),
+        nielsen=jnp.asarray(2.0, st.x.dtype),
+        inner_it=jnp.asarray(0), stalled=jnp.asarray(False), n_nonfinite=jnp.asarray(0),
+        fresh=jnp.asarray(True), feas=feas,
+        # the least-violation point (its multipliers and KKT measures stay the
+        # augmented Lagrangian's: restoration's are those of the violation)
+        best_x=keep(st.x, st.best_x), best_F=keep(st.F, st.best_F),
+        best_feas=jnp.minimum(feas, st.best_feas),
+        k=k, inner_total=st.inner_total + st.inner_it, status=status,
+        done=verdict | (k >= opt.max_outer), pause=jnp.asarray(True))
 
 
 def _solution(st: LoopState, sz: Sizes, A, b, opt: SolverOptions) -> Solution:

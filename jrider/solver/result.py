@@ -13,16 +13,21 @@ class Status(enum.IntEnum):
 
     CONVERGED:      first-order optimality within the tolerances (stationarity,
                     feasibility, complementarity; see SolverOptions).
-    INFEASIBLE:     the violation stopped falling for ``infeasible_patience`` outer
-                    iterations while every violated constraint's penalty was at its cap
-                    (and above ``infeasible_violation``), or the affine limits alone are
-                    inconsistent; ``params`` is the least-violation point found. For
-                    nonlinear constraints this is *local* infeasibility, as IPOPT's
-                    "converged to a point of local infeasibility": the iterates reached
-                    a region where the violation cannot be lowered, which a feasible
-                    problem can have too (one of 4 log-uniform weightings of the n_p = 8
-                    trot stops at violation 2e-3 where IPOPT, from the same start, finds
-                    a feasible point). Try other starts (``jrider.multistart``) before
+    INFEASIBLE:     the augmented Lagrangian stalled above ``infeasible_violation`` with
+                    its penalties capped (``infeasible_patience`` outer iterations
+                    without a 1 % fall of the violation), and the feasibility
+                    restoration that followed (minimising the violation alone, see
+                    SolverOptions.feasibility_restoration) ended above it too, at a
+                    stationary point of the violation or without lowering it; or the
+                    affine limits alone are inconsistent. ``params`` is the
+                    least-violation point found (its ``kkt`` and multipliers are the
+                    augmented Lagrangian's last estimates). For nonlinear constraints
+                    this is *local* infeasibility, as IPOPT's "converged to a point of
+                    local infeasibility": no first-order change of the parameters lowers
+                    the violation there, which a feasible problem can have too (the
+                    90-parameter trot after a rounding-level change of its Jacobian ends
+                    so at violation 3.5e-2, where IPOPT, from the same start, finds a
+                    feasible point). Try other starts (``jrider.multistart``) before
                     concluding that a problem has no solution.
     MAX_ITERATIONS: ``max_outer`` outer iterations without meeting the tolerances;
                     ``params`` is the last iterate (check ``kkt``).
