@@ -6,13 +6,16 @@ CasADi + IPOPT (exact Hessian via JAX) on the same jrider functions.
     python benchmarks/sweep.py --quick                  # B = 1 16, 4 serial members
     python benchmarks/sweep.py --sizes 1 16 --pieces 4 --serial 8 --json out.json
     python benchmarks/sweep.py --gpu                    # the batch on the GPU devices JAX sees
+    python benchmarks/sweep.py --schedule refill chunks # both schedules side by side
 
 Weightings: log-uniform factors in [0.1, 10] on unit weights (seed 0); member k is the same
 weighting at every B. The serial peers solve only the first ``--serial`` members (default
 16), each from a = 0 like jrider's; their solutions per second are *extrapolated* from the
 mean time per solve (a serial peer's time is linear in B). jrider's time at each B is the
 warm wall-clock of the whole batch (compile excluded, reported separately: one
-compilation per chunk size). Agreement: member by member on the serial subset, jrider's
+compilation per chunk size), for each ``--schedule`` (``jrider.sweep.sweep``: "refill",
+finished members leave their slots after every round; "chunks", each chunk runs until its
+slowest member is done). Agreement: member by member on the serial subset, jrider's
 objective relative to each peer's, and whether jrider's member is feasible (violation
 <= 1e-6) and no higher than the peer's + 1e-6 relative.
 """
@@ -52,7 +55,8 @@ def serial_peer(name, fns, problem, W, log, ipopt_hessian="exact"):
     return out
 
 
-def bench(n_pieces, sizes, *, serial, peers, chunk, repeats, mesh, ipopt_hessian="exact", log=print) -> dict:
+def bench(n_pieces, sizes, *, serial, peers, chunk, repeats, mesh, ipopt_hessian="exact",
+          schedules=("refill",), log=print) -> dict:
     problem = jrider.sitting_trot(n_pieces=n_pieces)
     n = problem.n_params
     W = log_uniform_weights(max(max(sizes), serial), low=0.1, high=10.0, seed=0)
@@ -61,17 +65,21 @@ def bench(n_pieces, sizes, *, serial, peers, chunk, repeats, mesh, ipopt_hessian
     jr = []
     for B in sizes:
         c = min(B, chunk)
-        res = sweep(problem, weights=W[:B], chunk=c, mesh=mesh)
-        ts = [res.solve_seconds]
-        for _ in range(repeats - 1):
-            ts.append(sweep(problem, weights=W[:B], chunk=c, mesh=mesh).solve_seconds)
-        t = statistics.median(ts)
-        feas = res.feasible(FEAS_TOL)
-        jr.append(dict(B=B, chunk=res.chunk, seconds=t, per_second=B / t, compile_seconds=res.compile_seconds,
-                       n_feasible=int(feas.sum()), statuses={s: res.status.count(s) for s in set(res.status)},
-                       objective=res.objective.tolist(), violation=np.asarray(res.solution.max_violation).tolist()))
-        log(f"  jrider B={B:5d} (chunk {res.chunk}): {t:.2f} s warm, {B / t:.2f} solutions/s, compile "
-            f"{res.compile_seconds:.1f} s, {int(feas.sum())}/{B} feasible, {jr[-1]['statuses']}")
+        for sched in schedules:
+            run = lambda: sweep(problem, weights=W[:B], chunk=c, mesh=mesh, schedule=sched)
+            res = run()
+            ts = [res.solve_seconds]
+            for _ in range(repeats - 1):
+                ts.append(run().solve_seconds)
+            t = statistics.median(ts)
+            feas = res.feasible(FEAS_TOL)
+            jr.append(dict(B=B, chunk=res.chunk, schedule=sched, seconds=t, per_second=B / t,
+                           compile_seconds=res.compile_seconds, n_feasible=int(feas.sum()),
+                           statuses={s: res.status.count(s) for s in set(res.status)},
+                           objective=res.objective.tolist(),
+                           violation=np.asarray(res.solution.max_violation).tolist()))
+            log(f"  jrider B={B:5d} (chunk {res.chunk}, {sched}): {t:.2f} s warm, {B / t:.2f} solutions/s, "
+                f"compile {res.compile_seconds:.1f} s, {int(feas.sum())}/{B} feasible, {jr[-1]['statuses']}")
     # reference members for the agreement check: the largest jrider run covers them
     ref = jr[-1] if jr[-1]["B"] >= serial else None
     if ref is None:
@@ -116,13 +124,13 @@ def table(results) -> str:
     lines = []
     for r in results:
         names = list(r["peers"])
-        hdr = f"{'n':>3} {'B':>5} {'jrider sol/s':>12} {'compile s':>9} {'feasible':>9} " + \
+        hdr = f"{'n':>3} {'B':>5} {'schedule':>8} {'jrider sol/s':>12} {'compile s':>9} {'feasible':>9} " + \
               " ".join(f"{nm + ' sol/s':>14} {'ratio':>7}" for nm in names)
         lines += [hdr, "-" * len(hdr)]
         for j in r["jrider"]:
             cells = " ".join(f"{r['peers'][nm]['per_second']:>14.3f} {j['per_second'] / r['peers'][nm]['per_second']:>7.2f}"
                              for nm in names)
-            lines.append(f"{r['n_params']:>3} {j['B']:>5} {j['per_second']:>12.3f} {j['compile_seconds']:>9.1f} "
+            lines.append(f"{r['n_params']:>3} {j['B']:>5} {j['schedule']:>8} {j['per_second']:>12.3f} {j['compile_seconds']:>9.1f} "
                          f"{j['n_feasible']:>4}/{j['B']:<4} {cells}")
         for nm in names:
             p = r["peers"][nm]
@@ -145,6 +153,8 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="B = 1 16, 4 serial members, 1 repeat")
     ap.add_argument("--ipopt-hessian", choices=("exact", "limited-memory"), default="exact",
                     help="IPOPT's Hessian: exact (JAX; compiles for minutes) or limited-memory BFGS")
+    ap.add_argument("--schedule", nargs="+", default=["refill"], choices=("refill", "chunks"),
+                    help="jrider's sweep schedule(s), run side by side")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     sizes = args.sizes or ([1, 16] if args.quick else [1, 16, 256, 1024])
@@ -162,7 +172,8 @@ def main(argv=None) -> int:
     print(f"jax {jax.__version__}; batch mesh over {len(devs)} x {devs[0].device_kind} ({devs[0].platform}); "
           f"{os.cpu_count()} CPU cores")
     results = [bench(k, sizes, serial=serial, peers=args.peers, chunk=args.chunk, repeats=repeats,
-                     mesh=mesh, ipopt_hessian=args.ipopt_hessian) for k in args.pieces]
+                     mesh=mesh, ipopt_hessian=args.ipopt_hessian, schedules=tuple(args.schedule))
+               for k in args.pieces]
     print("\n" + table(results))
     if args.json:
         with open(args.json, "w") as fh:

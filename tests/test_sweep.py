@@ -104,7 +104,7 @@ import jax, numpy as np
 from test_sweep import NLP_TINY, W8, TL8
 from jrider.sweep import sweep
 assert len(jax.devices()) == 4, jax.devices()
-r = sweep(NLP_TINY, weights=W8, overrides={{"torque_limits": TL8}})
+r = sweep(NLP_TINY, weights=W8, overrides={{"torque_limits": TL8}}, chunk=4)   # 1 slot per device: refills
 print("JSON" + json.dumps({{"objective": r.objective.tolist(), "params": np.asarray(r.solution.params).tolist(),
                            "status": list(r.status), "n_devices": r.n_devices, "chunk": r.chunk}}))
 """
@@ -153,17 +153,32 @@ def test_infeasible_member_is_reported_and_the_rest_solved(sweep8):
     assert np.all(np.isfinite(sweep8.solution.params))
 
 
-def test_chunked_with_padding_equals_unchunked(sweep8):
+def test_refill_with_3_slots_equals_unchunked(sweep8):
     seen = []
     r = sweep(NLP_TINY, weights=W8, overrides={"torque_limits": TL8}, chunk=3,
               progress=lambda done, total, s: seen.append((done, total)))
-    assert r.chunk == 3 and seen == [(3, 8), (6, 8), (8, 8)]      # 3 + 3 + (2 + 1 pad)
+    # members leave their slots as they finish (not 3 at a time), the next ones come in
+    done = [d for d, _ in seen]
+    assert r.chunk == 3 and all(t == B8 for _, t in seen) and done[-1] == B8
+    assert done == sorted(set(done)) and len(seen) > 3, seen
     # another vmap width rounds differently; the solver's tolerances are 1e-8
     np.testing.assert_allclose(r.solution.params, sweep8.solution.params, rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(r.solution.inner_iterations, sweep8.solution.inner_iterations)
     assert r.status == sweep8.status
-    # the padded chunk reused the compiled code
+    # fewer members than slots at the end: the same compiled code
     r2 = sweep(NLP_TINY, weights=W8[:7], overrides={"torque_limits": TL8[:7]}, chunk=3)
     assert r2.compile_seconds == 0.0 and r2.size == 7
+
+
+def test_static_chunks_with_padding_equal_unchunked(sweep8):
+    seen = []
+    r = sweep(NLP_TINY, weights=W8, overrides={"torque_limits": TL8}, chunk=3,
+              schedule="chunks", progress=lambda done, total, s: seen.append((done, total)))
+    assert r.chunk == 3 and seen == [(3, 8), (6, 8), (8, 8)]      # 3 + 3 + (2 + 1 pad)
+    np.testing.assert_allclose(r.solution.params, sweep8.solution.params, rtol=1e-7, atol=1e-9)
+    assert r.status == sweep8.status
+    with pytest.raises(ValueError, match="schedule"):
+        sweep(NLP_TINY, weights=W8, schedule="fifo")
 
 
 def test_sharded_equals_unsharded(sharded_proc, sweep8):
@@ -171,7 +186,7 @@ def test_sharded_equals_unsharded(sharded_proc, sweep8):
     assert sharded_proc.returncode == 0, err[-3000:]
     line = [ln for ln in out.splitlines() if ln.startswith("JSON")][-1]
     res = json.loads(line[4:])
-    assert res["n_devices"] == 4 and res["chunk"] == 8
+    assert res["n_devices"] == 4 and res["chunk"] == 4
     assert res["status"] == list(sweep8.status)
     np.testing.assert_allclose(res["params"], sweep8.solution.params, rtol=1e-8, atol=1e-10)
     np.testing.assert_allclose(res["objective"], sweep8.objective, rtol=1e-8)

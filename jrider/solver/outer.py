@@ -149,8 +149,16 @@ def _step_data(st: LoopState, b) -> ALData:
                   jnp.where(r, 0.0, st.inv_J0), b)
 
 
-def solve_impl(nlp: NLP, x0, p, opt: SolverOptions) -> Solution:
-    """The traced solver (see jrider.solver.solve)."""
+class Carry(NamedTuple):
+    """A solve in progress (a pytree, so it jits and vmaps): the loop state and the
+    Solution that state gives (updated at the end of every round)."""
+
+    state: LoopState
+    solution: Solution
+
+
+def _machine(nlp: NLP, p, opt: SolverOptions):
+    """(start(x0) -> Carry, round_body(Carry) -> Carry): the solver on ``nlp`` at ``p``."""
     sz = sizes(nlp, p)
     dt = jnp.float64
     A = None if sz.nl == 0 else np.asarray(nlp.linear_A, dtype=np.float64)
@@ -182,41 +190,45 @@ def solve_impl(nlp: NLP, x0, p, opt: SolverOptions) -> Solution:
     def C_fn(a):
         return F_compact(a)[sz.m:]
 
-    x0 = jnp.asarray(x0, dt).reshape(sz.n)
-    x0 = jnp.where(jnp.isfinite(x0), x0, 0.0)
-    # Start inside the affine limits (Euclidean projection, a QP), so that every iterate
-    # satisfies A a <= b exactly.
-    lin_ok = jnp.asarray(True)
-    if sz.nl:
-        s0 = b - A @ x0
-        proj = solve_qp(jnp.eye(sz.n, dtype=dt), jnp.zeros(sz.n, dt), A, s0,
-                        max_iter=opt.qp_max_iter, tol=opt.qp_tol)
-        x0 = jnp.where(jnp.any(s0 < 0), x0 + proj.d, x0)
-        lin_ok = jnp.max(A @ x0 - b) <= opt.tol_feasibility
-
     tol_floor = min(opt.tol_stationarity, opt.tol_complementarity)
-    eps0 = opt.inner_tol_init if (sz.ne + sz.ni) else tol_floor
-    nF = sz.m + sz.ne + sz.ni
-    z = lambda k: jnp.zeros((k,), dt)
-    s = lambda v: jnp.asarray(v, dt)
-    i0 = jnp.asarray(0)
-    st0 = LoopState(
-        x=x0, F=z(nF), JF=jnp.zeros((nF, sz.n), dt), inv_J0=s(1.0),
-        lam=z(sz.ne), mu=z(sz.ni), rho_e=jnp.full((sz.ne,), opt.penalty_init, dt),
-        rho_i=jnp.full((sz.ni,), opt.penalty_init, dt),
-        viol_e=jnp.full((sz.ne,), jnp.inf, dt), viol_i=jnp.full((sz.ni,), jnp.inf, dt),
-        eps=s(eps0), tau_rel=s(opt.damping_init), nielsen=s(2.0),
-        S=jnp.zeros((sz.n if opt.hessian == "secant" else 0,) * 2, dt),
-        use_S=jnp.asarray(False), inner_it=i0,
-        stalled=jnp.asarray(False), fresh=jnp.asarray(True), x_nu=z(sz.nl),
-        x_stat=s(jnp.inf), x_comp=s(jnp.inf), n_nonfinite=i0,
-        nu=z(sz.nl), stat=s(jnp.inf), comp=s(jnp.inf), feas=s(jnp.inf),
-        best_x=x0, best_F=z(nF), best_nu=z(sz.nl), best_lam=z(sz.ne), best_mu=z(sz.ni),
-        best_feas=s(jnp.inf), best_stat=s(jnp.inf), best_comp=s(jnp.inf), stall=i0,
-        k=i0, inner_total=i0, started=jnp.asarray(False),
-        status=jnp.where(lin_ok, int(Status.MAX_ITERATIONS), int(Status.INFEASIBLE)),
-        done=~lin_ok, pause=jnp.asarray(False), restoring=jnp.asarray(False),
-        restored=jnp.asarray(False), rest_feas=s(jnp.inf))
+
+    def start(x0) -> Carry:
+        """The carry before the first round: x0 projected onto A a <= b."""
+        x0 = jnp.asarray(x0, dt).reshape(sz.n)
+        x0 = jnp.where(jnp.isfinite(x0), x0, 0.0)
+        # Start inside the affine limits (Euclidean projection, a QP), so that every iterate
+        # satisfies A a <= b exactly.
+        lin_ok = jnp.asarray(True)
+        if sz.nl:
+            s0 = b - A @ x0
+            proj = solve_qp(jnp.eye(sz.n, dtype=dt), jnp.zeros(sz.n, dt), A, s0,
+                            max_iter=opt.qp_max_iter, tol=opt.qp_tol)
+            x0 = jnp.where(jnp.any(s0 < 0), x0 + proj.d, x0)
+            lin_ok = jnp.max(A @ x0 - b) <= opt.tol_feasibility
+
+        eps0 = opt.inner_tol_init if (sz.ne + sz.ni) else tol_floor
+        nF = sz.m + sz.ne + sz.ni
+        z = lambda k: jnp.zeros((k,), dt)
+        s = lambda v: jnp.asarray(v, dt)
+        i0 = jnp.asarray(0)
+        st0 = LoopState(
+            x=x0, F=z(nF), JF=jnp.zeros((nF, sz.n), dt), inv_J0=s(1.0),
+            lam=z(sz.ne), mu=z(sz.ni), rho_e=jnp.full((sz.ne,), opt.penalty_init, dt),
+            rho_i=jnp.full((sz.ni,), opt.penalty_init, dt),
+            viol_e=jnp.full((sz.ne,), jnp.inf, dt), viol_i=jnp.full((sz.ni,), jnp.inf, dt),
+            eps=s(eps0), tau_rel=s(opt.damping_init), nielsen=s(2.0),
+            S=jnp.zeros((sz.n if opt.hessian == "secant" else 0,) * 2, dt),
+            use_S=jnp.asarray(False), inner_it=i0,
+            stalled=jnp.asarray(False), fresh=jnp.asarray(True), x_nu=z(sz.nl),
+            x_stat=s(jnp.inf), x_comp=s(jnp.inf), n_nonfinite=i0,
+            nu=z(sz.nl), stat=s(jnp.inf), comp=s(jnp.inf), feas=s(jnp.inf),
+            best_x=x0, best_F=z(nF), best_nu=z(sz.nl), best_lam=z(sz.ne), best_mu=z(sz.ni),
+            best_feas=s(jnp.inf), best_stat=s(jnp.inf), best_comp=s(jnp.inf), stall=i0,
+            k=i0, inner_total=i0, started=jnp.asarray(False),
+            status=jnp.where(lin_ok, int(Status.MAX_ITERATIONS), int(Status.INFEASIBLE)),
+            done=~lin_ok, pause=jnp.asarray(False), restoring=jnp.asarray(False),
+            restored=jnp.asarray(False), rest_feas=s(jnp.inf))
+        return Carry(st0, _solution(st0, sz, A, b, opt))
 
     def body(st: LoopState) -> LoopState:
         al = _step_data(st, b)
@@ -311,7 +323,7 @@ def solve_impl(nlp: NLP, x0, p, opt: SolverOptions) -> Solution:
     # acceleration is tried at that point (ALGENCAN practice); an accepted, certified
     # point ends the solve. Under vmap the members meet once a round (a round is at
     # most max_inner + 1 iterations) and the acceleration runs for all of them.
-    def round_body(carry):
+    def round_body(carry: Carry) -> Carry:
         st_in, sol_in = carry
         st = jax.lax.while_loop(lambda s: ~s.done & ~s.pause, body,
                                 st_in._replace(pause=jnp.asarray(False)))
@@ -321,11 +333,33 @@ def solve_impl(nlp: NLP, x0, p, opt: SolverOptions) -> Solution:
             won = (sol.status == int(Status.CONVERGED)) & (st.status != int(Status.CONVERGED))
             st = st._replace(status=jnp.where(won, int(Status.CONVERGED), st.status),
                              done=st.done | won)
-        return _where(st_in.done, (st_in, sol_in), (st, sol))
+        return _where(st_in.done, carry, Carry(st, sol))
 
-    _, sol = jax.lax.while_loop(lambda c: ~c[0].done, round_body,
-                                (st0, _solution(st0, sz, A, b, opt)))
-    return sol
+    return start, round_body
+
+
+def solve_impl(nlp: NLP, x0, p, opt: SolverOptions) -> Solution:
+    """The traced solver (see jrider.solver.solve): rounds until done."""
+    start, round_body = _machine(nlp, p, opt)
+    return jax.lax.while_loop(lambda c: ~c.state.done, round_body, start(x0)).solution
+
+
+def solve_start(nlp: NLP, x0, p, opt: SolverOptions) -> Carry:
+    """A solve that has not run yet (x0 projected): for :func:`solve_rounds`."""
+    return _machine(nlp, p, opt)[0](x0)
+
+
+def solve_rounds(nlp: NLP, carry: Carry, p, opt: SolverOptions, rounds) -> Carry:
+    """Run ``carry`` on for at most ``rounds`` more rounds (a round: inner steps up to the
+    next outer update, then the KKT-Newton acceleration), fewer if it finishes; a
+    finished carry is returned unchanged. ``solve_impl`` = start, then rounds until
+    ``carry.state.done``: the same iterates, so a solve can be run in slices (the sweep's
+    scheduler refills the slots of finished members between slices)."""
+    round_body = _machine(nlp, p, opt)[1]
+    k, carry = jax.lax.while_loop(lambda c: (c[0] < rounds) & ~c[1].state.done,
+                                  lambda c: (c[0] + 1, round_body(c[1])),
+                                  (jnp.asarray(0), carry))
+    return carry
 
 
 def _outer_branch(st: LoopState, pr, sz: Sizes, A, b, opt: SolverOptions, tol_floor):

@@ -6,7 +6,7 @@
 Writes into --out (refuses to overwrite without --force): sweep.npz (all arrays),
 sweep.csv (one row per member), summary.json, pareto.png (rider effort against horse
 load) and angles.png (median and 10-90 % band of each joint angle over the period, over
-the feasible members). Progress per chunk on stderr. Exit code 0 when the sweep ran
+the feasible members). Progress on stderr as members finish. Exit code 0 when the sweep ran
 (members may still be infeasible: see summary.json), 2 on bad input.
 
 The effort of the Pareto figure is sum_i w0_i int T_i^2 dt with w0 the *base* weights
@@ -112,7 +112,7 @@ def run(args) -> int:
     t0 = time.perf_counter()
 
     def progress(done, total, seconds):
-        _log(f"  {done}/{total} members  ({seconds:.2f} s this chunk, {time.perf_counter() - t0:.1f} s total)")
+        _log(f"  {done}/{total} members  ({seconds:.2f} s since the last report, {time.perf_counter() - t0:.1f} s total)")
 
     try:
         res = sweep(problem, weights=W, chunk=args.chunk, options=opts, progress=progress)

@@ -257,6 +257,125 @@ def _chunk_function(problem, nlp, options, mesh, keys):
     return fn, entry[2]
 
 
+def _slot_functions(problem, nlp, options, mesh, keys):
+    """The refill scheduler's compiled pieces, jit(shard_map(vmap(.))) over C slots, for one
+    problem structure and set of varied fields (cached like :func:`_chunk_function`):
+
+    start(x0 (C, n), varied, base) -> Carry     a solve that has not run yet, per slot
+    advance(carry, varied, base) -> Carry       one more round of every unfinished slot
+    merge(mask (C,), new, carry) -> Carry       slots where mask take new's carry
+    terms(params (C, n), varied, base)          (weighted, unit-weight) cost terms, or None
+    """
+    from jrider.solver import outer as _outer
+    key = ("slots", id(nlp), options, tuple(sorted(keys)), tuple(d.id for d in mesh.devices.flat),
+           problem is not None)
+    hit = _CACHE.get(key)
+    if hit is not None and hit[0] is nlp:
+        return hit[1], hit[2]
+    ones = jnp.ones(12)
+    spec, rep = _sh.batch_spec(), jax.sharding.PartitionSpec()
+
+    def mapped(f, n_batched, n_replicated=1):
+        """shard_map(vmap(f)) over the first n_batched arguments, the others replicated.
+        The output shardings are pinned: each piece's outputs feed the others' compiled
+        code, which is keyed by its inputs' shardings (left to XLA, a 1-device mesh gave
+        P() for some leaves from one piece and P('batch') from another, and the advance
+        step was compiled twice)."""
+        return jax.jit(jax.shard_map(
+            jax.vmap(f, in_axes=(0,) * n_batched + (None,) * n_replicated), mesh=mesh,
+            in_specs=(spec,) * n_batched + (rep,) * n_replicated, out_specs=spec,
+            check_vma=False), out_shardings=jax.sharding.NamedSharding(mesh, spec))
+
+    def start(x0, varied, base):
+        return _outer.solve_start(nlp, x0, base.replace(**varied), options)
+
+    def advance(carry, varied, base):
+        return _outer.solve_rounds(nlp, carry, base.replace(**varied), options, 1)
+
+    def terms(a, varied, base):
+        p = base.replace(**varied)
+        return problem.cost_terms(a, p), problem.cost_terms(a, p.replace(weights=ones))
+
+    def merge(take_new, new, old):
+        return jax.tree_util.tree_map(lambda n, o: jnp.where(take_new, n, o), new, old)
+
+    fns = dict(start=mapped(start, 2), advance=mapped(advance, 2), merge=mapped(merge, 3, 0),
+               terms=None if problem is None else mapped(terms, 2))
+    entry = (nlp, fns, {})
+    _CACHE[key] = entry
+    return fns, entry[2]
+
+
+def _run_slots(prob, nlp, base, batched, x0, chunk, options, mesh, progress):
+    """The refill scheduler (see :func:`sweep`): ``chunk`` slots; every round, finished
+    members leave and the next members of the batch take their slots. Returns
+    (Solution, terms, raw, compile_s, solve_s), host numpy, in member order."""
+    fns, store = _slot_functions(prob, nlp, options, mesh, tuple(batched))
+    B, C = int(x0.shape[0]), chunk
+    base_dev = _sh.replicate(base, mesh)
+    take = lambda idx: jax.tree_util.tree_map(lambda v: np.asarray(v)[idx], batched)
+    compile_s = 0.0
+
+    def call(name, *args):
+        nonlocal compile_s
+        exe, dt = _compiled(fns[name], store, args)
+        compile_s += dt
+        return exe(*args)
+
+    t0 = time.perf_counter()
+    member = np.arange(C)                       # slot -> member (-1: empty)
+    member[member >= B] = -1
+    idx = np.maximum(member, 0)
+    vs_host = take(idx)
+    vs = _sh.shard_leading(vs_host, mesh)
+    carry = call("start", _sh.shard_leading(x0[idx], mesh), vs, base_dev)
+    if np.any(member < 0):                      # empty slots: frozen from the start
+        st = carry.state
+        carry = carry._replace(state=st._replace(done=_sh.shard_leading(member < 0, mesh) | st.done))
+    nxt, n_done = min(B, C), 0
+    sols: list = [None] * B
+    t_last = time.perf_counter()
+    while np.any(member >= 0):
+        carry = call("advance", carry, vs, base_dev)
+        done = _sh.gather(carry.state.done)
+        leaving = np.flatnonzero(done & (member >= 0))
+        if leaving.size == 0:
+            continue
+        sol = _sh.gather(carry.solution)
+        for s_ in leaving:
+            sols[member[s_]] = jax.tree_util.tree_map(lambda v: v[s_], sol)
+        member[leaving] = -1
+        n_done += leaving.size
+        if nxt < B:                              # refill the free slots
+            free = np.flatnonzero(member < 0)[:B - nxt]
+            member[free] = np.arange(nxt, nxt + free.size)
+            nxt += free.size
+            idx = np.maximum(member, 0)
+            mask = np.zeros(C, bool)
+            mask[free] = True
+            vs_host = jax.tree_util.tree_map(lambda cur, new: np.where(
+                mask.reshape((C,) + (1,) * (np.ndim(cur) - 1)), new, cur), vs_host, take(idx))
+            vs = _sh.shard_leading(vs_host, mesh)
+            new = call("start", _sh.shard_leading(x0[idx], mesh), vs, base_dev)
+            carry = call("merge", _sh.shard_leading(mask, mesh), new, carry)
+        if progress is not None:
+            t = time.perf_counter()
+            progress(n_done, B, t - t_last)
+            t_last = t
+    sol = jax.tree_util.tree_map(lambda *xs: np.stack(xs), *sols)
+    terms = raw = None
+    if fns["terms"] is not None:
+        outs = []
+        for start in range(0, B, C):
+            idx = np.minimum(np.arange(start, start + C), B - 1)
+            out = _sh.gather(call("terms", _sh.shard_leading(sol.params[idx], mesh),
+                                  _sh.shard_leading(take(idx), mesh), base_dev))
+            outs.append(jax.tree_util.tree_map(lambda v: v[:min(C, B - start)], out))
+        terms, raw = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *outs)
+    solve_s = time.perf_counter() - t0 - compile_s
+    return sol, terms, raw, compile_s, solve_s
+
+
 def _compiled(fn, store, args):
     """AOT-compile ``fn`` for the shapes of ``args`` once; return (executable, seconds)."""
     leaves, tree = jax.tree_util.tree_flatten(args)
@@ -271,16 +390,25 @@ def _compiled(fn, store, args):
 
 
 def run_batch(problem, batched, x0, *, chunk=None, options=None, mesh=None,
-              progress: Optional[Callable[[int, int, float], None]] = None):
-    """Solve B members (x0 (B, n), batched {field: (B, ...)}) in chunks on the mesh.
-    Returns (Solution, terms, raw_terms, chunk, n_devices, compile_s, solve_s), host numpy,
-    padding dropped. progress(done, B, seconds_of_this_chunk) is called after each chunk."""
+              progress: Optional[Callable[[int, int, float], None]] = None,
+              schedule: str = "refill"):
+    """Solve B members (x0 (B, n), batched {field: (B, ...)}) on the mesh, ``chunk`` at a
+    time, by ``schedule`` (see :func:`sweep`). Returns (Solution, terms, raw_terms, chunk,
+    n_devices, compile_s, solve_s), host numpy, in member order, padding dropped.
+    progress(done, B, seconds since the last call) is called whenever members finish
+    ("refill": after a round in which some did; "chunks": after each chunk)."""
     prob, nlp, base = _resolve(problem)
     options = SolverOptions() if options is None else options
+    if schedule not in ("refill", "chunks"):
+        raise ValueError(f"schedule must be 'refill' or 'chunks', not {schedule!r}")
     mesh = _sh.batch_mesh() if mesh is None else mesh
     nd = _sh.n_devices(mesh)
     B = int(x0.shape[0])
     chunk = _sh.round_chunk(min(B, DEFAULT_CHUNK) if chunk is None else chunk, nd)
+    if schedule == "refill":
+        sol, terms, raw, c_s, s_s = _run_slots(prob, nlp, base, batched, x0, chunk,
+                                               options, mesh, progress)
+        return sol, terms, raw, chunk, nd, c_s, s_s
     fn, store = _chunk_function(prob, nlp, options, mesh, tuple(batched))
     base_dev = _sh.replicate(base, mesh)
     outs, compile_s, solve_s = [], 0.0, 0.0
@@ -310,7 +438,8 @@ def status_names(codes) -> tuple:
 def sweep(problem, *, weights=None, postures=None, models=None, saddles=None, x0=None,
           chunk: Optional[int] = None, options: Optional[SolverOptions] = None,
           progress: Optional[Callable[[int, int, float], None]] = None,
-          overrides: Optional[Mapping[str, Any]] = None, mesh=None) -> SweepResult:
+          overrides: Optional[Mapping[str, Any]] = None, mesh=None,
+          schedule: str = "refill") -> SweepResult:
     """Solve ``problem`` for a batch of parameters, all members in one compiled ``vmap``
     per chunk, sharded over the devices (:mod:`jrider.sweep.sharding`).
 
@@ -318,17 +447,23 @@ def sweep(problem, *, weights=None, postures=None, models=None, saddles=None, x0
     structure) or a RiderModel with batched leaves; saddles: likewise SaddleMotion;
     overrides: {ProblemParams field: (B, ...)} for any other field (e.g. torque_limits
     (B, 10) N m, angle_limits (B, 10, 2) rad). Fields not given are the problem's.
-    x0: (n,) or (B, n) starts (default a = 0). chunk: members per compiled call (default
-    min(B, 256)), rounded up to a multiple of the device count; the last chunk is padded
-    with copies of the last member (same compiled code) and the padding dropped.
-    progress(done, B, seconds) after each chunk. mesh: a 1-D ``"batch"`` mesh (default
-    every device). Members are independent: a failed member has its own status.
+    x0: (n,) or (B, n) starts (default a = 0). chunk: members solved at once (default
+    min(B, 256)), rounded up to a multiple of the device count. schedule: "refill"
+    (default): ``chunk`` slots advance one round (an outer iteration and its KKT-Newton
+    try) at a time, and after each round the members that finished leave and the next
+    ones take their slots, so a slow member holds up no one but itself; "chunks": each
+    chunk of members runs to the end of its slowest member (the last chunk padded with
+    copies of the last member, same compiled code). Both give every member the same
+    iterates as a single solve. progress(done, B, seconds since the last call) whenever
+    members finish. mesh: a 1-D ``"batch"`` mesh (default every device). Members are
+    independent: a failed member has its own status.
     """
     prob, nlp, base = _resolve(problem)
     batched, x0, B = prepare_batch(problem, weights=weights, postures=postures, models=models,
                                    saddles=saddles, overrides=overrides, x0=x0)
     sol, terms, raw, chunk, nd, c_s, s_s = run_batch(problem, batched, x0, chunk=chunk,
-                                                     options=options, mesh=mesh, progress=progress)
+                                                     options=options, mesh=mesh, progress=progress,
+                                                     schedule=schedule)
     used = base.replace(**{k: (v if k in ("model", "saddle") else np.asarray(v)) for k, v in batched.items()})
     return SweepResult(solution=sol, status=status_names(sol.status), params=used,
                        varied=tuple(batched), x0=x0, terms=terms, raw_terms=raw, chunk=chunk,
