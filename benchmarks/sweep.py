@@ -7,6 +7,7 @@ CasADi + IPOPT (exact Hessian via JAX) on the same jrider functions.
     python benchmarks/sweep.py --sizes 1 16 --pieces 4 --serial 8 --json out.json
     python benchmarks/sweep.py --gpu                    # the batch on the GPU devices JAX sees
     python benchmarks/sweep.py --schedule refill chunks # both schedules side by side
+    python benchmarks/sweep.py --chunk 1 16             # chunk sizes side by side
 
 Weightings: log-uniform factors in [0.1, 10] on unit weights (seed 0); member k is the same
 weighting at every B. The serial peers solve only the first ``--serial`` members (default
@@ -55,7 +56,7 @@ def serial_peer(name, fns, problem, W, log, ipopt_hessian="exact"):
     return out
 
 
-def bench(n_pieces, sizes, *, serial, peers, chunk, repeats, mesh, ipopt_hessian="exact",
+def bench(n_pieces, sizes, *, serial, peers, chunks, repeats, mesh, ipopt_hessian="exact",
           schedules=("refill",), log=print) -> dict:
     problem = jrider.sitting_trot(n_pieces=n_pieces)
     n = problem.n_params
@@ -63,27 +64,28 @@ def bench(n_pieces, sizes, *, serial, peers, chunk, repeats, mesh, ipopt_hessian
     log(f"\n== sitting trot, n_pieces = {n_pieces}: {n} parameters; devices: {mesh.devices.size} "
         f"x {mesh.devices.flat[0].platform} ==")
     jr = []
-    for B in sizes:
-        c = min(B, chunk)
-        for sched in schedules:
-            run = lambda: sweep(problem, weights=W[:B], chunk=c, mesh=mesh, schedule=sched)
-            res = run()
-            ts = [res.solve_seconds]
-            for _ in range(repeats - 1):
-                ts.append(run().solve_seconds)
-            t = statistics.median(ts)
-            feas = res.feasible(FEAS_TOL)
-            jr.append(dict(B=B, chunk=res.chunk, schedule=sched, seconds=t, per_second=B / t,
-                           compile_seconds=res.compile_seconds, n_feasible=int(feas.sum()),
-                           statuses={s: res.status.count(s) for s in set(res.status)},
-                           objective=res.objective.tolist(),
-                           violation=np.asarray(res.solution.max_violation).tolist()))
-            log(f"  jrider B={B:5d} (chunk {res.chunk}, {sched}): {t:.2f} s warm, {B / t:.2f} solutions/s, "
-                f"compile {res.compile_seconds:.1f} s, {int(feas.sum())}/{B} feasible, {jr[-1]['statuses']}")
+    for B, c, sched in ((B, c, sched) for B in sizes for c in chunks for sched in schedules):
+        c = None if c is None else min(B, c)
+        if c == 1 and sched != schedules[0]:
+            continue                    # one slot: every schedule is the same serial run
+        run = lambda: sweep(problem, weights=W[:B], chunk=c, mesh=mesh, schedule=sched)
+        res = run()
+        ts = [res.solve_seconds]
+        for _ in range(repeats - 1):
+            ts.append(run().solve_seconds)
+        t = statistics.median(ts)
+        feas = res.feasible(FEAS_TOL)
+        jr.append(dict(B=B, chunk=res.chunk, schedule=sched, seconds=t, per_second=B / t,
+                       compile_seconds=res.compile_seconds, n_feasible=int(feas.sum()),
+                       statuses={s: res.status.count(s) for s in set(res.status)},
+                       objective=res.objective.tolist(),
+                       violation=np.asarray(res.solution.max_violation).tolist()))
+        log(f"  jrider B={B:5d} (chunk {res.chunk}, {sched}): {t:.2f} s warm, {B / t:.2f} solutions/s, "
+            f"compile {res.compile_seconds:.1f} s, {int(feas.sum())}/{B} feasible, {jr[-1]['statuses']}")
     # reference members for the agreement check: the largest jrider run covers them
     ref = jr[-1] if jr[-1]["B"] >= serial else None
     if ref is None:
-        res = sweep(problem, weights=W[:serial], chunk=min(serial, chunk), mesh=mesh)
+        res = sweep(problem, weights=W[:serial], mesh=mesh)
         ref = dict(objective=res.objective.tolist(), violation=np.asarray(res.solution.max_violation).tolist())
     fns = _peers.jax_functions(problem.nlp, problem.params,
                                hessians=("trust-constr" in peers or ("ipopt" in peers and ipopt_hessian == "exact")))
@@ -147,7 +149,8 @@ def main(argv=None) -> int:
     ap.add_argument("--pieces", type=int, nargs="+", default=[4, 8])
     ap.add_argument("--serial", type=int, default=None, help="members the serial peers solve (default 16)")
     ap.add_argument("--peers", nargs="+", default=["slsqp", "ipopt"], choices=list(_peers.PEERS))
-    ap.add_argument("--chunk", type=int, default=256, help="largest chunk (members per compiled call)")
+    ap.add_argument("--chunk", type=int, nargs="+", default=None,
+                    help="chunk(s), each capped at B (default: the sweep's own default_chunk)")
     ap.add_argument("--repeats", type=int, default=None)
     ap.add_argument("--gpu", action="store_true", help="shard the batch over the GPU devices")
     ap.add_argument("--quick", action="store_true", help="B = 1 16, 4 serial members, 1 repeat")
@@ -171,7 +174,7 @@ def main(argv=None) -> int:
     mesh = batch_mesh(devs)
     print(f"jax {jax.__version__}; batch mesh over {len(devs)} x {devs[0].device_kind} ({devs[0].platform}); "
           f"{os.cpu_count()} CPU cores")
-    results = [bench(k, sizes, serial=serial, peers=args.peers, chunk=args.chunk, repeats=repeats,
+    results = [bench(k, sizes, serial=serial, peers=args.peers, chunks=args.chunk or [None], repeats=repeats,
                      mesh=mesh, ipopt_hessian=args.ipopt_hessian, schedules=tuple(args.schedule))
                for k in args.pieces]
     print("\n" + table(results))

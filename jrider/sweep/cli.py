@@ -50,7 +50,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="weights the design factors multiply")
     p.add_argument("--problem", choices=("trot", "stop"), default="trot")
     p.add_argument("--pieces", type=int, default=4, help="pieces per joint angle (4: 10 parameters, 8: 50)")
-    p.add_argument("--chunk", type=int, default=None, help="members per compiled call (default min(B, 256))")
+    p.add_argument("--chunk", type=int, default=None, help="members solved at once (default: one per device on CPUs, min(B, 256) on GPUs)")
     p.add_argument("--out", default="sweep_out", help="output directory")
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
     p.add_argument("--no-figures", action="store_true")

@@ -23,7 +23,8 @@ from jrider.problem import Problem, ProblemParams, TERM_NAMES, check_params
 from jrider.solver import Solution, SolverOptions, Status
 from jrider.sweep import sharding as _sh
 
-#: default chunk: members per compiled call (rounded up to a multiple of the devices)
+#: default chunk on accelerators: members solved at once (rounded up to a multiple of
+#: the devices); on CPUs the default is one member per device (see default_chunk)
 DEFAULT_CHUNK = 256
 #: sweep keyword -> ProblemParams field
 BATCH_FIELDS = {"weights": "weights", "postures": "posture", "models": "model", "saddles": "saddle"}
@@ -404,7 +405,7 @@ def run_batch(problem, batched, x0, *, chunk=None, options=None, mesh=None,
     mesh = _sh.batch_mesh() if mesh is None else mesh
     nd = _sh.n_devices(mesh)
     B = int(x0.shape[0])
-    chunk = _sh.round_chunk(min(B, DEFAULT_CHUNK) if chunk is None else chunk, nd)
+    chunk = _sh.round_chunk(default_chunk(B, mesh) if chunk is None else chunk, nd)
     if schedule == "refill":
         sol, terms, raw, c_s, s_s = _run_slots(prob, nlp, base, batched, x0, chunk,
                                                options, mesh, progress)
@@ -431,6 +432,17 @@ def run_batch(problem, batched, x0, *, chunk=None, options=None, mesh=None,
     return sol, terms, raw, chunk, nd, compile_s, solve_s
 
 
+def default_chunk(B: int, mesh) -> int:
+    """Members solved at once when ``chunk`` is not given: one per device when the mesh
+    is made of CPUs, min(B, 256) on accelerators. On a CPU a vmapped batch costs more per
+    member than the refill scheduler's one-by-one solves (trot n_p = 8, 8 log-uniform
+    weightings, 2-core CPU, one run: 0.376 solutions/s at chunk 1, 0.265 at 2, 0.246 at
+    4, same iterations): the batch has no spare vector width to fill there."""
+    if all(d.platform == "cpu" for d in mesh.devices.flat):
+        return _sh.n_devices(mesh)
+    return min(B, DEFAULT_CHUNK)
+
+
 def status_names(codes) -> tuple:
     return tuple(Status(int(c)).name for c in np.asarray(codes).ravel())
 
@@ -448,7 +460,8 @@ def sweep(problem, *, weights=None, postures=None, models=None, saddles=None, x0
     overrides: {ProblemParams field: (B, ...)} for any other field (e.g. torque_limits
     (B, 10) N m, angle_limits (B, 10, 2) rad). Fields not given are the problem's.
     x0: (n,) or (B, n) starts (default a = 0). chunk: members solved at once (default
-    min(B, 256)), rounded up to a multiple of the device count. schedule: "refill"
+    :func:`default_chunk`: one per device on CPUs, min(B, 256) on accelerators), rounded
+    up to a multiple of the device count. schedule: "refill"
     (default): ``chunk`` slots advance one round (an outer iteration and its KKT-Newton
     try) at a time, and after each round the members that finished leave and the next
     ones take their slots, so a slow member holds up no one but itself; "chunks": each

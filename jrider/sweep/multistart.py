@@ -104,8 +104,9 @@ def multistart(problem, *, n: int = 64, seed: int = 0, spread: float = 0.5,
                objective_rtol: float = 1e-6, params_tol: float = 1e-3, mesh=None,
                progress=None) -> MultistartResult:
     """Solve ``problem`` from n starts drawn inside the angle box (see
-    :func:`feasible_starts`; spread in units of the design vector) in one vmapped call
-    (``chunk`` default n), then return the best feasible member and the distinct local
+    :func:`feasible_starts`; spread in units of the design vector) as a sweep over the
+    starts (``chunk`` as in :func:`jrider.sweep.sweep`: by default one slot per device on
+    CPUs, min(n, 256) at once on accelerators), then return the best feasible member and the distinct local
     optima (:func:`cluster_optima`). A member is feasible when its max violation (scaled,
     as the NLP scales its constraints) is <= ``feasibility_tol``."""
     n = int(n)
@@ -123,7 +124,7 @@ def multistart(problem, *, n: int = 64, seed: int = 0, spread: float = 0.5,
         X0 = rng.normal(scale=spread, size=(n, nlp.n_params))
         if include_zero:
             X0[0] = 0.0
-    sol, _, _, _, _, c_s, s_s = run_batch(problem, {}, X0, chunk=n if chunk is None else chunk,
+    sol, _, _, _, _, c_s, s_s = run_batch(problem, {}, X0, chunk=chunk,
                                           options=options, mesh=mesh, progress=progress)
     J = np.asarray(sol.objective)
     V = np.asarray(sol.max_violation)
