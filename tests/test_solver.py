@@ -267,6 +267,28 @@ def test_restoration_overturns_a_false_infeasible_verdict():
     np.testing.assert_allclose(sol.multipliers_ineq, [4.0], rtol=1e-8)    # -dJ/dx at 1
 
 
+# Feasible around x = -pi/2 (sin x + 0.9 + 0.05 x <= 0, -3 <= x <= 7); near x = 3 pi / 2
+# the violation has an infeasible local minimum, and the objective pulls there.
+TWO_BASINS = NLP(n_params=1, residual=lambda a, p: a - 6.0,
+                 inequality=lambda a, p: jnp.sin(a) + 0.9 + 0.05 * a,
+                 linear_A=np.array([[-1.0], [1.0]]), linear_b=lambda p: jnp.array([3.0, 7.0]))
+
+
+def test_restoration_tries_again_from_the_start():
+    # weak penalties: from x0 = 1.2 the augmented Lagrangian crosses the hump and stalls
+    # at x ~ 5.5; the violation minimised from there stops at its local minimum (x ~ 4.7),
+    # minimised from x0 it reaches the feasible basin (x ~ -2.2). The weak augmented
+    # Lagrangian then crosses the hump again and cannot converge, but the problem has
+    # been shown feasible: no INFEASIBLE verdict.
+    kw = dict(penalty_init=0.05, penalty_max=0.1, multiplier_max=0.01, max_outer=20)
+    x0 = jnp.array([1.2])
+    stuck = solve(TWO_BASINS, x0=x0, options=SolverOptions(feasibility_restoration=False, **kw))
+    assert int(stuck.status) == Status.INFEASIBLE and float(stuck.params[0]) > 4.0
+    sol = solve(TWO_BASINS, x0=x0, options=SolverOptions(**kw))
+    assert int(sol.status) == Status.MAX_ITERATIONS, sol.status_name
+    assert int(sol.outer_iterations) == 20
+
+
 def test_restoration_verdict_is_a_stationary_point_of_the_violation():
     # x <= -1 and x >= 1: |g+|^2 / 2 is least at x = 0 (violation 1), where the
     # restoration stops; without it the verdict came 1e-11..1e-2 away from there

@@ -1,9 +1,13 @@
 """The solver on the rider problems themselves (issue 5, "Must show"): the sitting trot at
 n_p = 8 converges to a local optimum that SLSQP, started there, cannot improve; the
-thesis default (n_p = 4) is reported infeasible no worse than SLSQP's best.
+thesis default (n_p = 4) is reported infeasible no worse than SLSQP's best; a weighting
+on which the augmented Lagrangian stalls in a locally infeasible region is rescued by the
+feasibility restoration.
 
 About a minute per problem on 2 cores (most of it the solver's compile)."""
 from __future__ import annotations
+
+import dataclasses
 
 import jax
 import numpy as np
@@ -11,7 +15,8 @@ import pytest
 from scipy.optimize import minimize
 
 import jrider
-from jrider.solver import Status
+from jrider.solver import SolverOptions, Status
+from jrider.sweep import log_uniform_weights
 
 assert jax.config.jax_enable_x64
 
@@ -68,3 +73,20 @@ def test_thesis_default_is_infeasible_no_worse_than_slsqp():
     else:
         assert int(sol.status) == Status.INFEASIBLE, sol.status_name
         assert float(sol.max_violation) <= viol_slsqp, (float(sol.max_violation), viol_slsqp)
+
+
+def test_restoration_from_the_start_rescues_a_stalled_weighting(trot8):
+    # Member 11 of 16 log-uniform weightings (seed 0, as benchmarks/sweep.py draws them):
+    # the augmented Lagrangian stalls at violation 2.2e-3 where the violation itself has a
+    # local minimum; IPOPT from a = 0 finds J = 247 273 (benchmarks, one run). Same
+    # structure as trot8, other weights: no recompile.
+    problem, _ = trot8
+    w = log_uniform_weights(16, low=0.1, high=10.0, seed=0)[11]
+    nlp = dataclasses.replace(problem.nlp, params=problem.params.replace(weights=jax.numpy.asarray(w)))
+    stuck = jrider.solve(nlp, options=SolverOptions(feasibility_restoration=False))
+    assert int(stuck.status) == Status.INFEASIBLE and float(stuck.max_violation) > 1e-3
+    sol = jrider.solve(nlp)
+    assert int(sol.status) == Status.CONVERGED, sol.status_name
+    assert float(sol.max_violation) <= 1e-8
+    x, J, viol = _slsqp(nlp, sol.params, maxiter=200)
+    assert not (viol <= 1e-6 and J < float(sol.objective) * (1 - 1e-6)), (J, viol, float(sol.objective))

@@ -25,12 +25,17 @@ stationary point of the augmented Lagrangian: a feasible problem can have one to
 90-parameter trot reached one at violation 3.6e-2 after a rounding-level change of its
 Jacobian, where IPOPT finds feasible points). So the loop then switches to minimising the
 violation alone, 1/2 |h|^2 + 1/2 |g+|^2 subject to A a <= b, with the same LM steps (the
-objective, the multipliers and the penalties dropped from the step's data). If that
-reaches a violation <= infeasible_violation, the augmented Lagrangian goes on from there
-and INFEASIBLE is never declared in that solve (a point that feasible exists); if it
-reaches a stationary point of the violation above it (or stops lowering it by 1 % per
-round), the verdict is INFEASIBLE: a point where no first-order change of a lowers the
-violation, IPOPT's "local infeasibility".
+objective, the multipliers and the penalties dropped from the step's data), first from
+the point where it stalled, and if that fails, from the start. If either reaches a
+violation <= infeasible_violation, the augmented Lagrangian goes on from there (from the
+start's restored point afresh: multipliers 0, initial penalties) and INFEASIBLE is never
+declared in that solve (a point that feasible exists). If both end above it, at
+stationary points of the violation (or lowering it by less than 1 % per round), the
+verdict is INFEASIBLE: points where no first-order change of a lowers the violation,
+IPOPT's "local infeasibility". Why the second try: on one of 16 log-uniform weightings of
+the n_p = 8 trot the augmented Lagrangian stalls at violation 2.2e-3 in a region where the
+violation itself has a local minimum, while the violation minimised from a = 0 reaches
+4e-10, and the solve from there converges (J = 224 229; IPOPT from a = 0: 247 273).
 
 Why flat rather than nested loops: the problem functions are traced once (small graph,
 short compile), and under ``vmap`` members do not wait for each other's inner loops
@@ -116,6 +121,8 @@ class LoopState(NamedTuple):
     restoring: jax.Array  # the steps minimise the violation alone
     restored: jax.Array   # a restoration reached violation <= infeasible_violation
     rest_feas: jax.Array  # violation at the start of the current restoration round
+    rest_phase: jax.Array # 1: from where the AL stalled, 2: from the start
+    x_start: jax.Array    # the (projected) start
 
 
 def sizes(nlp: NLP, p) -> Sizes:
@@ -191,6 +198,7 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
         return F_compact(a)[sz.m:]
 
     tol_floor = min(opt.tol_stationarity, opt.tol_complementarity)
+    eps0 = opt.inner_tol_init if (sz.ne + sz.ni) else tol_floor
 
     def start(x0) -> Carry:
         """The carry before the first round: x0 projected onto A a <= b."""
@@ -206,7 +214,6 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
             x0 = jnp.where(jnp.any(s0 < 0), x0 + proj.d, x0)
             lin_ok = jnp.max(A @ x0 - b) <= opt.tol_feasibility
 
-        eps0 = opt.inner_tol_init if (sz.ne + sz.ni) else tol_floor
         nF = sz.m + sz.ne + sz.ni
         z = lambda k: jnp.zeros((k,), dt)
         s = lambda v: jnp.asarray(v, dt)
@@ -227,7 +234,7 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
             k=i0, inner_total=i0, started=jnp.asarray(False),
             status=jnp.where(lin_ok, int(Status.MAX_ITERATIONS), int(Status.INFEASIBLE)),
             done=~lin_ok, pause=jnp.asarray(False), restoring=jnp.asarray(False),
-            restored=jnp.asarray(False), rest_feas=s(jnp.inf))
+            restored=jnp.asarray(False), rest_feas=s(jnp.inf), rest_phase=i0, x_start=x0)
         return Carry(st0, _solution(st0, sz, A, b, opt))
 
     def body(st: LoopState) -> LoopState:
@@ -251,13 +258,15 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
                                    | (st.tau_rel >= opt.damping_max)
                                    | (st.inner_it >= opt.max_inner) | st.stalled)
         lm = _lm_branch(st, pr, al, inner_done)
-        out = _where(st.restoring, _restoration_end(st, pr, sz, A, b, opt),
+        out = _where(st.restoring, _restoration_end(st, sz, A, b, opt, eps0),
                      _outer_branch(st, pr, sz, A, b, opt, tol_floor))
         new = _where(inner_done, out, lm)
         if _DEBUG:
-            jax.debug.print("k {k} it {i} stat {s:.2e} comp {c:.2e} feas {f:.2e} J {J:.8e} tau {t:.1e}",
+            jax.debug.print("k {k} it {i} stat {s:.2e} comp {c:.2e} feas {f:.2e} J {J:.8e} "
+                            "tau {t:.1e} restoring {r} phase {ph}",
                             k=new.k, i=new.inner_it, s=pr.stat, c=pr.comp, f=new.feas,
-                            J=jnp.sum(new.F[:sz.m] ** 2), t=new.tau_rel, ordered=True)
+                            J=jnp.sum(new.F[:sz.m] ** 2), t=new.tau_rel, r=new.restoring,
+                            ph=new.rest_phase, ordered=True)
         return _where(st.done, st, new)   # finished members stay frozen (vmap)
 
     def _lm_branch(st, pr, al, inner_done):
@@ -313,8 +322,9 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
             inner_it=st.inner_it + st.started.astype(st.inner_it.dtype),
             stalled=st.started & accept & tiny, n_nonfinite=n_nf,
             fresh=accept,
-            best_x=jnp.where(st.started, st.best_x, x),
-            feas=jnp.where(st.started, st.feas, feasibility(Ft, x, A, b, sz)),
+            # (not started after k > 0: the restoration's jump back to the start)
+            best_x=jnp.where(st.started | (st.k > 0), st.best_x, x),
+            feas=jnp.where(st.started | (st.k > 0), st.feas, feasibility(Ft, x, A, b, sz)),
             started=jnp.asarray(True),
             status=jnp.where(nonfinite, int(Status.NON_FINITE), st.status),
             done=st.done | nonfinite)
@@ -415,29 +425,43 @@ def _outer_branch(st: LoopState, pr, sz: Sizes, A, b, opt: SolverOptions, tol_fl
         best_stat=keep(pr.stat, st.best_stat), best_comp=keep(comp, st.best_comp),
         stall=stall, k=k, inner_total=st.inner_total + st.inner_it, status=status,
         done=done, pause=jnp.asarray(True), restoring=restore,
-        rest_feas=jnp.where(restore, feas, st.rest_feas))
+        rest_feas=jnp.where(restore, feas, st.rest_feas),
+        rest_phase=jnp.where(restore, 1, st.rest_phase))
 
 
-def _restoration_end(st: LoopState, pr, sz: Sizes, A, b, opt: SolverOptions):
-    """End of a restoration round (its inner solve is done): back to the augmented
-    Lagrangian if the violation is <= infeasible_violation; INFEASIBLE if the round ended
-    at a stationary point of the violation (or lowered it by less than 1 %); otherwise
-    another round."""
+def _restoration_end(st: LoopState, sz: Sizes, A, b, opt: SolverOptions, eps0):
+    """End of a restoration round (its inner solve is done). Violation <= infeasible_violation:
+    back to the augmented Lagrangian (phase 1: with its multipliers and penalties; phase 2:
+    afresh). Ended at a stationary point of the violation above it, or lowered it by less
+    than 1 %: phase 1 goes on from the start (phase 2), phase 2 gives INFEASIBLE.
+    Otherwise another round."""
+    dt = st.x.dtype
     feas = feasibility(st.F, st.x, A, b, sz)
     success = feas <= opt.infeasible_violation
     stationary = st.inner_it < opt.max_inner      # stopped by its tests, not by the cap
-    verdict = ~success & (stationary | (feas > 0.99 * st.rest_feas))
+    fail = ~success & (stationary | (feas > 0.99 * st.rest_feas))
+    to_start = fail & (st.rest_phase == 1)
+    verdict = fail & (st.rest_phase == 2)
+    afresh = success & (st.rest_phase == 2)
     k = st.k + 1
     better = feas < st.best_feas
     keep = lambda new, old: jnp.where(better, new, old)
     status = jnp.where(verdict, int(Status.INFEASIBLE), int(Status.MAX_ITERATIONS))
+    fresh = lambda v, like: jnp.where(afresh, jnp.full_like(like, v), like)
     return st._replace(
-        restoring=~success & ~verdict, restored=st.restored | success, rest_feas=feas,
+        # to_start: the next iteration evaluates x_start and takes it (started = False)
+        x=jnp.where(to_start, st.x_start, st.x), started=st.started & ~to_start,
+        restoring=~success & ~verdict, restored=st.restored | success,
+        rest_feas=jnp.where(to_start, jnp.inf, feas),
+        rest_phase=jnp.where(to_start, 2, st.rest_phase),
+        lam=fresh(0.0, st.lam), mu=fresh(0.0, st.mu),
+        rho_e=fresh(opt.penalty_init, st.rho_e), rho_i=fresh(opt.penalty_init, st.rho_i),
+        eps=jnp.where(afresh, jnp.asarray(eps0, dt), st.eps),
+        S=fresh(0.0, st.S), use_S=st.use_S & ~afresh,
         # the augmented Lagrangian restarts its violation and stall bookkeeping here
         viol_e=jnp.where(success, jnp.inf, st.viol_e),
         viol_i=jnp.where(success, jnp.inf, st.viol_i), stall=jnp.asarray(0),
-        tau_rel=jnp.asarray(opt.damping_init, st.x.dtype),
-        nielsen=jnp.asarray(2.0, st.x.dtype),
+        tau_rel=jnp.asarray(opt.damping_init, dt), nielsen=jnp.asarray(2.0, dt),
         inner_it=jnp.asarray(0), stalled=jnp.asarray(False), n_nonfinite=jnp.asarray(0),
         fresh=jnp.asarray(True), feas=feas,
         # the least-violation point (its multipliers and KKT measures stay the
