@@ -257,10 +257,14 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
         inner_done = st.started & (((pr.stat <= st.eps) & (pr.comp <= st.eps))
                                    | (st.tau_rel >= opt.damping_max)
                                    | (st.inner_it >= opt.max_inner) | st.stalled)
-        lm = _lm_branch(st, pr, al, inner_done)
-        out = _where(st.restoring, _restoration_end(st, sz, A, b, opt, eps0),
-                     _outer_branch(st, pr, sz, A, b, opt, tol_floor))
-        new = _where(inner_done, out, lm)
+        # branches, not selects of the whole state (JF included) per iteration: a single
+        # solve takes one; under vmap they are selects again
+        new = jax.lax.cond(
+            inner_done,
+            lambda: jax.lax.cond(st.restoring,
+                                 lambda: _restoration_end(st, sz, A, b, opt, eps0),
+                                 lambda: _outer_branch(st, pr, sz, A, b, opt, tol_floor)),
+            lambda: _lm_branch(st, pr, al, inner_done))
         if _DEBUG:
             jax.debug.print("k {k} it {i} stat {s:.2e} comp {c:.2e} feas {f:.2e} J {J:.8e} "
                             "tau {t:.1e} restoring {r} phase {ph}",
