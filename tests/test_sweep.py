@@ -304,7 +304,9 @@ def test_multistart_trot_np8():
           f"optima {[(round(o.objective), o.count) for o in res.optima]}")
     assert res.best_feasible
     assert res.best.objective <= single.objective * (1 + 1e-9)
-    assert len(res.optima) >= 1
+    # the trot has several local optima (12 distinct ones among these 16 starts, fifth
+    # session): the multistart must report more than one
+    assert len(res.optima) >= 2
 
 
 def test_prepare_batch_stacks_models_and_saddles():
