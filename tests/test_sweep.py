@@ -351,3 +351,9 @@ def test_cli_sweep_trot(tmp_path):
     assert s["members"] == 4 and sum(s["status_counts"].values()) == 4
     z = np.load(out / "sweep.npz")
     assert z["params"].shape == (4, 10) and z["raw_terms"].shape == (4, 12)
+
+
+def test_default_chunk_is_one_slot_per_cpu_device():
+    from jrider.sweep import batch_mesh, default_chunk
+    mesh = batch_mesh(jax.devices("cpu")[:1])
+    assert default_chunk(1000, mesh) == 1

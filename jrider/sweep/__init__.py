@@ -1,12 +1,14 @@
 """Batched sweeps over weightings, postures, riders and saddles, and multi-start solves:
-``vmap`` of :func:`jrider.solver.solve`, chunked, sharded over a 1-D device mesh.
+``vmap`` of the solver's rounds over slots that finished members hand on to the next
+(``schedule="refill"``), sharded over a 1-D device mesh.
 
     res = jrider.sweep.sweep(problem, weights=log_uniform_weights(256, seed=0))
     ms = jrider.sweep.multistart(problem, n=64, seed=0)
 
 See docs/sweep.md and :mod:`jrider.sweep.sharding` (several GPUs, several hosts).
 """
-from jrider.sweep.core import SweepResult, member_angles, prepare_batch, run_batch, sweep
+from jrider.sweep.core import (SweepResult, default_chunk, member_angles, prepare_batch,
+                               run_batch, sweep)
 from jrider.sweep.designs import grid_weights, load_design, log_uniform_weights, simplex_weights
 from jrider.sweep.multistart import (LocalOptimum, MultistartResult, cluster_optima,
                                      feasible_starts, multistart)
@@ -15,7 +17,7 @@ from jrider.sweep.sharding import batch_mesh
 __all__ = ["sweep", "SweepResult", "multistart", "MultistartResult", "LocalOptimum",
            "log_uniform_weights", "simplex_weights", "grid_weights", "load_design",
            "feasible_starts", "cluster_optima", "member_angles", "batch_mesh",
-           "prepare_batch", "run_batch"]
+           "prepare_batch", "run_batch", "default_chunk"]
 
 
 # ``jrider.sweep`` is both this package and, called, :func:`sweep`: the package can be
