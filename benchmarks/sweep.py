@@ -63,11 +63,14 @@ def bench(n_pieces, sizes, *, serial, peers, chunks, repeats, mesh, ipopt_hessia
     W = log_uniform_weights(max(max(sizes), serial), low=0.1, high=10.0, seed=0)
     log(f"\n== sitting trot, n_pieces = {n_pieces}: {n} parameters; devices: {mesh.devices.size} "
         f"x {mesh.devices.flat[0].platform} ==")
-    jr = []
+    jr, seen = [], set()
     for B, c, sched in ((B, c, sched) for B in sizes for c in chunks for sched in schedules):
         c = None if c is None else min(B, c)
-        if c == 1 and sched != schedules[0]:
-            continue                    # one slot: every schedule is the same serial run
+        # one slot: every schedule is the same serial run; chunks above B are B
+        run_key = (B, c, sched if c != 1 else None)
+        if run_key in seen:
+            continue
+        seen.add(run_key)
         run = lambda: sweep(problem, weights=W[:B], chunk=c, mesh=mesh, schedule=sched)
         res = run()
         ts = [res.solve_seconds]

@@ -230,32 +230,54 @@ def prepare_batch(problem, *, weights=None, postures=None, models=None, saddles=
 _CACHE: dict = {}
 
 
-def _chunk_function(problem, nlp, options, mesh, keys):
-    """jit(shard_map(vmap(solve))) for one problem structure and set of varied fields."""
-    key = (id(nlp), options, tuple(sorted(keys)), tuple(d.id for d in mesh.devices.flat),
+def _cached(kind, problem, nlp, options, mesh, keys, build):
+    """(functions, AOT store) for one problem structure, options, mesh and set of varied
+    fields, built once per process by ``build()``."""
+    key = (kind, id(nlp), options, tuple(sorted(keys)), tuple(d.id for d in mesh.devices.flat),
            problem is not None)
     hit = _CACHE.get(key)
     if hit is not None and hit[0] is nlp:
         return hit[1], hit[2]
-    ones = jnp.ones(12)
+    entry = (nlp, build(), {})
+    _CACHE[key] = entry
+    return entry[1], entry[2]
 
+
+def _mapped(mesh, f, n_batched, n_replicated=1):
+    """jit(shard_map(vmap(f))) over the first n_batched arguments (leading axis split over
+    the mesh), the others replicated. The output shardings are pinned: the refill pieces'
+    outputs feed each other's compiled code, which is keyed by its inputs' shardings (left
+    to XLA, a 1-device mesh gave P() for some leaves from one piece and P('batch') from
+    another, and the advance step was compiled twice)."""
+    spec, rep = _sh.batch_spec(), jax.sharding.PartitionSpec()
+    return jax.jit(jax.shard_map(
+        jax.vmap(f, in_axes=(0,) * n_batched + (None,) * n_replicated), mesh=mesh,
+        in_specs=(spec,) * n_batched + (rep,) * n_replicated, out_specs=spec,
+        check_vma=False), out_shardings=jax.sharding.NamedSharding(mesh, spec))
+
+
+def _member_terms(problem, a, p):
+    """(weighted cost terms, the same integrals with unit weights) of one member."""
+    return problem.cost_terms(a, p), problem.cost_terms(a, p.replace(weights=jnp.ones(12)))
+
+
+def _chunk_indices(B: int, C: int):
+    """(member indices (C,), members kept) for each chunk of C: the last one padded with
+    copies of the last member, so it reuses the compiled code."""
+    for start in range(0, B, C):
+        yield np.minimum(np.arange(start, start + C), B - 1), min(C, B - start)
+
+
+def _chunk_function(problem, nlp, options, mesh, keys):
+    """jit(shard_map(vmap(solve))) for one problem structure and set of varied fields."""
     def one(x0, varied, base):
         p = base.replace(**varied)
         sol = _solver.solve(nlp, x0=x0, params=p, options=options)
         if problem is None:
             return sol, None, None
-        terms = problem.cost_terms(sol.params, p)
-        raw = problem.cost_terms(sol.params, p.replace(weights=ones))
-        return sol, terms, raw
+        return (sol,) + _member_terms(problem, sol.params, p)
 
-    spec = _sh.batch_spec()
-    fn = jax.shard_map(jax.vmap(one, in_axes=(0, 0, None)), mesh=mesh,
-                       in_specs=(spec, spec, jax.sharding.PartitionSpec()),
-                       out_specs=spec, check_vma=False)
-    fn = jax.jit(fn)
-    entry = (nlp, fn, {})
-    _CACHE[key] = entry
-    return fn, entry[2]
+    return _cached("chunks", problem, nlp, options, mesh, keys, lambda: _mapped(mesh, one, 2))
 
 
 def _slot_functions(problem, nlp, options, mesh, keys):
@@ -268,24 +290,6 @@ def _slot_functions(problem, nlp, options, mesh, keys):
     terms(params (C, n), varied, base)          (weighted, unit-weight) cost terms, or None
     """
     from jrider.solver import outer as _outer
-    key = ("slots", id(nlp), options, tuple(sorted(keys)), tuple(d.id for d in mesh.devices.flat),
-           problem is not None)
-    hit = _CACHE.get(key)
-    if hit is not None and hit[0] is nlp:
-        return hit[1], hit[2]
-    ones = jnp.ones(12)
-    spec, rep = _sh.batch_spec(), jax.sharding.PartitionSpec()
-
-    def mapped(f, n_batched, n_replicated=1):
-        """shard_map(vmap(f)) over the first n_batched arguments, the others replicated.
-        The output shardings are pinned: each piece's outputs feed the others' compiled
-        code, which is keyed by its inputs' shardings (left to XLA, a 1-device mesh gave
-        P() for some leaves from one piece and P('batch') from another, and the advance
-        step was compiled twice)."""
-        return jax.jit(jax.shard_map(
-            jax.vmap(f, in_axes=(0,) * n_batched + (None,) * n_replicated), mesh=mesh,
-            in_specs=(spec,) * n_batched + (rep,) * n_replicated, out_specs=spec,
-            check_vma=False), out_shardings=jax.sharding.NamedSharding(mesh, spec))
 
     def start(x0, varied, base):
         return _outer.solve_start(nlp, x0, base.replace(**varied), options)
@@ -294,17 +298,15 @@ def _slot_functions(problem, nlp, options, mesh, keys):
         return _outer.solve_rounds(nlp, carry, base.replace(**varied), options, 1)
 
     def terms(a, varied, base):
-        p = base.replace(**varied)
-        return problem.cost_terms(a, p), problem.cost_terms(a, p.replace(weights=ones))
+        return _member_terms(problem, a, base.replace(**varied))
 
     def merge(take_new, new, old):
         return jax.tree_util.tree_map(lambda n, o: jnp.where(take_new, n, o), new, old)
 
-    fns = dict(start=mapped(start, 2), advance=mapped(advance, 2), merge=mapped(merge, 3, 0),
-               terms=None if problem is None else mapped(terms, 2))
-    entry = (nlp, fns, {})
-    _CACHE[key] = entry
-    return fns, entry[2]
+    return _cached("slots", problem, nlp, options, mesh, keys, lambda: dict(
+        start=_mapped(mesh, start, 2), advance=_mapped(mesh, advance, 2),
+        merge=_mapped(mesh, merge, 3, 0),
+        terms=None if problem is None else _mapped(mesh, terms, 2)))
 
 
 def _run_slots(prob, nlp, base, batched, x0, chunk, options, mesh, progress):
@@ -367,11 +369,10 @@ def _run_slots(prob, nlp, base, batched, x0, chunk, options, mesh, progress):
     terms = raw = None
     if fns["terms"] is not None:
         outs = []
-        for start in range(0, B, C):
-            idx = np.minimum(np.arange(start, start + C), B - 1)
+        for idx, keep in _chunk_indices(B, C):
             out = _sh.gather(call("terms", _sh.shard_leading(sol.params[idx], mesh),
                                   _sh.shard_leading(take(idx), mesh), base_dev))
-            outs.append(jax.tree_util.tree_map(lambda v: v[:min(C, B - start)], out))
+            outs.append(jax.tree_util.tree_map(lambda v: v[:keep], out))
         terms, raw = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *outs)
     solve_s = time.perf_counter() - t0 - compile_s
     return sol, terms, raw, compile_s, solve_s
@@ -413,20 +414,20 @@ def run_batch(problem, batched, x0, *, chunk=None, options=None, mesh=None,
     fn, store = _chunk_function(prob, nlp, options, mesh, tuple(batched))
     base_dev = _sh.replicate(base, mesh)
     outs, compile_s, solve_s = [], 0.0, 0.0
-    for start in range(0, B, chunk):
-        idx = np.minimum(np.arange(start, start + chunk), B - 1)       # pad with the last member
+    n_done = 0
+    for idx, keep in _chunk_indices(B, chunk):
         xs = _sh.shard_leading(x0[idx], mesh)
         vs = _sh.shard_leading(jax.tree_util.tree_map(lambda v: np.asarray(v)[idx], batched), mesh)
         exe, dt = _compiled(fn, store, (xs, vs, base_dev))
         compile_s += dt
         t = time.perf_counter()
         out = _sh.gather(exe(xs, vs, base_dev))
-        keep = min(chunk, B - start)
         outs.append(jax.tree_util.tree_map(lambda v: v[:keep], out))
         dt = time.perf_counter() - t
         solve_s += dt
+        n_done += keep
         if progress is not None:
-            progress(start + keep, B, dt)
+            progress(n_done, B, dt)
     cat = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *outs)
     sol, terms, raw = cat
     return sol, terms, raw, chunk, nd, compile_s, solve_s
