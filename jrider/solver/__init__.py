@@ -1,4 +1,5 @@
-"""jrider's constrained least-squares solver (augmented Lagrangian, see DESIGN.md).
+"""jrider's constrained least-squares solver: an interior-point method (IPOPT's algorithm)
+with the augmented Lagrangian (see DESIGN.md) as its fallback and infeasibility judge.
 
     sol = solve(nlp, x0=None, params=None, options=SolverOptions(...))
 
@@ -41,12 +42,31 @@ class _Structure:
         return isinstance(other, _Structure) and other.key == self.key
 
 
-def _solve(handle, options, x0, params):
+def _solve_al(handle, options, x0, params):
     from jrider.solver.outer import solve_impl
     return solve_impl(handle.obj, x0, params, options)
 
 
-_solve_jit = jax.jit(_solve, static_argnums=(0, 1))
+def _solve_interior(handle, options, x0, params):
+    from jrider.solver.interior import interior_point
+    return interior_point(handle.obj, x0, params, options).solution
+
+
+def _solve_auto(handle, options, x0, params):
+    """Both methods in one trace: the augmented Lagrangian where the interior point did
+    not converge (a lax.cond: a select of both under vmap)."""
+    sol = _solve_interior(handle, options, x0, params)
+    return jax.lax.cond(sol.status == int(Status.CONVERGED), lambda: sol,
+                        lambda: _solve_al(handle, options, x0, params))
+
+
+_solve_jit = jax.jit(_solve_al, static_argnums=(0, 1))
+_solve_interior_jit = jax.jit(_solve_interior, static_argnums=(0, 1))
+_solve_auto_jit = jax.jit(_solve_auto, static_argnums=(0, 1))
+
+
+def _traced(tree) -> bool:
+    return any(isinstance(v, jax.core.Tracer) for v in jax.tree_util.tree_leaves(tree))
 
 
 def solve(nlp, *, x0=None, params=None, options: SolverOptions | None = None) -> Solution:
@@ -54,10 +74,22 @@ def solve(nlp, *, x0=None, params=None, options: SolverOptions | None = None) ->
 
     x0: (n,) start (default zeros; projected onto A a <= b if outside); params: the
     parameter pytree (default ``nlp.params``); options: :class:`SolverOptions`.
-    Returns a :class:`Solution`; check ``status`` / ``converged``.
+    Returns a :class:`Solution`; check ``status`` / ``converged``. The method is
+    ``options.method`` ("auto": interior point, then the augmented Lagrangian from the
+    same start if that did not converge; see SolverOptions).
     """
     nlp = getattr(nlp, "nlp", nlp)          # a jrider Problem carries its NLP
     options = SolverOptions() if options is None else options
     params = nlp.params if params is None else params
     x0 = jnp.zeros((nlp.n_params,), jnp.float64) if x0 is None else x0
-    return _solve_jit(_Structure(nlp), options, x0, params)
+    handle = _Structure(nlp)
+    if options.method == "augmented_lagrangian":
+        return _solve_jit(handle, options, x0, params)
+    if options.method == "interior":
+        return _solve_interior_jit(handle, options, x0, params)
+    if _traced((x0, params)):
+        return _solve_auto_jit(handle, options, x0, params)
+    sol = _solve_interior_jit(handle, options, x0, params)
+    if np.all(np.asarray(sol.status) == int(Status.CONVERGED)):
+        return sol
+    return _solve_jit(handle, options, x0, params)

@@ -16,6 +16,25 @@ class SolverOptions:
     tol_feasibility:     max(|h|, g+, (A a - b)+) <= tol.
     tol_complementarity: max(|min(-g, mu)|, |min(b - A a, nu)|) <= tol.
 
+    method:               "auto" (default): the interior-point method
+                          (:mod:`jrider.solver.interior`, IPOPT's algorithm with exact
+                          Hessians: fast, but without a feasibility restoration), and, for a
+                          start where it does not reach CONVERGED, the augmented Lagrangian
+                          from the same start (the Solution is then the augmented
+                          Lagrangian's, its counts included). "interior": the interior
+                          point alone (STALLED or MAX_ITERATIONS where it does not
+                          converge). "augmented_lagrangian": the augmented Lagrangian alone
+                          (the only method before the sixth session). Default by
+                          measurement on the n_p = 8 trot from a = 0 (2-core CPU, one run):
+                          interior 66 Newton iterations, 0.70 s warm, J = 976 905.05;
+                          augmented Lagrangian 3 outer / 600 inner, about 3.8 s,
+                          J = 983 694.23; IPOPT 1.8 s, J = 996 381.22. Under ``jit`` or
+                          ``vmap`` of :func:`jrider.solver.solve` "auto" traces both
+                          methods (the fallback is a ``lax.cond``, a select under vmap: the
+                          augmented Lagrangian then runs for every member); called on
+                          concrete arrays it runs and compiles the fallback only when needed.
+    interior_max_iter:    Newton iterations of the interior-point method.
+
     Outer (augmented-Lagrangian) loop:
 
     max_outer:            outer iterations before MAX_ITERATIONS.
@@ -142,8 +161,15 @@ class SolverOptions:
     qp_tol: float = 1e-12
     active_tol: float = 1e-6
     kkt_newton_steps: int = 5
+    interior_max_iter: int = 300
+    method: str = "auto"
 
     def __post_init__(self):
+        if self.method not in ("auto", "interior", "augmented_lagrangian"):
+            raise ValueError(f"method must be 'auto', 'interior' or 'augmented_lagrangian', "
+                             f"not {self.method!r}")
+        if self.interior_max_iter < 1:
+            raise ValueError("interior_max_iter must be >= 1")
         if self.inner_method != "lm":
             raise ValueError(f"inner_method must be 'lm' (the only one implemented), "
                              f"not {self.inner_method!r}")

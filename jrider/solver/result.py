@@ -34,12 +34,19 @@ class Status(enum.IntEnum):
     NON_FINITE:     the cost or constraints were NaN/inf at the start, or every step the
                     inner solver tried led to non-finite values; ``params`` is the last
                     finite iterate (never NaN).
+    STALLED:        (interior-point method only) the filter line search found no
+                    acceptable step, or the Newton matrix could not be made positive
+                    definite; ``params`` is the last iterate. The interior-point method
+                    has no feasibility restoration: with ``method="auto"`` (the default)
+                    the augmented Lagrangian is run from the same start instead, which
+                    decides between CONVERGED and INFEASIBLE.
     """
 
     CONVERGED = 0
     INFEASIBLE = 1
     MAX_ITERATIONS = 2
     NON_FINITE = 3
+    STALLED = 4
 
 
 class KKT(NamedTuple):

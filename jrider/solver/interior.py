@@ -1,0 +1,352 @@
+"""A primal-dual interior-point method (IPOPT's algorithm, simplified) as one flat
+``lax.while_loop``: the fast path of :func:`jrider.solver.solve` (``method="interior"``).
+
+Scaled problem, as the augmented Lagrangian sees it: f~ = |r|^2 / J0 (J0 the cost at the
+projected start), h = 0, and every inequality, nonlinear and affine, stacked as
+c(x) = [g(x); A x - b] <= 0 with slacks s > 0, c + s = 0. For a barrier parameter mu the
+loop takes Newton steps on the perturbed KKT conditions
+
+    grad f~ + Jhᵀ y + Jcᵀ z = 0,    h = 0,    c + s = 0,    s z = mu
+
+with the exact Hessian W of the Lagrangian (Gauss-Newton part plus the second order of
+[r; h; g] weighted by [2 r / J0; y; z_g], from the NLP's compact function). s and z are
+eliminated (Sigma = z / s), leaving (W + Jcᵀ Sigma Jc + delta I) dx + Jhᵀ dy = rhs,
+Jh dx = -h, solved by a Cholesky and a Schur complement on the equalities. delta is
+IPOPT's inertia correction (here: W + Jcᵀ Sigma Jc + delta I positive definite, grown x8
+from delta_last / 3 until the Cholesky succeeds), so every step is a descent direction of
+the merit function
+
+    phi(x, s) = f~ - mu sum(log s) + nu (|h|_1 + |c + s|_1),   nu >= 1.1 max|multipliers|,
+
+along which a backtracking Armijo search runs (fraction to the boundary: s and z keep
+a share max(0.01, mu) of their value). mu falls (IPOPT's monotone rule: x0.2, or to
+mu^1.5) whenever the barrier problem's error is below 10 mu.
+
+It stops when the scaled first-order residuals are below the solver's tolerances with the
+complementarity measured as max(s z) (the barrier's own measure); the KKT-Newton polish
+(:mod:`jrider.solver.polish`) then makes the complementarity exact on the active set
+that s < z identifies, and the solution is CONVERGED only if it passes the same strict
+tests as the augmented Lagrangian's (|min(-c, z)| <= tol_complementarity). A solve that
+does not get there (iteration cap, line search failure: the method has no feasibility
+restoration of its own) says so in ``IPResult.ok`` and :func:`jrider.solver.solve` then
+runs the augmented Lagrangian from the same start, which does decide infeasibility.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jrider.nlp import NLP
+from jrider.solver.inner import solve_qp
+from jrider.solver.options import SolverOptions
+from jrider.solver.result import KKT, Solution, Status
+
+
+_DEBUG = False
+_FILTER = 64      # filter entries kept
+
+
+class IPState(NamedTuple):
+    x: jax.Array        # (n,)
+    s: jax.Array        # (nc,) slacks of c(x) + s = 0, > 0
+    y: jax.Array        # (ne,) equality multipliers (scaled problem)
+    z: jax.Array        # (nc,) inequality multipliers, > 0
+    mu: jax.Array       # barrier parameter
+    filt: jax.Array     # (K, 2) filter entries (theta, barrier objective); +inf: empty
+    filt_k: jax.Array   # next filter slot (a ring: the oldest entry goes first)
+    theta_lim: jax.Array  # (theta_min, theta_max) of the filter, from theta at the start
+    delta: jax.Array    # last inertia correction (0 if none was needed)
+    inv_J0: jax.Array
+    it: jax.Array       # Newton iterations
+    n_mu: jax.Array     # barrier decreases
+    converged: jax.Array
+    failed: jax.Array   # line search or factorisation failure, non-finite values
+    finite: jax.Array   # the values at x are finite
+    # first-order residuals at x (the strict tests), for the Solution
+    stat: jax.Array
+    feas: jax.Array
+    comp: jax.Array
+    alpha: jax.Array    # last primal step length (diagnostics)
+
+
+class IPResult(NamedTuple):
+    solution: Solution
+    ok: jax.Array       # the interior point reached its tolerances (before the polish)
+
+
+def _max_step(v, dv, tau):
+    """Largest alpha in (0, 1] with v + alpha dv >= (1 - tau) v (v > 0)."""
+    neg = dv < 0
+    ratio = jnp.where(neg, -tau * v / jnp.where(neg, dv, -1.0), jnp.inf)
+    return jnp.minimum(1.0, jnp.min(ratio, initial=jnp.inf))
+
+
+def interior_point(nlp: NLP, x0, p, opt: SolverOptions) -> IPResult:
+    """The traced interior-point solve from x0 (projected onto A a <= b) at params p."""
+    start, body, cond, finish = _machine(nlp, p, opt)
+    return finish(jax.lax.while_loop(cond, body, start(x0)))
+
+
+def _machine(nlp: NLP, p, opt: SolverOptions):
+    """(start(x0) -> IPState, body, cond, finish(IPState) -> IPResult)."""
+    dt = jnp.float64
+    n = nlp.n_params
+    a_spec = jax.ShapeDtypeStruct((n,), dt)
+    size = lambda fn: 0 if fn is None else int(np.prod(jax.eval_shape(fn, a_spec, p).shape))
+    m, ne, ni = size(nlp.residual), size(nlp.equality), size(nlp.inequality)
+    nl = 0 if nlp.linear_A is None else int(np.shape(nlp.linear_A)[0])
+    nc = ni + nl
+    A = jnp.zeros((0, n), dt) if nl == 0 else jnp.asarray(np.asarray(nlp.linear_A, np.float64))
+    b = jnp.zeros((0,), dt) if nl == 0 else jnp.ravel(jnp.asarray(nlp.linear_b(p), dt))
+    F_fn = lambda a: nlp.stack(a, p)
+    F_compact = lambda a: nlp.stack_compact(a, p)
+    tol_s, tol_f, tol_c = opt.tol_stationarity, opt.tol_feasibility, opt.tol_complementarity
+    mu_min = 1e-6 * min(tol_c, tol_f)
+    kappa_sigma = 1e10
+
+    def split(F, x):
+        r, h, g = F[:m], F[m:m + ne], F[m + ne:]
+        c = jnp.concatenate([g, A @ x - b])
+        return r, h, c
+
+    def measures(F, x, s, mu, inv_J0):
+        """(theta, barrier objective): the filter's two measures at (x, s)."""
+        r, h, c = split(F, x)
+        theta = jnp.sum(jnp.abs(h)) + jnp.sum(jnp.abs(c + s))
+        return theta, inv_J0 * jnp.sum(r * r) - mu * jnp.sum(jnp.log(s))
+
+    def residuals(F, JF, x, s, y, z, inv_J0):
+        r, h, c = split(F, x)
+        Jr, Jh = JF[:m], JF[m:m + ne]
+        Jc = jnp.concatenate([JF[m + ne:], A])
+        grad_f = 2.0 * inv_J0 * (Jr.T @ r)
+        r_d = grad_f + Jh.T @ y + Jc.T @ z
+        scale = jnp.maximum(1.0, jnp.max(jnp.abs(grad_f), initial=0.0))
+        stat = jnp.max(jnp.abs(r_d), initial=0.0) / scale
+        feas = jnp.maximum(jnp.max(jnp.abs(h), initial=0.0),
+                           jnp.max(jnp.maximum(c, 0.0), initial=0.0))
+        comp = jnp.max(jnp.abs(jnp.minimum(-c, z)), initial=0.0)
+        return r, h, c, Jr, Jh, Jc, grad_f, r_d, stat, feas, comp
+
+    def barrier_error(stat, h, c, s, z, mu):
+        prim = jnp.maximum(jnp.max(jnp.abs(h), initial=0.0),
+                           jnp.max(jnp.abs(c + s), initial=0.0))
+        return jnp.maximum(jnp.maximum(stat, prim), jnp.max(jnp.abs(s * z - mu), initial=0.0))
+
+    def start(x0):
+        x0 = jnp.where(jnp.isfinite(x0), jnp.asarray(x0, dt).reshape(n), 0.0)
+        if nl:
+            s_lin = b - A @ x0
+            proj = solve_qp(jnp.eye(n, dtype=dt), jnp.zeros(n, dt), np.asarray(nlp.linear_A,
+                            np.float64), s_lin, max_iter=opt.qp_max_iter, tol=opt.qp_tol)
+            x0 = jnp.where(jnp.any(s_lin < 0), x0 + proj.d, x0)
+        F = F_fn(x0)
+        r, h, c = split(F, x0)
+        J = jnp.sum(r * r)
+        inv_J0 = 1.0 / jnp.where(J > 0, J, 1.0)
+        # slacks pushed into the interior as IPOPT does (bound_push 1e-2)
+        s0 = jnp.maximum(-c, 1e-2 * jnp.maximum(1.0, jnp.abs(c)))
+        z0 = 0.1 / s0          # centred: s z = mu0
+        inf = jnp.asarray(jnp.inf, dt)
+        ok = jnp.all(jnp.isfinite(F))
+        theta0 = jnp.sum(jnp.abs(h)) + jnp.sum(jnp.abs(c + s0))
+        lim = jnp.stack([1e-4, 1e4]) * jnp.maximum(1.0, theta0)
+        return IPState(x0, s0, jnp.zeros((ne,), dt), z0, jnp.asarray(0.1, dt),
+                       jnp.full((_FILTER, 2), jnp.inf, dt), jnp.asarray(0), lim,
+                       jnp.asarray(0.0, dt), inv_J0,
+                       jnp.asarray(0), jnp.asarray(0), jnp.asarray(False), ~ok, ok, inf, inf, inf,
+                       jnp.asarray(0.0, dt))
+
+    def hessian(x, r, y, z, inv_J0, Jr):
+        w = jax.lax.stop_gradient(jnp.concatenate([2.0 * inv_J0 * r, y, z[:ni]]))
+        return (2.0 * inv_J0 * (Jr.T @ Jr)
+                + jax.hessian(lambda a: jnp.dot(w, F_compact(a)))(x))
+
+    def factor(K, delta_last):
+        """(Cholesky of K + delta I, delta): IPOPT's inertia-correction schedule."""
+        eye = jnp.eye(n, dtype=dt)
+        L0 = jnp.linalg.cholesky(K)
+        ok0 = jnp.all(jnp.isfinite(L0))
+        big = jnp.maximum(jnp.max(jnp.abs(jnp.diag(K))), 1.0)
+        d_first = jnp.where(delta_last > 0, jnp.maximum(1e-20, delta_last / 3.0), 1e-4)
+        grow = jnp.where(delta_last > 0, 8.0, 100.0)
+
+        def cond(c):
+            return ~c[2] & (c[1] < 1e40 * big)
+
+        def body(c):
+            _, d, _ = c
+            L = jnp.linalg.cholesky(K + d * eye)
+            ok = jnp.all(jnp.isfinite(L))
+            return (L, jnp.where(ok, d, d * grow), ok)
+
+        L1 = jnp.linalg.cholesky(K + d_first * eye)
+        init = (L1, d_first, jnp.all(jnp.isfinite(L1)))
+        init = (L1, jnp.where(init[2], d_first, d_first * grow), init[2])
+        L, d, ok = jax.lax.cond(ok0, lambda: (L0, jnp.asarray(0.0, dt), ok0),
+                                lambda: jax.lax.while_loop(cond, body, init))
+        return L, d, ok
+
+    def step(st: IPState, F, JF):
+        x, s, y, z, mu = st.x, st.s, st.y, st.z, st.mu
+        r, h, c, Jr, Jh, Jc, grad_f, r_d, stat, feas, comp = residuals(
+            F, JF, x, s, y, z, st.inv_J0)
+        # barrier decreases (several in one iteration if the error allows)
+        n_mu = st.n_mu
+        for _ in range(4):
+            dec = (barrier_error(stat, h, c, s, z, mu) <= 10.0 * mu) & (mu > mu_min)
+            mu = jnp.where(dec, jnp.maximum(mu_min, jnp.minimum(0.2 * mu, mu ** 1.5)), mu)
+            n_mu = n_mu + dec
+        tau = jnp.maximum(0.99, 1.0 - mu)
+        W = hessian(x, r, y, z, st.inv_J0, Jr)
+        W = 0.5 * (W + W.T)
+        Sigma = z / s
+        K = W + Jc.T @ (Sigma[:, None] * Jc)
+        if ne:
+            # K + rho JhᵀJh is positive definite iff K is on the null space of Jh (for rho
+            # large enough): the inertia IPOPT asks for, tested by one Cholesky; the
+            # Newton step is the same (rhs shifted by -rho Jhᵀ h, as Jh dx = -h)
+            JhJh = Jh.T @ Jh
+            rho = 1e2 * jnp.maximum(jnp.max(jnp.abs(jnp.diag(K))), 1.0) / jnp.maximum(
+                jnp.max(jnp.diag(JhJh)), 1e-300)
+            K = K + rho * JhJh
+        L, delta, fac_ok = factor(K, st.delta)
+        solve_K = lambda v: jax.scipy.linalg.cho_solve((L, True), v)
+        r_p = c + s
+        r_c = mu - s * z
+
+        def direction(r_p, h):
+            """(dx, dy, ds, dz) of the Newton system for primal residuals (r_p, h)."""
+            rhs = -r_d - Jc.T @ ((r_c + z * r_p) / s)
+            if ne:
+                rhs = rhs - rho * (Jh.T @ h)
+                dy = jnp.linalg.solve(Mschur, Jh @ solve_K(rhs) + h)
+                dx = solve_K(rhs) - KiJ @ dy
+            else:
+                dy = jnp.zeros((0,), dt)
+                dx = solve_K(rhs)
+            ds = -r_p - Jc @ dx
+            return dx, dy, ds, (r_c - z * ds) / s
+
+        if ne:
+            KiJ = solve_K(Jh.T)                                  # (n, ne)
+            Mschur = Jh @ KiJ + 1e-12 * jnp.eye(ne, dtype=dt)
+        dx, dy, ds, dz = direction(r_p, h)
+        a_max = _max_step(s, ds, tau)
+        a_z = _max_step(z, dz, tau)
+        # filter line search (Waechter & Biegler 2006): a trial is acceptable if it lowers
+        # the violation theta or the barrier objective enough and is not dominated by an
+        # earlier iterate; near feasibility with a descent direction, Armijo on the
+        # barrier objective instead ("f-type" steps, which do not enter the filter)
+        filt = jnp.where(n_mu > st.n_mu, jnp.inf, st.filt)       # new mu: empty filter
+        theta0, phib0 = measures(F, x, s, mu, st.inv_J0)
+        dphi = grad_f @ dx - mu * jnp.sum(ds / s)
+        theta_min, theta_max = st.theta_lim[0], st.theta_lim[1]
+        switching = (dphi < 0)
+
+        def acceptable(alpha, th, ph):
+            f_type = switching & (alpha * (-dphi) ** 2.3 > theta0 ** 1.1) & (theta0 <= theta_min)
+            armijo = ph <= phib0 + 1e-4 * alpha * dphi
+            suff = (th <= (1.0 - 1e-5) * theta0) | (ph <= phib0 - 1e-8 * theta0)
+            dominated = jnp.any((th >= filt[:, 0]) & (ph >= filt[:, 1]))
+            ok = (jnp.where(f_type, armijo, suff) & ~dominated & (th <= theta_max)
+                  & jnp.isfinite(th) & jnp.isfinite(ph))
+            return ok, f_type
+
+        def trial(alpha):
+            xt, stt = x + alpha * dx, s + alpha * ds
+            Ft = F_fn(xt)
+            th, ph = measures(Ft, xt, stt, mu, st.inv_J0)
+            return Ft, xt, stt, th, ph
+
+        F1, xt, stt, th1, ph1 = trial(a_max)
+        full, ftype1 = acceptable(a_max, th1, ph1)
+
+        def soc():
+            """IPOPT's second-order correction of a rejected full step: the same system,
+            the constraint residuals replaced by their values at the trial point (the
+            curvature a linearisation misses, the Maratos effect)."""
+            _, h1, c1 = split(F1, xt)
+            dx2, dy2, ds2, dz2 = direction(a_max * r_p + (c1 + stt), a_max * h + h1)
+            a2 = _max_step(s, ds2, tau)
+            x2, s2 = x + a2 * dx2, s + a2 * ds2
+            th2, ph2 = measures(F_fn(x2), x2, s2, mu, st.inv_J0)
+            ok2, ft2 = acceptable(a_max, th2, ph2)
+            return ok2, ft2, x2, s2, y + a2 * dy2, z + _max_step(z, dz2, tau) * dz2
+
+        no_soc = lambda: (jnp.asarray(False), jnp.asarray(False), x, s, y, z)
+        soc_ok, ftype2, x_soc, s_soc, y_soc, z_soc = jax.lax.cond(
+            full | (th1 < theta0), no_soc, soc)
+
+        def ls_cond(c):
+            alpha, ok, _, k = c
+            return ~ok & (alpha > 1e-12)
+
+        def ls_body(c):
+            alpha, _, _, k = c
+            alpha = 0.5 * alpha
+            _, _, _, th, ph = trial(alpha)
+            ok, ft = acceptable(alpha, th, ph)
+            return alpha, ok, ft, k + 1
+
+        alpha, ok, f_type, k = jax.lax.while_loop(
+            ls_cond, ls_body, (a_max, full | soc_ok, jnp.where(soc_ok, ftype2, ftype1), 0))
+        # theta-type steps enter the filter
+        filt = jnp.where(f_type, filt, filt.at[st.filt_k].set(
+            jnp.stack([(1.0 - 1e-5) * theta0, phib0 - 1e-8 * theta0])))
+        filt_k = jnp.where(f_type, st.filt_k, (st.filt_k + 1) % filt.shape[0])
+        dphi = jnp.where(ok, dphi, jnp.nan)
+        ls_ok = ok & fac_ok
+        if _DEBUG:
+            jax.debug.print("|dx| {a} amax {b} az {c} theta {d} th1 {e} phib {f} ph1 {g} "
+                            "dphi {h} soc {i} ftype {j}", a=jnp.max(jnp.abs(dx)), b=a_max,
+                            c=a_z, d=theta0, e=th1, f=phib0, g=ph1, h=dphi, i=soc_ok,
+                            j=f_type)
+        x_n = jnp.where(soc_ok, x_soc, x + alpha * dx)
+        s_n = jnp.where(soc_ok, s_soc, s + alpha * ds)
+        z_n = jnp.where(soc_ok, z_soc, z + jnp.minimum(alpha, a_z) * dz)
+        z_n = jnp.clip(z_n, mu / (kappa_sigma * s_n), kappa_sigma * mu / s_n)
+        y_n = jnp.where(soc_ok, y_soc, y + alpha * dy)
+        new = st._replace(x=x_n, s=s_n, y=y_n, z=z_n, mu=mu, filt=filt, filt_k=filt_k,
+                          delta=delta,
+                          it=st.it + 1, n_mu=n_mu, stat=stat, feas=feas, comp=comp,
+                          alpha=alpha)
+        return jax.tree.map(lambda a, o: jnp.where(ls_ok, a, o), new, st)._replace(
+            failed=~ls_ok, it=st.it + 1)
+
+    def body(st: IPState) -> IPState:
+        F, JF = nlp.stack_and_jacobian(st.x, p)
+        finite = jnp.all(jnp.isfinite(F)) & jnp.all(jnp.isfinite(JF))
+        r, h, c, *_, stat, feas, comp = residuals(F, JF, st.x, st.s, st.y, st.z, st.inv_J0)
+        conv = (stat <= tol_s) & (feas <= tol_f) & (comp <= tol_c)
+        here = st._replace(stat=stat, feas=feas, comp=comp, converged=conv & finite,
+                           failed=~finite, finite=finite)
+        return jax.lax.cond(conv | ~finite, lambda: here, lambda: step(here, F, JF))
+
+    def cond(st: IPState):
+        return ~st.converged & ~st.failed & (st.it < opt.interior_max_iter)
+
+    def finish(st: IPState) -> IPResult:
+        F = F_fn(st.x)
+        r, h, c = split(F, st.x)
+        J0 = 1.0 / st.inv_J0
+        # strict first-order test at the final point (the loop's last residuals are at st.x
+        # when it stopped on its test; after the cap they are one step behind)
+        sol = Solution(
+            params=st.x, objective=jnp.sum(r * r), residual=r,
+            multipliers_eq=J0 * st.y, multipliers_ineq=J0 * st.z[:ni],
+            multipliers_linear=J0 * st.z[ni:],
+            max_violation=jnp.maximum(st.feas, 0.0), kkt=KKT(st.stat, st.feas, st.comp),
+            active_ineq=(c[:ni] >= -opt.active_tol) | (st.z[:ni] > st.s[:ni]),
+            active_linear=(c[ni:] >= -opt.active_tol) | (st.z[ni:] > st.s[ni:]),
+            cost_scale=J0, outer_iterations=st.n_mu, inner_iterations=st.it,
+            status=jnp.where(st.converged & (st.comp <= tol_c), int(Status.CONVERGED),
+                             jnp.where(~st.finite, int(Status.NON_FINITE),
+                                       jnp.where(st.failed, int(Status.STALLED),
+                                                 int(Status.MAX_ITERATIONS)))))
+        return IPResult(sol, st.converged)
+
+    return start, body, cond, finish
