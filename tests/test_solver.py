@@ -14,6 +14,14 @@ from jrider.solver import KKT, Solution, SolverOptions, Status, solve
 
 TIGHT = SolverOptions(tol_stationarity=1e-10, tol_feasibility=1e-10,
                       tol_complementarity=1e-10)
+AL = dict(method="augmented_lagrangian")
+# the known-optimum tests run each method alone ("auto" is the interior point when it
+# converges, which these problems check)
+METHODS = pytest.mark.parametrize("method", ["interior", "augmented_lagrangian"])
+
+
+def _tight(method):
+    return dataclasses.replace(TIGHT, method=method)
 
 
 # ------------------------------------------------------------------ problems ---
@@ -106,8 +114,9 @@ def _check_kkt(sol: Solution, tol=1e-8):
 
 # ------------------------------------------------------------------- known optima ---
 
-def test_convex_qp_with_active_inequalities():
-    sol = solve(QP, x0=jnp.zeros(3), options=TIGHT)
+@METHODS
+def test_convex_qp_with_active_inequalities(method):
+    sol = solve(QP, x0=jnp.zeros(3), options=_tight(method))
     _check_kkt(sol)
     np.testing.assert_allclose(sol.params, QP_X, atol=1e-8)
     np.testing.assert_allclose(sol.multipliers_linear, [QP_Y[0], 0.0], atol=1e-7)
@@ -120,7 +129,7 @@ def test_convex_qp_with_active_inequalities():
 
 def test_convex_qp_both_inequality_models():
     for model in ("piecewise", "active"):
-        sol = solve(QP, x0=jnp.zeros(3), options=dataclasses.replace(TIGHT, inequality_model=model))
+        sol = solve(QP, x0=jnp.zeros(3), options=dataclasses.replace(TIGHT, inequality_model=model, **AL))
         _check_kkt(sol)
         np.testing.assert_allclose(sol.params, QP_X, atol=1e-8)
 
@@ -172,15 +181,17 @@ def test_step_qp_with_penalised_rows_is_optimal():
     np.testing.assert_allclose(half.z, full.z, rtol=1e-9, atol=1e-11)
 
 
-def test_start_outside_linear_limits():
-    sol = solve(QP, x0=jnp.array([10.0, -10.0, 10.0]), options=TIGHT)
+@METHODS
+def test_start_outside_linear_limits(method):
+    sol = solve(QP, x0=jnp.array([10.0, -10.0, 10.0]), options=_tight(method))
     _check_kkt(sol)
     np.testing.assert_allclose(sol.params, QP_X, atol=1e-8)
 
 
-def test_equality_constrained_sphere():
+@METHODS
+def test_equality_constrained_sphere(method):
     c = np.array([1.0, 2.0, 2.0])
-    sol = solve(SPHERE, x0=jnp.array([1.0, 0.0, 0.0]), options=TIGHT)
+    sol = solve(SPHERE, x0=jnp.array([1.0, 0.0, 0.0]), options=_tight(method))
     _check_kkt(sol)
     np.testing.assert_allclose(sol.params, c / 3.0, atol=1e-8)
     # 2 (x - c) + 2 lam x = 0 at x = c/|c|  =>  lam = |c| - 1 = 2
@@ -188,9 +199,10 @@ def test_equality_constrained_sphere():
     np.testing.assert_allclose(sol.objective, 4.0, atol=1e-8)
 
 
-def test_nonconvex_hs071():
+@METHODS
+def test_nonconvex_hs071(method):
     x_ref, (lam, mu, nu) = _hs071_reference()
-    sol = solve(HS071, x0=jnp.array([1.0, 5.0, 5.0, 1.0]), options=TIGHT)
+    sol = solve(HS071, x0=jnp.array([1.0, 5.0, 5.0, 1.0]), options=_tight(method))
     _check_kkt(sol)
     np.testing.assert_allclose(sol.params, x_ref, atol=1e-8)
     np.testing.assert_allclose(sol.objective, 17.0140172891519, rtol=1e-9)
@@ -200,8 +212,9 @@ def test_nonconvex_hs071():
     assert bool(sol.active_linear[4]) and int(np.sum(sol.active_linear)) == 1
 
 
-def test_unconstrained_rosenbrock():
-    sol = solve(ROSENBROCK, x0=jnp.array([-1.2, 1.0]), options=TIGHT)
+@METHODS
+def test_unconstrained_rosenbrock(method):
+    sol = solve(ROSENBROCK, x0=jnp.array([-1.2, 1.0]), options=_tight(method))
     _check_kkt(sol)
     np.testing.assert_allclose(sol.params, [1.0, 1.0], atol=1e-8)
     assert sol.multipliers_eq.shape == (0,) and sol.multipliers_linear.shape == (0,)
@@ -249,6 +262,32 @@ def test_infeasible_mixed_keeps_linear_limits():
     np.testing.assert_allclose(sol.max_violation, 2.0, atol=1e-8)
 
 
+def test_interior_point_alone_never_calls_an_infeasible_problem_solved():
+    # the interior point has no restoration: on infeasible problems it must stop without
+    # CONVERGED (STALLED: no acceptable step), never with a silent guess; "auto" then
+    # hands the start to the augmented Lagrangian, which gives the verdict
+    for nlp, x0 in ((INFEASIBLE, [0.7]), (MIXED_INFEASIBLE, [0.0]), (LINEAR_INFEASIBLE, [0.0])):
+        ip = solve(nlp, x0=jnp.array(x0), options=SolverOptions(method="interior"))
+        assert int(ip.status) == Status.STALLED, ip.status_name
+        assert float(ip.max_violation) >= 0.99
+        auto = solve(nlp, x0=jnp.array(x0))
+        assert int(auto.status) == Status.INFEASIBLE, auto.status_name
+
+
+def test_auto_is_the_interior_point_where_it_converges():
+    x0 = jnp.array([1.0, 5.0, 5.0, 1.0])
+    auto = solve(HS071, x0=x0, options=TIGHT)
+    ip = solve(HS071, x0=x0, options=_tight("interior"))
+    np.testing.assert_array_equal(auto.params, ip.params)
+    assert int(auto.inner_iterations) == int(ip.inner_iterations) < 30
+
+
+def test_interior_point_iteration_cap_is_reported():
+    sol = solve(HS071, x0=jnp.array([1.0, 5.0, 5.0, 1.0]),
+                options=SolverOptions(method="interior", interior_max_iter=3))
+    assert int(sol.status) == Status.MAX_ITERATIONS and int(sol.inner_iterations) == 3
+
+
 # A feasible problem (optimum x = 1) on which the augmented Lagrangian, with penalties
 # and multipliers capped this low, can only reach a stationary point at x ~ 1.2.
 CAPPED = NLP(n_params=1, residual=lambda a, p: a - 3.0, inequality=lambda a, p: a - 1.0)
@@ -257,10 +296,10 @@ CAPPED_OPTIONS = dict(penalty_init=1.0, penalty_max=2.0, multiplier_max=0.01, ma
 
 def test_restoration_overturns_a_false_infeasible_verdict():
     stuck = solve(CAPPED, x0=jnp.zeros(1),
-                  options=SolverOptions(feasibility_restoration=False, **CAPPED_OPTIONS))
+                  options=SolverOptions(feasibility_restoration=False, **CAPPED_OPTIONS, **AL))
     assert int(stuck.status) == Status.INFEASIBLE      # the verdict without restoration
     assert float(stuck.max_violation) > 0.1
-    sol = solve(CAPPED, x0=jnp.zeros(1), options=SolverOptions(**CAPPED_OPTIONS))
+    sol = solve(CAPPED, x0=jnp.zeros(1), options=SolverOptions(**CAPPED_OPTIONS, **AL))
     # restoration reaches x <= 1; from there the KKT-Newton step certifies the optimum
     _check_kkt(sol)
     np.testing.assert_allclose(sol.params, [1.0], atol=1e-10)
@@ -282,9 +321,9 @@ def test_restoration_tries_again_from_the_start():
     # been shown feasible: no INFEASIBLE verdict.
     kw = dict(penalty_init=0.05, penalty_max=0.1, multiplier_max=0.01, max_outer=20)
     x0 = jnp.array([1.2])
-    stuck = solve(TWO_BASINS, x0=x0, options=SolverOptions(feasibility_restoration=False, **kw))
+    stuck = solve(TWO_BASINS, x0=x0, options=SolverOptions(feasibility_restoration=False, **kw, **AL))
     assert int(stuck.status) == Status.INFEASIBLE and float(stuck.params[0]) > 4.0
-    sol = solve(TWO_BASINS, x0=x0, options=SolverOptions(**kw))
+    sol = solve(TWO_BASINS, x0=x0, options=SolverOptions(**kw, **AL))
     assert int(sol.status) == Status.MAX_ITERATIONS, sol.status_name
     assert int(sol.outer_iterations) == 20
 
@@ -301,14 +340,15 @@ def test_restoration_verdict_is_a_stationary_point_of_the_violation():
 
 # --------------------------------------------------------------------- jit / vmap ---
 
-def test_vmap_over_params_equals_separate_solves():
+@METHODS
+def test_vmap_over_params_equals_separate_solves(method):
     cs = jnp.array([[1.0, 2.0, 2.0], [0.5, 0.1, 0.0], [-3.0, 1.0, 0.2], [0.0, 0.0, 2.0],
                     [0.3, -0.4, 0.0], [1.0, 1.0, 1.0]])
     x0 = jnp.array([1.0, 0.0, 0.0])
-    batched = jax.vmap(lambda c: solve(SPHERE, x0=x0, params=c, options=TIGHT))(cs)
+    batched = jax.vmap(lambda c: solve(SPHERE, x0=x0, params=c, options=_tight(method)))(cs)
     assert batched.params.shape == (6, 3) and batched.kkt.stationarity.shape == (6,)
     for i, c in enumerate(cs):
-        one = solve(SPHERE, x0=x0, params=c, options=TIGHT)
+        one = solve(SPHERE, x0=x0, params=c, options=_tight(method))
         np.testing.assert_allclose(batched.params[i], one.params, atol=1e-10, rtol=0)
         np.testing.assert_allclose(batched.multipliers_eq[i], one.multipliers_eq, atol=1e-9)
         # (iteration counts may differ by one: batched and single arithmetic round
@@ -318,12 +358,13 @@ def test_vmap_over_params_equals_separate_solves():
     assert all(n == "CONVERGED" for n in batched.status_name)
 
 
-def test_vmap_over_starts_and_jit():
+@METHODS
+def test_vmap_over_starts_and_jit(method):
     starts = jnp.array([[1.0, 5.0, 5.0, 1.0], [2.0, 2.0, 2.0, 2.0], [4.0, 4.0, 1.0, 2.0]])
-    f = jax.jit(jax.vmap(lambda x0: solve(HS071, x0=x0, options=TIGHT)))
+    f = jax.jit(jax.vmap(lambda x0: solve(HS071, x0=x0, options=_tight(method))))
     batched = f(starts)
     for i in range(len(starts)):
-        one = solve(HS071, x0=starts[i], options=TIGHT)
+        one = solve(HS071, x0=starts[i], options=_tight(method))
         np.testing.assert_allclose(batched.params[i], one.params, atol=1e-10, rtol=0)
         assert int(batched.status[i]) == int(one.status)
 
@@ -363,9 +404,10 @@ def _slsqp(nlp, x0):
     return r.x, float(r.fun), viol
 
 
-def test_against_slsqp_random_nonconvex():
+@METHODS
+def test_against_slsqp_random_nonconvex(method):
     nlp = _random_problem()
-    sol = solve(nlp, x0=jnp.zeros(10))
+    sol = solve(nlp, x0=jnp.zeros(10), options=SolverOptions(method=method))
     _check_kkt(sol)
     J = float(sol.objective)
     _, J_sl, viol_sl = _slsqp(nlp, np.zeros(10))
@@ -390,7 +432,13 @@ def test_options_and_status_api():
         SolverOptions(inequality_model="smooth")
     with pytest.raises(ValueError, match="feasibility_restoration"):
         SolverOptions(feasibility_restoration="yes")
-    assert [s.name for s in Status] == ["CONVERGED", "INFEASIBLE", "MAX_ITERATIONS", "NON_FINITE"]
+    with pytest.raises(ValueError, match="method"):
+        SolverOptions(method="ipopt")
+    with pytest.raises(ValueError, match="interior_max_iter"):
+        SolverOptions(interior_max_iter=0)
+    assert SolverOptions().method == "auto"
+    assert [s.name for s in Status] == ["CONVERGED", "INFEASIBLE", "MAX_ITERATIONS",
+                                        "NON_FINITE", "STALLED"]
     assert issubclass(KKT, tuple) and "params" in Solution._fields
 
 
@@ -401,9 +449,9 @@ def test_kkt_newton_polish_finishes_a_stopped_solve():
     converged; Newton on the active set's KKT system then reaches the known HS071 point."""
     x_ref, (lam, mu, nu) = _hs071_reference()
     x0 = jnp.array([1.0, 5.0, 5.0, 1.0])
-    raw = solve(HS071, x0=x0, options=dataclasses.replace(TIGHT, max_outer=2, kkt_newton_steps=0))
+    raw = solve(HS071, x0=x0, options=dataclasses.replace(TIGHT, max_outer=2, kkt_newton_steps=0, **AL))
     assert int(raw.status) == Status.MAX_ITERATIONS
-    sol = solve(HS071, x0=x0, options=dataclasses.replace(TIGHT, max_outer=2))
+    sol = solve(HS071, x0=x0, options=dataclasses.replace(TIGHT, max_outer=2, **AL))
     _check_kkt(sol)
     np.testing.assert_allclose(sol.params, x_ref, atol=1e-8)
     np.testing.assert_allclose(sol.multipliers_eq, [lam], atol=1e-6)

@@ -47,14 +47,23 @@ def trot8():
     return problem, jrider.solve(problem)
 
 
+def test_trot_np8_interior_point_is_no_worse_than_the_augmented_lagrangian(trot8):
+    # both from a = 0: the interior point's optimum (976 905 in the sixth session) is no
+    # higher than the augmented Lagrangian's (983 694); IPOPT from a = 0: 996 381
+    problem, sol = trot8
+    al = jrider.solve(problem, options=SolverOptions(method="augmented_lagrangian"))
+    assert int(al.status) == Status.CONVERGED, al.status_name
+    assert float(sol.objective) <= float(al.objective) * (1 + 1e-6)
+
+
 def test_trot_np8_converges(trot8):
     _, sol = trot8
     assert int(sol.status) == Status.CONVERGED, sol.status_name
     assert float(sol.max_violation) <= 1e-8
     assert float(sol.kkt.stationarity) <= 1e-8 and float(sol.kkt.complementarity) <= 1e-8
     assert np.all(np.asarray(sol.multipliers_ineq) >= -1e-8)
-    # The acceleration ends the solve well before the outer-iteration cap.
-    assert int(sol.outer_iterations) < jrider.SolverOptions().max_outer
+    # the default ("auto") is the interior point here: it converges, well before its cap
+    assert int(sol.inner_iterations) < jrider.SolverOptions().interior_max_iter // 2
 
 
 def test_trot_np8_is_a_local_optimum_slsqp_cannot_improve(trot8):
@@ -83,9 +92,10 @@ def test_restoration_from_the_start_rescues_a_stalled_weighting(trot8):
     problem, _ = trot8
     w = log_uniform_weights(16, low=0.1, high=10.0, seed=0)[11]
     nlp = dataclasses.replace(problem.nlp, params=problem.params.replace(weights=jax.numpy.asarray(w)))
-    stuck = jrider.solve(nlp, options=SolverOptions(feasibility_restoration=False))
+    AL = dict(method="augmented_lagrangian")
+    stuck = jrider.solve(nlp, options=SolverOptions(feasibility_restoration=False, **AL))
     assert int(stuck.status) == Status.INFEASIBLE and float(stuck.max_violation) > 1e-3
-    sol = jrider.solve(nlp)
+    sol = jrider.solve(nlp, options=SolverOptions(**AL))
     assert int(sol.status) == Status.CONVERGED, sol.status_name
     assert float(sol.max_violation) <= 1e-8
     x, J, viol = _slsqp(nlp, sol.params, maxiter=200)

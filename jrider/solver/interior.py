@@ -165,13 +165,23 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
         return (2.0 * inv_J0 * (Jr.T @ Jr)
                 + jax.hessian(lambda a: jnp.dot(w, F_compact(a)))(x))
 
-    def factor(K, delta_last):
-        """(Cholesky of K + delta I, delta): IPOPT's inertia-correction schedule."""
+    def factor(K, delta_last, w_scale):
+        """(Cholesky of K + delta I, delta, ok): IPOPT's inertia-correction schedule. A
+        factor with a squared pivot below 1e-10 w_scale (the Hessian's largest diagonal
+        entry, at least 1) counts as failed: a numerically singular K gives no usable
+        step. (Not relative to K's own diagonal, whose barrier terms z/s grow without bound
+        as mu -> 0 while the null-space curvature stays that of the Hessian.)"""
         eye = jnp.eye(n, dtype=dt)
-        L0 = jnp.linalg.cholesky(K)
-        ok0 = jnp.all(jnp.isfinite(L0))
-        big = jnp.maximum(jnp.max(jnp.abs(jnp.diag(K))), 1.0)
-        d_first = jnp.where(delta_last > 0, jnp.maximum(1e-20, delta_last / 3.0), 1e-4)
+        big = jnp.maximum(jnp.max(jnp.abs(jnp.diag(K))), 1e-300)
+
+        def chol(d):
+            L = jnp.linalg.cholesky(K + d * eye)
+            ok = jnp.all(jnp.isfinite(L)) & (jnp.min(jnp.diag(L)) ** 2 > 1e-10 * w_scale)
+            return L, ok
+
+        L0, ok0 = chol(0.0)
+        d_first = jnp.where(delta_last > 0, jnp.maximum(1e-20, delta_last / 3.0),
+                            1e-4 * jnp.minimum(big, 1.0))
         grow = jnp.where(delta_last > 0, 8.0, 100.0)
 
         def cond(c):
@@ -179,16 +189,15 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
 
         def body(c):
             _, d, _ = c
-            L = jnp.linalg.cholesky(K + d * eye)
-            ok = jnp.all(jnp.isfinite(L))
-            return (L, jnp.where(ok, d, d * grow), ok)
+            d = d * grow
+            L, ok = chol(d)
+            return L, d, ok
 
-        L1 = jnp.linalg.cholesky(K + d_first * eye)
-        init = (L1, d_first, jnp.all(jnp.isfinite(L1)))
-        init = (L1, jnp.where(init[2], d_first, d_first * grow), init[2])
-        L, d, ok = jax.lax.cond(ok0, lambda: (L0, jnp.asarray(0.0, dt), ok0),
-                                lambda: jax.lax.while_loop(cond, body, init))
-        return L, d, ok
+        def search():
+            L1, ok1 = chol(d_first)
+            return jax.lax.while_loop(cond, body, (L1, d_first, ok1))
+
+        return jax.lax.cond(ok0, lambda: (L0, jnp.asarray(0.0, dt), ok0), search)
 
     def step(st: IPState, F, JF):
         x, s, y, z, mu = st.x, st.s, st.y, st.z, st.mu
@@ -213,7 +222,7 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
             rho = 1e2 * jnp.maximum(jnp.max(jnp.abs(jnp.diag(K))), 1.0) / jnp.maximum(
                 jnp.max(jnp.diag(JhJh)), 1e-300)
             K = K + rho * JhJh
-        L, delta, fac_ok = factor(K, st.delta)
+        L, delta, fac_ok = factor(K, st.delta, jnp.maximum(jnp.max(jnp.abs(jnp.diag(W))), 1.0))
         solve_K = lambda v: jax.scipy.linalg.cho_solve((L, True), v)
         r_p = c + s
         r_c = mu - s * z

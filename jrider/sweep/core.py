@@ -407,10 +407,46 @@ def run_batch(problem, batched, x0, *, chunk=None, options=None, mesh=None,
     nd = _sh.n_devices(mesh)
     B = int(x0.shape[0])
     chunk = _sh.round_chunk(default_chunk(B, mesh) if chunk is None else chunk, nd)
-    if schedule == "refill":
-        sol, terms, raw, c_s, s_s = _run_slots(prob, nlp, base, batched, x0, chunk,
-                                               options, mesh, progress)
+    method = options.method
+    if method == "augmented_lagrangian":
+        run = _run_slots if schedule == "refill" else _run_chunks
+        sol, terms, raw, c_s, s_s = run(prob, nlp, base, batched, x0, chunk, options, mesh,
+                                        progress)
         return sol, terms, raw, chunk, nd, c_s, s_s
+    # the interior point on every member (chunks: it has no rounds to refill between),
+    # then, for "auto", the augmented Lagrangian on the members it did not converge
+    ip_opt = dataclasses.replace(options, method="interior")
+    auto = method == "auto"
+    sol, terms, raw, c_s, s_s = _run_chunks(
+        prob, nlp, base, batched, x0, chunk, ip_opt, mesh, progress,
+        count=(lambda out: int(np.sum(out[0].status == int(Status.CONVERGED)))) if auto else None)
+    redo = np.flatnonzero(sol.status != int(Status.CONVERGED)) if auto else np.zeros(0, int)
+    if redo.size:
+        al_opt = dataclasses.replace(options, method="augmented_lagrangian")
+        n_ok = B - redo.size
+        sub = jax.tree_util.tree_map(lambda v: np.asarray(v)[redo], batched)
+        run = _run_slots if schedule == "refill" else _run_chunks
+        sub_progress = None if progress is None else (
+            lambda done, _b, dt: progress(n_ok + done, B, dt))
+        out = run(prob, nlp, base, sub, x0[redo], chunk, al_opt, mesh, sub_progress)
+        def put(full, part):
+            if full is None:
+                return None
+            full = np.array(full)
+            full[redo] = part
+            return full
+        sol = jax.tree_util.tree_map(put, sol, out[0])
+        terms = jax.tree_util.tree_map(put, terms, out[1])
+        raw = jax.tree_util.tree_map(put, raw, out[2])
+        c_s, s_s = c_s + out[3], s_s + out[4]
+    return sol, terms, raw, chunk, nd, c_s, s_s
+
+
+def _run_chunks(prob, nlp, base, batched, x0, chunk, options, mesh, progress, count=None):
+    """Static chunks of ``chunk`` members, each run to the end of its slowest member.
+    Returns (Solution, terms, raw, compile_s, solve_s), host numpy, in member order.
+    count(out) -> members of a chunk that progress reports as done (default: all)."""
+    B = int(x0.shape[0])
     fn, store = _chunk_function(prob, nlp, options, mesh, tuple(batched))
     base_dev = _sh.replicate(base, mesh)
     outs, compile_s, solve_s = [], 0.0, 0.0
@@ -422,15 +458,15 @@ def run_batch(problem, batched, x0, *, chunk=None, options=None, mesh=None,
         compile_s += dt
         t = time.perf_counter()
         out = _sh.gather(exe(xs, vs, base_dev))
-        outs.append(jax.tree_util.tree_map(lambda v: v[:keep], out))
+        out = jax.tree_util.tree_map(lambda v: v[:keep], out)
+        outs.append(out)
         dt = time.perf_counter() - t
         solve_s += dt
-        n_done += keep
+        n_done += keep if count is None else count(out)
         if progress is not None:
             progress(n_done, B, dt)
-    cat = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *outs)
-    sol, terms, raw = cat
-    return sol, terms, raw, chunk, nd, compile_s, solve_s
+    sol, terms, raw = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *outs)
+    return sol, terms, raw, compile_s, solve_s
 
 
 def default_chunk(B: int, mesh) -> int:
@@ -471,6 +507,12 @@ def sweep(problem, *, weights=None, postures=None, models=None, saddles=None, x0
     iterates as a single solve. progress(done, B, seconds since the last call) whenever
     members finish. mesh: a 1-D ``"batch"`` mesh (default every device). Members are
     independent: a failed member has its own status.
+
+    With ``options.method`` "auto" (the default) every member is first solved by the
+    interior-point method, in static chunks of ``chunk``; the members it did not converge
+    are then solved by the augmented Lagrangian from their starts, by ``schedule``. So
+    each member gets what a single :func:`jrider.solve` gives it. "interior" stops after
+    the first stage; "augmented_lagrangian" runs only the second.
     """
     prob, nlp, base = _resolve(problem)
     batched, x0, B = prepare_batch(problem, weights=weights, postures=postures, models=models,
