@@ -10,7 +10,9 @@ Times are warm wall-clock medians over the repeats; JAX compile times (jrider's 
 the peers' jitted objective/gradient/Jacobians/Hessians) are reported separately. The
 local-optimality check starts SLSQP from jrider's solution: jrider's point passes if
 SLSQP finds no feasible point (violation <= 1e-6) lower by more than 1e-6 relative.
-Ratios are peer time / jrider time (> 1: jrider faster).
+Ratios are peer time / jrider time (> 1: jrider faster), jrider's being the default
+method ("auto": the interior point, plus the augmented Lagrangian where it did not
+converge); both methods are also timed alone.
 """
 from __future__ import annotations
 
@@ -74,13 +76,33 @@ def bench(n_pieces: int, *, repeats: int, peers, log=print) -> dict:
     problem = jrider.sitting_trot(n_pieces=n_pieces)
     n = problem.n_params
     log(f"\n== sitting trot, n_pieces = {n_pieces}: {n} parameters ==")
-    sol, c_s, times = time_jrider(problem, repeats=repeats)
-    rows = [dict(solver="jrider", seconds=statistics.median(times), compile_seconds=c_s,
+    # each method compiled and timed alone; the default ("auto") is the interior point,
+    # plus the augmented Lagrangian where the interior point did not converge: its row is
+    # composed from the two (time and compile summed when it falls back), which is what
+    # jrider.solve on concrete arrays runs
+    per = {}
+    for method in ("interior", "augmented_lagrangian"):
+        sol_m, c_m, t_m = time_jrider(problem, repeats=repeats, options=SolverOptions(method=method))
+        per[method] = (sol_m, c_m, statistics.median(t_m))
+        log(f"  jrider {method}: compile {c_m:.1f} s, warm {per[method][2]:.3f} s, "
+            f"J={float(sol_m.objective):.8g}, viol={float(sol_m.max_violation):.2e}, {sol_m.status_name}")
+    ip, al = per["interior"], per["augmented_lagrangian"]
+    fell_back = int(ip[0].status) != 0
+    sol = al[0] if fell_back else ip[0]
+    auto_s = ip[2] + (al[2] if fell_back else 0.0)
+    auto_c = ip[1] + (al[1] if fell_back else 0.0)
+    rows = [dict(solver="jrider (auto)", seconds=auto_s, compile_seconds=auto_c,
                  objective=float(sol.objective), violation=float(sol.max_violation),
                  iterations=f"{int(sol.outer_iterations)}/{int(sol.inner_iterations)}",
-                 status=sol.status_name, success=bool(sol.status == 0))]
-    log(f"  jrider: compile {c_s:.1f} s, warm {rows[0]['seconds']:.3f} s, J={rows[0]['objective']:.8g}, "
-        f"viol={rows[0]['violation']:.2e}, {rows[0]['status']}")
+                 status=sol.status_name + (" (after interior STALLED)" if fell_back else ""),
+                 success=bool(sol.status == 0))]
+    for method, label in (("interior", "jrider interior"), ("augmented_lagrangian", "jrider AL")):
+        s_m, c_m, t_m = per[method]
+        rows.append(dict(solver=label, seconds=t_m, compile_seconds=c_m,
+                         objective=float(s_m.objective), violation=float(s_m.max_violation),
+                         iterations=f"{int(s_m.outer_iterations)}/{int(s_m.inner_iterations)}",
+                         status=s_m.status_name, success=bool(s_m.status == 0)))
+    log(f"  jrider (auto): warm {auto_s:.3f} s, compile {auto_c:.1f} s, {rows[0]['status']}")
     fns = _peers.jax_functions(problem.nlp, problem.params,
                                hessians=any(p in ("trust-constr", "ipopt") for p in peers))
     log(f"  peers' JAX functions compiled in {fns.compile_seconds:.1f} s (exact Hessian of the "

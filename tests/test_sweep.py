@@ -174,7 +174,16 @@ def test_static_chunks_with_padding_equal_unchunked(sweep8):
     seen = []
     r = sweep(NLP_TINY, weights=W8, overrides={"torque_limits": TL8}, chunk=3,
               schedule="chunks", progress=lambda done, total, s: seen.append((done, total)))
-    assert r.chunk == 3 and seen == [(3, 8), (6, 8), (8, 8)]      # 3 + 3 + (2 + 1 pad)
+    # the default method: the interior point's chunks report the members they converged,
+    # then the augmented Lagrangian's chunks (of the rest) report theirs
+    done = [d for d, _ in seen]
+    assert r.chunk == 3 and done == sorted(done) and done[-1] == B8 and len(seen) >= 3, seen
+    seen = []
+    al = sweep(NLP_TINY, weights=W8, overrides={"torque_limits": TL8}, chunk=3,
+               schedule="chunks", options=SolverOptions(method="augmented_lagrangian"),
+               progress=lambda done, total, s: seen.append((done, total)))
+    assert seen == [(3, 8), (6, 8), (8, 8)]      # 3 + 3 + (2 + 1 pad)
+    assert al.status[BAD] == "INFEASIBLE"
     np.testing.assert_allclose(r.solution.params, sweep8.solution.params, rtol=1e-7, atol=1e-9)
     assert r.status == sweep8.status
     with pytest.raises(ValueError, match="schedule"):

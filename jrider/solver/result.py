@@ -72,7 +72,9 @@ class Solution(NamedTuple):
                    (g >= -active_tol or multiplier > 0): with the multipliers, what an
                    implicit differentiation of a* through the KKT system needs.
     cost_scale:    J0, the cost at the (projected) start the solver divided J by.
-    outer_iterations, inner_iterations: counts (inner: total over all outer iterations).
+    outer_iterations, inner_iterations: counts. Augmented Lagrangian: outer iterations and
+                   inner (LM) steps in all; interior point: barrier-parameter decreases
+                   and Newton iterations.
     status:        int code, see :class:`Status`.
     """
 
