@@ -12,24 +12,32 @@ with the exact Hessian W of the Lagrangian (Gauss-Newton part plus the second or
 [r; h; g] weighted by [2 r / J0; y; z_g], from the NLP's compact function). s and z are
 eliminated (Sigma = z / s), leaving (W + Jcᵀ Sigma Jc + delta I) dx + Jhᵀ dy = rhs,
 Jh dx = -h, solved by a Cholesky and a Schur complement on the equalities. delta is
-IPOPT's inertia correction (here: W + Jcᵀ Sigma Jc + delta I positive definite, grown x8
-from delta_last / 3 until the Cholesky succeeds), so every step is a descent direction of
-the merit function
+IPOPT's inertia correction (0 if K + rho JhᵀJh factors; otherwise grown x8 from
+delta_last / 3 until it does). The step length comes from IPOPT's filter line search on
+(theta, phi) = (|h|_1 + |c + s|_1, f~ - mu sum(log s)): a trial is accepted if it lowers
+one of them enough and no earlier iterate in the filter dominates it, or, near
+feasibility along a descent direction, if it satisfies Armijo on phi. A rejected full
+step first gets IPOPT's second-order correction. The fraction to the boundary keeps
+max(0.01, mu) of each s and z. mu falls by IPOPT's monotone rule (x0.2, or to mu^1.5)
+whenever the barrier problem's error is below 10 mu, and each fall empties the filter.
 
-    phi(x, s) = f~ - mu sum(log s) + nu (|h|_1 + |c + s|_1),   nu >= 1.1 max|multipliers|,
-
-along which a backtracking Armijo search runs (fraction to the boundary: s and z keep
-a share max(0.01, mu) of their value). mu falls (IPOPT's monotone rule: x0.2, or to
-mu^1.5) whenever the barrier problem's error is below 10 mu.
-
-It stops when the scaled first-order residuals are below the solver's tolerances with the
-complementarity measured as max(s z) (the barrier's own measure); the KKT-Newton polish
-(:mod:`jrider.solver.polish`) then makes the complementarity exact on the active set
-that s < z identifies, and the solution is CONVERGED only if it passes the same strict
-tests as the augmented Lagrangian's (|min(-c, z)| <= tol_complementarity). A solve that
-does not get there (iteration cap, line search failure: the method has no feasibility
-restoration of its own) says so in ``IPResult.ok`` and :func:`jrider.solver.solve` then
+It stops when the scaled first-order residuals pass the augmented Lagrangian's strict
+tests (stationarity, feasibility, |min(-c, z)| <= tol_complementarity), which is why mu
+goes down to 1e-6 of the tolerances: a weakly active constraint has s and z both about
+sqrt(mu). Measured on the n_p = 8 trot from a = 0 (2-core CPU): 66 Newton iterations, 6
+barrier decreases, J = 976 905.05 (IPOPT from the same start: 59 iterations, 996 381),
+0.5-0.7 s warm, 23 s compile. A solve that does not get there (iteration cap, no
+acceptable step: the method has no feasibility restoration of its own) says so
+(MAX_ITERATIONS, STALLED), and :func:`jrider.solver.solve` with ``method="auto"`` then
 runs the augmented Lagrangian from the same start, which does decide infeasibility.
+
+Two details that mattered on the trot. (1) The inequality multipliers z weight the
+constraint Hessians, and they move with the primal step length (min(alpha, alpha_z)):
+with IPOPT's separate full dual step they jumped after the tiny first steps from a = 0,
+the Hessian turned indefinite and the inertia correction grew to 1e13. (2) The inertia
+test is on the null space of the equalities (Cholesky of K + rho JhᵀJh), as IPOPT's is,
+not on the whole space: asking K itself to be positive definite added corrections that
+the 14 equalities make unnecessary, and the solve diverged.
 """
 from __future__ import annotations
 
