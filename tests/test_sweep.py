@@ -366,3 +366,20 @@ def test_default_chunk_is_one_slot_per_cpu_device():
     from jrider.sweep import batch_mesh, default_chunk
     mesh = batch_mesh(jax.devices("cpu")[:1])
     assert default_chunk(1000, mesh) == 1
+
+
+def test_fallback_members_get_their_cost_terms():
+    """The thesis default (n_p = 4) is infeasible: the interior point stalls on every
+    member, the augmented Lagrangian's refill stage solves them, and the cost terms come
+    from that stage's own compiled function (its start and terms pieces take arguments of
+    the same shapes: a compile cache keyed by shapes alone handed back the wrong one)."""
+    problem = jrider.sitting_trot(n_pieces=4)
+    W = log_uniform_weights(2, low=0.1, high=10.0, seed=0)
+    r = sweep(problem, weights=W, chunk=1)
+    assert r.status == ("INFEASIBLE", "INFEASIBLE")
+    assert r.terms.shape == (2, 12) and np.all(np.isfinite(r.terms))
+    for i in range(2):
+        p = problem.params.replace(weights=jnp.asarray(W[i]))
+        np.testing.assert_allclose(r.terms[i], problem.cost_terms(r.solution.params[i], p),
+                                   rtol=1e-10)
+        np.testing.assert_allclose(np.sum(r.terms[i]), r.solution.objective[i], rtol=1e-8)

@@ -379,9 +379,11 @@ def _run_slots(prob, nlp, base, batched, x0, chunk, options, mesh, progress):
 
 
 def _compiled(fn, store, args):
-    """AOT-compile ``fn`` for the shapes of ``args`` once; return (executable, seconds)."""
+    """AOT-compile ``fn`` for the shapes of ``args`` once; return (executable, seconds).
+    The key names ``fn`` too: the refill pieces share a store, and "start" and "terms" take
+    arguments of the same shapes."""
     leaves, tree = jax.tree_util.tree_flatten(args)
-    key = (tree, tuple((np.shape(x), str(x.dtype), x.sharding) for x in leaves))
+    key = (id(fn), tree, tuple((np.shape(x), str(x.dtype), x.sharding) for x in leaves))
     if key in store:
         return store[key], 0.0
     t = time.perf_counter()
