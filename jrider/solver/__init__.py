@@ -49,7 +49,7 @@ def _solve_al(handle, options, x0, params):
 
 def _solve_interior(handle, options, x0, params):
     from jrider.solver.interior import interior_point
-    return interior_point(handle.obj, x0, params, options).solution
+    return interior_point(handle.obj, x0, params, options)
 
 
 def _solve_auto(handle, options, x0, params):

@@ -49,9 +49,10 @@ class _QPState(NamedTuple):
     done: jax.Array
 
 
-def _max_step(v, dv):
-    """Largest alpha in (0, 1] with v + alpha dv >= 0 (v > 0)."""
-    ratio = jnp.where(dv < 0, -v / jnp.where(dv < 0, dv, -1.0), jnp.inf)
+def max_step(v, dv, tau=1.0):
+    """Largest alpha in (0, 1] with v + alpha dv >= (1 - tau) v (v > 0): the fraction to
+    the boundary (tau = 1: v + alpha dv >= 0)."""
+    ratio = jnp.where(dv < 0, -tau * v / jnp.where(dv < 0, dv, -1.0), jnp.inf)
     return jnp.minimum(1.0, jnp.min(ratio, initial=jnp.inf))
 
 
@@ -136,15 +137,15 @@ def solve_qp(M, c, A, s, *, G=None, g=None, rho=None, G_pairs: bool = False,
             return dd, dw, dz, dv, dzv
 
         dd, dw, dz, dv, dzv = direction(w * z, v * zv)          # affine (predictor)
-        a_aff = jnp.minimum(jnp.minimum(_max_step(w, dw), _max_step(z, dz)),
-                            jnp.minimum(_max_step(v, dv), _max_step(zv, dzv)))
+        a_aff = jnp.minimum(jnp.minimum(max_step(w, dw), max_step(z, dz)),
+                            jnp.minimum(max_step(v, dv), max_step(zv, dzv)))
         mu_aff = (jnp.dot(w + a_aff * dw, z + a_aff * dz)
                   + jnp.dot(v + a_aff * dv, zv + a_aff * dzv)) / npair
         sigma = (mu_aff / mu) ** 3
         dd, dw, dz, dv, dzv = direction(w * z + dw * dz - sigma * mu,
                                         v * zv + dv * dzv - sigma * mu)   # centred corrector
-        alpha = 0.995 * jnp.minimum(jnp.minimum(_max_step(w, dw), _max_step(z, dz)),
-                                    jnp.minimum(_max_step(v, dv), _max_step(zv, dzv)))
+        alpha = 0.995 * jnp.minimum(jnp.minimum(max_step(w, dw), max_step(z, dz)),
+                                    jnp.minimum(max_step(v, dv), max_step(zv, dzv)))
         new = _QPState(st.d + alpha * dd, w + alpha * dw, z + alpha * dz, v + alpha * dv,
                        zv + alpha * dzv, st.it + 1, st.done)
         ok = (jnp.all(jnp.isfinite(new.d)) & jnp.all(jnp.isfinite(new.z))

@@ -48,7 +48,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from jrider.nlp import NLP
-from jrider.solver.inner import solve_qp
+from jrider.solver.inner import max_step
+from jrider.solver.outer import feasibility, project_start, sizes
 from jrider.solver.options import SolverOptions
 from jrider.solver.result import KKT, Solution, Status
 
@@ -77,37 +78,22 @@ class IPState(NamedTuple):
     stat: jax.Array
     feas: jax.Array
     comp: jax.Array
-    alpha: jax.Array    # last primal step length (diagnostics)
 
 
-class IPResult(NamedTuple):
-    solution: Solution
-    ok: jax.Array       # the interior point reached its tolerances (before the polish)
-
-
-def _max_step(v, dv, tau):
-    """Largest alpha in (0, 1] with v + alpha dv >= (1 - tau) v (v > 0)."""
-    neg = dv < 0
-    ratio = jnp.where(neg, -tau * v / jnp.where(neg, dv, -1.0), jnp.inf)
-    return jnp.minimum(1.0, jnp.min(ratio, initial=jnp.inf))
-
-
-def interior_point(nlp: NLP, x0, p, opt: SolverOptions) -> IPResult:
+def interior_point(nlp: NLP, x0, p, opt: SolverOptions) -> Solution:
     """The traced interior-point solve from x0 (projected onto A a <= b) at params p."""
     start, body, cond, finish = _machine(nlp, p, opt)
     return finish(jax.lax.while_loop(cond, body, start(x0)))
 
 
 def _machine(nlp: NLP, p, opt: SolverOptions):
-    """(start(x0) -> IPState, body, cond, finish(IPState) -> IPResult)."""
+    """(start(x0) -> IPState, body, cond, finish(IPState) -> Solution)."""
     dt = jnp.float64
-    n = nlp.n_params
-    a_spec = jax.ShapeDtypeStruct((n,), dt)
-    size = lambda fn: 0 if fn is None else int(np.prod(jax.eval_shape(fn, a_spec, p).shape))
-    m, ne, ni = size(nlp.residual), size(nlp.equality), size(nlp.inequality)
-    nl = 0 if nlp.linear_A is None else int(np.shape(nlp.linear_A)[0])
+    sz = sizes(nlp, p)
+    n, m, ne, ni, nl = sz
     nc = ni + nl
-    A = jnp.zeros((0, n), dt) if nl == 0 else jnp.asarray(np.asarray(nlp.linear_A, np.float64))
+    A_np = None if nl == 0 else np.asarray(nlp.linear_A, np.float64)
+    A = jnp.zeros((0, n), dt) if nl == 0 else jnp.asarray(A_np)
     b = jnp.zeros((0,), dt) if nl == 0 else jnp.ravel(jnp.asarray(nlp.linear_b(p), dt))
     F_fn = lambda a: nlp.stack(a, p)
     F_compact = lambda a: nlp.stack_compact(a, p)
@@ -134,8 +120,7 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
         r_d = grad_f + Jh.T @ y + Jc.T @ z
         scale = jnp.maximum(1.0, jnp.max(jnp.abs(grad_f), initial=0.0))
         stat = jnp.max(jnp.abs(r_d), initial=0.0) / scale
-        feas = jnp.maximum(jnp.max(jnp.abs(h), initial=0.0),
-                           jnp.max(jnp.maximum(c, 0.0), initial=0.0))
+        feas = feasibility(F, x, A, b, sz)
         comp = jnp.max(jnp.abs(jnp.minimum(-c, z)), initial=0.0)
         return r, h, c, Jr, Jh, Jc, grad_f, r_d, stat, feas, comp
 
@@ -145,12 +130,8 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
         return jnp.maximum(jnp.maximum(stat, prim), jnp.max(jnp.abs(s * z - mu), initial=0.0))
 
     def start(x0):
-        x0 = jnp.where(jnp.isfinite(x0), jnp.asarray(x0, dt).reshape(n), 0.0)
-        if nl:
-            s_lin = b - A @ x0
-            proj = solve_qp(jnp.eye(n, dtype=dt), jnp.zeros(n, dt), np.asarray(nlp.linear_A,
-                            np.float64), s_lin, max_iter=opt.qp_max_iter, tol=opt.qp_tol)
-            x0 = jnp.where(jnp.any(s_lin < 0), x0 + proj.d, x0)
+        # (inconsistent affine limits need no test here: no step is then acceptable)
+        x0, _ = project_start(x0, A_np, b, sz, opt)
         F = F_fn(x0)
         r, h, c = split(F, x0)
         J = jnp.sum(r * r)
@@ -165,8 +146,7 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
         return IPState(x0, s0, jnp.zeros((ne,), dt), z0, jnp.asarray(0.1, dt),
                        jnp.full((_FILTER, 2), jnp.inf, dt), jnp.asarray(0), lim,
                        jnp.asarray(0.0, dt), inv_J0,
-                       jnp.asarray(0), jnp.asarray(0), jnp.asarray(False), ~ok, ok, inf, inf, inf,
-                       jnp.asarray(0.0, dt))
+                       jnp.asarray(0), jnp.asarray(0), jnp.asarray(False), ~ok, ok, inf, inf, inf)
 
     def hessian(x, r, y, z, inv_J0, Jr):
         w = jax.lax.stop_gradient(jnp.concatenate([2.0 * inv_J0 * r, y, z[:ni]]))
@@ -207,10 +187,10 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
 
         return jax.lax.cond(ok0, lambda: (L0, jnp.asarray(0.0, dt), ok0), search)
 
-    def step(st: IPState, F, JF):
+    def step(st: IPState, F, res):
+        """One Newton iteration from st.x, where F and the residuals ``res`` are."""
         x, s, y, z, mu = st.x, st.s, st.y, st.z, st.mu
-        r, h, c, Jr, Jh, Jc, grad_f, r_d, stat, feas, comp = residuals(
-            F, JF, x, s, y, z, st.inv_J0)
+        r, h, c, Jr, Jh, Jc, grad_f, r_d, stat, feas, comp = res
         # barrier decreases (several in one iteration if the error allows)
         n_mu = st.n_mu
         for _ in range(4):
@@ -252,8 +232,8 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
             KiJ = solve_K(Jh.T)                                  # (n, ne)
             Mschur = Jh @ KiJ + 1e-12 * jnp.eye(ne, dtype=dt)
         dx, dy, ds, dz = direction(r_p, h)
-        a_max = _max_step(s, ds, tau)
-        a_z = _max_step(z, dz, tau)
+        a_max = max_step(s, ds, tau)
+        a_z = max_step(z, dz, tau)
         # filter line search (Waechter & Biegler 2006): a trial is acceptable if it lowers
         # the violation theta or the barrier objective enough and is not dominated by an
         # earlier iterate; near feasibility with a descent direction, Armijo on the
@@ -288,40 +268,37 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
             curvature a linearisation misses, the Maratos effect)."""
             _, h1, c1 = split(F1, xt)
             dx2, dy2, ds2, dz2 = direction(a_max * r_p + (c1 + stt), a_max * h + h1)
-            a2 = _max_step(s, ds2, tau)
+            a2 = max_step(s, ds2, tau)
             x2, s2 = x + a2 * dx2, s + a2 * ds2
             th2, ph2 = measures(F_fn(x2), x2, s2, mu, st.inv_J0)
             ok2, ft2 = acceptable(a_max, th2, ph2)
-            return ok2, ft2, x2, s2, y + a2 * dy2, z + _max_step(z, dz2, tau) * dz2
+            return ok2, ft2, x2, s2, y + a2 * dy2, z + max_step(z, dz2, tau) * dz2
 
         no_soc = lambda: (jnp.asarray(False), jnp.asarray(False), x, s, y, z)
         soc_ok, ftype2, x_soc, s_soc, y_soc, z_soc = jax.lax.cond(
             full | (th1 < theta0), no_soc, soc)
 
         def ls_cond(c):
-            alpha, ok, _, k = c
+            alpha, ok, _ = c
             return ~ok & (alpha > 1e-12)
 
         def ls_body(c):
-            alpha, _, _, k = c
-            alpha = 0.5 * alpha
+            alpha = 0.5 * c[0]
             _, _, _, th, ph = trial(alpha)
-            ok, ft = acceptable(alpha, th, ph)
-            return alpha, ok, ft, k + 1
+            return (alpha,) + acceptable(alpha, th, ph)
 
-        alpha, ok, f_type, k = jax.lax.while_loop(
-            ls_cond, ls_body, (a_max, full | soc_ok, jnp.where(soc_ok, ftype2, ftype1), 0))
+        alpha, ok, f_type = jax.lax.while_loop(
+            ls_cond, ls_body, (a_max, full | soc_ok, jnp.where(soc_ok, ftype2, ftype1)))
         # theta-type steps enter the filter
         filt = jnp.where(f_type, filt, filt.at[st.filt_k].set(
             jnp.stack([(1.0 - 1e-5) * theta0, phib0 - 1e-8 * theta0])))
         filt_k = jnp.where(f_type, st.filt_k, (st.filt_k + 1) % filt.shape[0])
-        dphi = jnp.where(ok, dphi, jnp.nan)
         ls_ok = ok & fac_ok
         if _DEBUG:
             jax.debug.print("|dx| {a} amax {b} az {c} theta {d} th1 {e} phib {f} ph1 {g} "
-                            "dphi {h} soc {i} ftype {j}", a=jnp.max(jnp.abs(dx)), b=a_max,
-                            c=a_z, d=theta0, e=th1, f=phib0, g=ph1, h=dphi, i=soc_ok,
-                            j=f_type)
+                            "dphi {h} soc {i} ftype {j} alpha {k} ok {l}",
+                            a=jnp.max(jnp.abs(dx)), b=a_max, c=a_z, d=theta0, e=th1, f=phib0,
+                            g=ph1, h=dphi, i=soc_ok, j=f_type, k=alpha, l=ls_ok)
         x_n = jnp.where(soc_ok, x_soc, x + alpha * dx)
         s_n = jnp.where(soc_ok, s_soc, s + alpha * ds)
         z_n = jnp.where(soc_ok, z_soc, z + jnp.minimum(alpha, a_z) * dz)
@@ -329,24 +306,24 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
         y_n = jnp.where(soc_ok, y_soc, y + alpha * dy)
         new = st._replace(x=x_n, s=s_n, y=y_n, z=z_n, mu=mu, filt=filt, filt_k=filt_k,
                           delta=delta,
-                          it=st.it + 1, n_mu=n_mu, stat=stat, feas=feas, comp=comp,
-                          alpha=alpha)
+                          it=st.it + 1, n_mu=n_mu, stat=stat, feas=feas, comp=comp)
         return jax.tree.map(lambda a, o: jnp.where(ls_ok, a, o), new, st)._replace(
             failed=~ls_ok, it=st.it + 1)
 
     def body(st: IPState) -> IPState:
         F, JF = nlp.stack_and_jacobian(st.x, p)
         finite = jnp.all(jnp.isfinite(F)) & jnp.all(jnp.isfinite(JF))
-        r, h, c, *_, stat, feas, comp = residuals(F, JF, st.x, st.s, st.y, st.z, st.inv_J0)
+        res = residuals(F, JF, st.x, st.s, st.y, st.z, st.inv_J0)
+        stat, feas, comp = res[-3:]
         conv = (stat <= tol_s) & (feas <= tol_f) & (comp <= tol_c)
         here = st._replace(stat=stat, feas=feas, comp=comp, converged=conv & finite,
                            failed=~finite, finite=finite)
-        return jax.lax.cond(conv | ~finite, lambda: here, lambda: step(here, F, JF))
+        return jax.lax.cond(conv | ~finite, lambda: here, lambda: step(here, F, res))
 
     def cond(st: IPState):
         return ~st.converged & ~st.failed & (st.it < opt.interior_max_iter)
 
-    def finish(st: IPState) -> IPResult:
+    def finish(st: IPState) -> Solution:
         F = F_fn(st.x)
         r, h, c = split(F, st.x)
         J0 = 1.0 / st.inv_J0
@@ -360,10 +337,10 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
             active_ineq=(c[:ni] >= -opt.active_tol) | (st.z[:ni] > st.s[:ni]),
             active_linear=(c[ni:] >= -opt.active_tol) | (st.z[ni:] > st.s[ni:]),
             cost_scale=J0, outer_iterations=st.n_mu, inner_iterations=st.it,
-            status=jnp.where(st.converged & (st.comp <= tol_c), int(Status.CONVERGED),
+            status=jnp.where(st.converged, int(Status.CONVERGED),
                              jnp.where(~st.finite, int(Status.NON_FINITE),
                                        jnp.where(st.failed, int(Status.STALLED),
                                                  int(Status.MAX_ITERATIONS)))))
-        return IPResult(sol, st.converged)
+        return sol
 
     return start, body, cond, finish

@@ -133,6 +133,23 @@ def sizes(nlp: NLP, p) -> Sizes:
                  size(nlp.inequality), nl)
 
 
+def project_start(x0, A, b, sz: Sizes, opt: SolverOptions):
+    """(x0 with non-finite entries 0, projected onto A a <= b; whether it satisfies them
+    to tol_feasibility). The projection is Euclidean (a QP), so that a solver can keep
+    the affine limits exactly from the start. A: (nl, n) numpy or None."""
+    dt = jnp.float64
+    x0 = jnp.asarray(x0, dt).reshape(sz.n)
+    x0 = jnp.where(jnp.isfinite(x0), x0, 0.0)
+    lin_ok = jnp.asarray(True)
+    if sz.nl:
+        s0 = b - A @ x0
+        proj = solve_qp(jnp.eye(sz.n, dtype=dt), jnp.zeros(sz.n, dt), A, s0,
+                        max_iter=opt.qp_max_iter, tol=opt.qp_tol)
+        x0 = jnp.where(jnp.any(s0 < 0), x0 + proj.d, x0)
+        lin_ok = jnp.max(A @ x0 - b) <= opt.tol_feasibility
+    return x0, lin_ok
+
+
 def feasibility(F, x, A, b, sz: Sizes):
     """max(|h|, g+, (A x - b)+), 0 without constraints."""
     h, g = F[sz.m:sz.m + sz.ne], F[sz.m + sz.ne:]
@@ -202,17 +219,7 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
 
     def start(x0) -> Carry:
         """The carry before the first round: x0 projected onto A a <= b."""
-        x0 = jnp.asarray(x0, dt).reshape(sz.n)
-        x0 = jnp.where(jnp.isfinite(x0), x0, 0.0)
-        # Start inside the affine limits (Euclidean projection, a QP), so that every iterate
-        # satisfies A a <= b exactly.
-        lin_ok = jnp.asarray(True)
-        if sz.nl:
-            s0 = b - A @ x0
-            proj = solve_qp(jnp.eye(sz.n, dtype=dt), jnp.zeros(sz.n, dt), A, s0,
-                            max_iter=opt.qp_max_iter, tol=opt.qp_tol)
-            x0 = jnp.where(jnp.any(s0 < 0), x0 + proj.d, x0)
-            lin_ok = jnp.max(A @ x0 - b) <= opt.tol_feasibility
+        x0, lin_ok = project_start(x0, A, b, sz, opt)
 
         nF = sz.m + sz.ne + sz.ni
         z = lambda k: jnp.zeros((k,), dt)

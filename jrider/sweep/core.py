@@ -410,8 +410,8 @@ def run_batch(problem, batched, x0, *, chunk=None, options=None, mesh=None,
     B = int(x0.shape[0])
     chunk = _sh.round_chunk(default_chunk(B, mesh) if chunk is None else chunk, nd)
     method = options.method
+    run = _run_slots if schedule == "refill" else _run_chunks      # the AL's schedule
     if method == "augmented_lagrangian":
-        run = _run_slots if schedule == "refill" else _run_chunks
         sol, terms, raw, c_s, s_s = run(prob, nlp, base, batched, x0, chunk, options, mesh,
                                         progress)
         return sol, terms, raw, chunk, nd, c_s, s_s
@@ -427,19 +427,16 @@ def run_batch(problem, batched, x0, *, chunk=None, options=None, mesh=None,
         al_opt = dataclasses.replace(options, method="augmented_lagrangian")
         n_ok = B - redo.size
         sub = jax.tree_util.tree_map(lambda v: np.asarray(v)[redo], batched)
-        run = _run_slots if schedule == "refill" else _run_chunks
         sub_progress = None if progress is None else (
             lambda done, _b, dt: progress(n_ok + done, B, dt))
         out = run(prob, nlp, base, sub, x0[redo], chunk, al_opt, mesh, sub_progress)
+
         def put(full, part):
-            if full is None:
-                return None
             full = np.array(full)
             full[redo] = part
             return full
-        sol = jax.tree_util.tree_map(put, sol, out[0])
-        terms = jax.tree_util.tree_map(put, terms, out[1])
-        raw = jax.tree_util.tree_map(put, raw, out[2])
+        # (terms and raw are None without a Problem: no leaves, nothing to put)
+        sol, terms, raw = jax.tree_util.tree_map(put, (sol, terms, raw), tuple(out[:3]))
         c_s, s_s = c_s + out[3], s_s + out[4]
     return sol, terms, raw, chunk, nd, c_s, s_s
 
