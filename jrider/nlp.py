@@ -50,6 +50,10 @@ class NLP:
                 evaluations of the KKT-Newton acceleration (jrider's problems: the
                 inverse dynamics on whole link arrays; the trot's Hessian compiles in
                 2.6 s instead of 19 s, and runs about 1.2x slower).
+    stacked_hessian: (a, p, w) -> (n, n), the Hessian of w·[r; h; g] in a, or None (then
+                ``jax.hessian`` of w·``stack_compact``). Give it when the structure makes
+                second derivatives cheaper than n tangents of a gradient (jrider's
+                problems: 30 per-time tangents of the inverse dynamics' gradient).
     inequality_pairs: True declares that the nonlinear inequalities are two-sided limits,
                 g = [u(a) - c1; -u(a) - c2]: the Jacobian's second half is exactly the
                 negated first half (the solver's QP then does half the work). A wrong
@@ -66,6 +70,7 @@ class NLP:
     stacked: Optional[Callable[[Any, Any], Any]] = None
     stacked_jacobian: Optional[Callable[[Any, Any], Any]] = None
     stacked_compact: Optional[Callable[[Any, Any], Any]] = None
+    stacked_hessian: Optional[Callable[[Any, Any, Any], Any]] = None
     inequality_pairs: bool = False
 
     def stack(self, a, p):
@@ -96,6 +101,12 @@ class NLP:
         if self.stacked_compact is None:
             return self.stack_and_jacobian(a, p)
         return _value_and_jacfwd(lambda x: self.stacked_compact(x, p), a)
+
+    def hessian(self, a, p, w):
+        """(n, n) Hessian in a of w·[r; h; g] (w (m+ne+ni,), not differentiated)."""
+        if self.stacked_hessian is not None:
+            return self.stacked_hessian(a, p, w)
+        return jax.hessian(lambda x: jnp.dot(w, self.stack_compact(x, p)))(a)
 
     # Convenience evaluations at the default parameters.
     def objective(self, a, params=None):

@@ -437,6 +437,35 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
         h, J_h = jax.jacfwd(lambda x: (equality_live(x, p),) * 2, has_aux=True)(a)[::-1]
         return jnp.concatenate([res, h, tl]), jnp.concatenate([J_res, J_h, J_tl])
 
+    n_res, n_eq = 13 * nq, int(live.size)
+
+    def stacked_hessian_with(rnea):
+        def stacked_hessian(a, p, w):
+            # w·[r; g] = sum over times of a function of that time's 30 angles, rates and
+            # accelerations alone, so its Hessian in those is block diagonal over times:
+            # 30 tangents of the gradient (each seeded at every time at once) give every
+            # block, and dz_da maps them to a. The equalities (kinematics only) are small.
+            b = boundary_values(p.posture, p.rate, p.acceleration)
+            th, thd, thdd = (m(a, b) for m in maps_all)
+            _, rows = _saddle_rows(p, t_all)
+            w_r, w_h, w_g = w[:n_res], w[n_res:n_res + n_eq], w[n_res + n_eq:]
+
+            def phi(z):
+                out = rnea(p.model, rows, z[0], z[1], z[2])
+                res, tl = _post(out.torques, out.horse_force, out.horse_moment, p)
+                return jnp.dot(w_r, res) + jnp.dot(w_g, tl)
+
+            z = jnp.stack([th.T, thd.T, thdd.T])                  # (3, 10, T)
+            grad = jax.grad(phi)
+            Hz = jax.vmap(lambda v: jax.jvp(grad, (z,), (v,))[1])(jnp.asarray(seeds))
+            Hz = Hz.reshape(30, 30, T_all)                        # [k, l, t]
+            dz = jnp.asarray(dz_da)
+            H = jnp.einsum("tkn,klt,tlm->nm", dz, Hz, dz)
+            if n_eq:
+                H = H + jax.hessian(lambda x: jnp.dot(w_h, equality_live(x, p)))(a)
+            return H
+        return stacked_hessian
+
     nlp = NLP(
         n_params=spec.n_params, residual=residual, equality=equality_live,
         inequality=torque_ineq if torque_constraints else None,
@@ -447,6 +476,9 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
         # n = 10: 1.2 vs 0.6 ms). A whole solver iteration was not measurably faster for
         # it (benchmarks/inner_cost.py): the rest of the iteration dominates.
         stacked_jacobian=stacked_and_jacobian if spec.n_params > 30 else None,
+        # (the compact dynamics: with rnea_rows the Hessian runs in 2.5 instead of 4 ms
+        # but compiles in 15.5 instead of 2 s; jax.hessian of the compact form: 5 ms)
+        stacked_hessian=stacked_hessian_with(rnea_rows_compact) if spec.n_params > 30 else None,
         inequality_pairs=True)       # _torque_limits: [T/lim - 1; -T/lim - 1]
     fns = {k: jax.jit(f) for k, f in (("objective", objective), ("terms", terms),
                                        ("residual", residual), ("inequality_all", inequality_all))}

@@ -117,6 +117,29 @@ def test_compact_stacked_equals_stacked(trot8):
     np.testing.assert_allclose(H, H_ref, rtol=1e-11, atol=1e-11 * float(jnp.max(jnp.abs(H_ref))))
 
 
+def test_structured_hessian_equals_jax_hessian(trot8):
+    """NLP.stacked_hessian (30 per-time tangents of the gradient, mapped to a) against
+    jax.hessian of w·stacked, at other weights and rider masses and under vmap."""
+    nlp = trot8.nlp
+    assert nlp.stacked_hessian is not None
+    assert sitting_trot().nlp.stacked_hessian is None           # n = 10 < 30: jax.hessian
+    rng = np.random.default_rng(7)
+    a = jnp.asarray(rng.normal(size=50) * 0.1)
+    p = trot8.params.replace(weights=jnp.asarray(rng.uniform(0.1, 3.0, size=12)),
+                             model=trot8.params.model.replace(mass=trot8.params.model.mass * 1.1))
+    w = jnp.asarray(rng.normal(size=nlp.stack(a, p).shape[0]))
+    ref = jax.jit(lambda x, p, w: jax.hessian(lambda y: w @ nlp.stack(y, p))(x))
+    H = jax.jit(nlp.hessian)(a, p, w)
+    H_ref = ref(a, p, w)
+    assert H.dtype == jnp.float64 and H.shape == (50, 50)
+    np.testing.assert_allclose(H, H_ref, rtol=1e-11, atol=1e-11 * float(jnp.max(jnp.abs(H_ref))))
+    ps = jax.tree.map(lambda *l: jnp.stack(l), trot8.params, p)
+    H_b = jax.jit(jax.vmap(nlp.hessian, in_axes=(None, 0, None)))(a, ps, w)
+    np.testing.assert_allclose(H_b[1], H_ref, rtol=1e-11, atol=1e-11 * float(jnp.max(jnp.abs(H_ref))))
+    np.testing.assert_allclose(H_b[0], ref(a, trot8.params, w), rtol=1e-11,
+                               atol=1e-11 * float(jnp.max(jnp.abs(H_ref))))
+
+
 def test_check_grads_second_order(trot4):
     a = jnp.asarray(np.random.default_rng(2).normal(size=10) * 0.2)
     p = trot4.params

@@ -57,11 +57,13 @@ def test_trot_np8_interior_point_is_no_worse_than_the_augmented_lagrangian(trot8
 
 
 def test_trot_np8_converges(trot8):
-    _, sol = trot8
+    problem, sol = trot8
     assert int(sol.status) == Status.CONVERGED, sol.status_name
     assert float(sol.max_violation) <= 1e-8
     assert float(sol.kkt.stationarity) <= 1e-8 and float(sol.kkt.complementarity) <= 1e-8
     assert np.all(np.asarray(sol.multipliers_ineq) >= -1e-8)
+    stat, feas, comp = _first_order(problem.nlp, sol)
+    assert stat <= 1e-8 and feas <= 1e-8 and comp <= 1e-8, (stat, feas, comp)
     # the default ("auto") is the interior point here: it converges, well before its cap
     assert int(sol.inner_iterations) < jrider.SolverOptions().interior_max_iter // 2
 
@@ -71,6 +73,44 @@ def test_trot_np8_is_a_local_optimum_slsqp_cannot_improve(trot8):
     x, J, viol = _slsqp(problem.nlp, sol.params, maxiter=200)
     J_star = float(sol.objective)
     assert not (viol <= 1e-6 and J < J_star * (1 - 1e-6)), (J, viol, J_star)
+
+
+def _first_order(nlp, sol):
+    """The strict tests recomputed from the Solution with jax.jacfwd of the NLP's own
+    functions (not the solver's): (stationarity, feasibility, complementarity), scaled
+    as the solver scales them (f~ = J / cost_scale)."""
+    p, a = nlp.params, sol.params
+    J0 = float(sol.cost_scale)
+    grad_f = np.asarray(jax.grad(lambda x: nlp.objective(x, p))(a)) / J0
+    A, b = np.asarray(nlp.linear_A), np.asarray(nlp.linear_b(p))
+    h, g = np.asarray(nlp.equality(a, p)), np.asarray(nlp.inequality(a, p))
+    Jh = np.asarray(jax.jacfwd(nlp.equality)(a, p))
+    Jg = np.asarray(jax.jacfwd(nlp.inequality)(a, p))
+    y, z, zl = (np.asarray(v) / J0 for v in (sol.multipliers_eq, sol.multipliers_ineq,
+                                             sol.multipliers_linear))
+    r_d = grad_f + Jh.T @ y + Jg.T @ z + A.T @ zl
+    stat = np.abs(r_d).max() / max(1.0, np.abs(grad_f).max())
+    c = np.concatenate([g, A @ np.asarray(a) - b])
+    feas = max(np.abs(h).max(), c.max(), 0.0)
+    comp = np.abs(np.minimum(-c, np.concatenate([z, zl]))).max()
+    return stat, feas, comp
+
+
+def test_interior_point_certifies_where_its_own_multipliers_stall(trot8):
+    # Member 0 of the 16 log-uniform weightings: the interior point's x stops moving
+    # (|dx| ~ 1e-12) while its barrier multipliers leave the stationarity at 9e-8 (the
+    # sixth session: STALLED after 77 iterations, then the augmented Lagrangian). The
+    # least-squares multipliers of the active set certify it; checked here against the
+    # NLP's own derivatives.
+    problem, _ = trot8
+    w = log_uniform_weights(16, low=0.1, high=10.0, seed=0)[0]
+    nlp = dataclasses.replace(problem.nlp, params=problem.params.replace(weights=jax.numpy.asarray(w)))
+    sol = jrider.solve(nlp, options=SolverOptions(method="interior"))
+    assert int(sol.status) == Status.CONVERGED, sol.status_name
+    stat, feas, comp = _first_order(nlp, sol)
+    assert stat <= 1e-8 and feas <= 1e-8 and comp <= 1e-8, (stat, feas, comp)
+    assert np.all(np.asarray(sol.multipliers_ineq) >= 0)
+    assert np.all(np.asarray(sol.multipliers_linear) >= 0)
 
 
 def test_thesis_default_is_infeasible_no_worse_than_slsqp():

@@ -31,7 +31,7 @@ class _Structure:
         A = None if nlp.linear_A is None else np.asarray(nlp.linear_A, np.float64)
         self.obj = dataclasses.replace(nlp, params=None)
         self.key = (nlp.n_params, nlp.residual, nlp.equality, nlp.inequality, nlp.linear_b,
-                    nlp.stacked, nlp.stacked_jacobian, nlp.stacked_compact,
+                    nlp.stacked, nlp.stacked_jacobian, nlp.stacked_compact, nlp.stacked_hessian,
                     nlp.inequality_pairs,
                     None if A is None else (A.shape, A.tobytes()))
 

@@ -9,7 +9,7 @@ loop takes Newton steps on the perturbed KKT conditions
     grad f~ + Jhᵀ y + Jcᵀ z = 0,    h = 0,    c + s = 0,    s z = mu
 
 with the exact Hessian W of the Lagrangian (Gauss-Newton part plus the second order of
-[r; h; g] weighted by [2 r / J0; y; z_g], from the NLP's compact function). s and z are
+[r; h; g] weighted by [2 r / J0; y; z_g], :meth:`jrider.nlp.NLP.hessian`). s and z are
 eliminated (Sigma = z / s), leaving (W + Jcᵀ Sigma Jc + delta I) dx + Jhᵀ dy = rhs,
 Jh dx = -h, solved by a Cholesky and a Schur complement on the equalities. delta is
 IPOPT's inertia correction (0 if K + rho JhᵀJh factors; otherwise grown x8 from
@@ -24,7 +24,12 @@ whenever the barrier problem's error is below 10 mu, and each fall empties the f
 It stops when the scaled first-order residuals pass the augmented Lagrangian's strict
 tests (stationarity, feasibility, |min(-c, z)| <= tol_complementarity), which is why mu
 goes down to 1e-6 of the tolerances: a weakly active constraint has s and z both about
-sqrt(mu). Measured on the n_p = 8 trot from a = 0 (2-core CPU): 66 Newton iterations, 6
+sqrt(mu). The tests are made with the iterate's multipliers and, at a feasible point
+where those fail, with least-squares multipliers of the active set it points to (z > s):
+near the end the barrier system is too ill-conditioned (Sigma ~ z^2 / mu) for its own
+multipliers to meet the stationarity test while x no longer moves (seventh session: 7
+of 16 log-uniform weightings at n_p = 8 stalled there; with the least-squares
+certificate 15 of 16 converge, in fewer iterations). Measured on the n_p = 8 trot from a = 0 (2-core CPU): 66 Newton iterations, 6
 barrier decreases, J = 976 905.05 (IPOPT from the same start: 59 iterations, 996 381),
 0.5-0.7 s warm, 23 s compile. A solve that does not get there (iteration cap, no
 acceptable step: the method has no feasibility restoration of its own) says so
@@ -96,7 +101,6 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
     A = jnp.zeros((0, n), dt) if nl == 0 else jnp.asarray(A_np)
     b = jnp.zeros((0,), dt) if nl == 0 else jnp.ravel(jnp.asarray(nlp.linear_b(p), dt))
     F_fn = lambda a: nlp.stack(a, p)
-    F_compact = lambda a: nlp.stack_compact(a, p)
     tol_s, tol_f, tol_c = opt.tol_stationarity, opt.tol_feasibility, opt.tol_complementarity
     mu_min = 1e-6 * min(tol_c, tol_f)
     kappa_sigma = 1e10
@@ -150,8 +154,7 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
 
     def hessian(x, r, y, z, inv_J0, Jr):
         w = jax.lax.stop_gradient(jnp.concatenate([2.0 * inv_J0 * r, y, z[:ni]]))
-        return (2.0 * inv_J0 * (Jr.T @ Jr)
-                + jax.hessian(lambda a: jnp.dot(w, F_compact(a)))(x))
+        return 2.0 * inv_J0 * (Jr.T @ Jr) + nlp.hessian(x, p, w)
 
     def factor(K, delta_last, w_scale):
         """(Cholesky of K + delta I, delta, ok): IPOPT's inertia-correction schedule. A
@@ -295,9 +298,9 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
         filt_k = jnp.where(f_type, st.filt_k, (st.filt_k + 1) % filt.shape[0])
         ls_ok = ok & fac_ok
         if _DEBUG:
-            jax.debug.print("|dx| {a} amax {b} az {c} theta {d} th1 {e} phib {f} ph1 {g} "
+            jax.debug.print("mu {m} |dx| {a} amax {b} az {c} theta {d} th1 {e} phib {f} ph1 {g} "
                             "dphi {h} soc {i} ftype {j} alpha {k} ok {l}",
-                            a=jnp.max(jnp.abs(dx)), b=a_max, c=a_z, d=theta0, e=th1, f=phib0,
+                            m=mu, a=jnp.max(jnp.abs(dx)), b=a_max, c=a_z, d=theta0, e=th1, f=phib0,
                             g=ph1, h=dphi, i=soc_ok, j=f_type, k=alpha, l=ls_ok)
         x_n = jnp.where(soc_ok, x_soc, x + alpha * dx)
         s_n = jnp.where(soc_ok, s_soc, s + alpha * ds)
@@ -310,6 +313,33 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
         return jax.tree.map(lambda a, o: jnp.where(ls_ok, a, o), new, st)._replace(
             failed=~ls_ok, it=st.it + 1)
 
+    k_act = min(nc, n)
+
+    def certify(res, s, z):
+        """(passed, y, z, stat, comp): the strict tests with least-squares multipliers on
+        the active set the iterate points to (z > s; the k_act = min(nc, n) with the
+        largest z / s), the others zero. Near the end s ~ mu / z makes the barrier
+        system too ill-conditioned for its own multipliers to meet the stationarity test
+        (they stall at ~1e-7 on the trot while x no longer moves); the active set's
+        least-squares problem is well conditioned, and x is certified as it stands."""
+        r, h, c, Jr, Jh, Jc, grad_f, r_d, stat, feas, comp = res
+        score = jnp.where(z > s, z / s, 0.0)
+        top, idx = jax.lax.top_k(score, k_act)
+        on = top > 0
+        M = jnp.concatenate([Jh, Jc[idx] * on[:, None]]).T          # (n, ne + k_act)
+        lam = jnp.linalg.lstsq(M, -grad_f)[0]
+        y_ls = lam[:ne]
+        z_ls = jnp.zeros((nc,), dt).at[idx].set(jnp.where(on, lam[ne:], 0.0))
+        r_ls = grad_f + Jh.T @ y_ls + Jc.T @ z_ls
+        scale = jnp.maximum(1.0, jnp.max(jnp.abs(grad_f), initial=0.0))
+        stat_ls = jnp.max(jnp.abs(r_ls), initial=0.0) / scale
+        comp_ls = jnp.max(jnp.abs(jnp.minimum(-c, z_ls)), initial=0.0)
+        ok = (stat_ls <= tol_s) & (comp_ls <= tol_c) & jnp.all(jnp.isfinite(lam))
+        if _DEBUG:
+            jax.debug.print("certify: stat {a} comp {b} n_on {c} stat_ip {d} comp_ip {e} minz {f}",
+                            a=stat_ls, b=comp_ls, c=jnp.sum(on), d=stat, e=comp, f=jnp.min(lam[ne:]))
+        return ok, y_ls, z_ls, stat_ls, comp_ls
+
     def body(st: IPState) -> IPState:
         F, JF = nlp.stack_and_jacobian(st.x, p)
         finite = jnp.all(jnp.isfinite(F)) & jnp.all(jnp.isfinite(JF))
@@ -318,6 +348,15 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
         conv = (stat <= tol_s) & (feas <= tol_f) & (comp <= tol_c)
         here = st._replace(stat=stat, feas=feas, comp=comp, converged=conv & finite,
                            failed=~finite, finite=finite)
+        if nc:
+            fail = lambda: (jnp.asarray(False), st.y, st.z, stat, comp)
+            ok_ls, y_ls, z_ls, stat_ls, comp_ls = jax.lax.cond(
+                ~conv & finite & (feas <= tol_f), lambda: certify(res, st.s, st.z), fail)
+            here = jax.tree.map(
+                lambda a, o: jnp.where(ok_ls, a, o),
+                here._replace(y=y_ls, z=jnp.maximum(z_ls, 0.0), stat=stat_ls, comp=comp_ls,
+                              converged=jnp.asarray(True)), here)
+            conv = conv | ok_ls
         return jax.lax.cond(conv | ~finite, lambda: here, lambda: step(here, F, res))
 
     def cond(st: IPState):
