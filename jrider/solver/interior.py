@@ -61,6 +61,8 @@ from jrider.solver.result import KKT, Solution, Status
 
 _DEBUG = False
 _FILTER = 64      # filter entries kept
+_MU0 = 0.1        # first barrier parameter (IPOPT's)
+_PUSH = 1e-2      # slacks start at least this far inside, relative (IPOPT's bound_push)
 
 
 class IPState(NamedTuple):
@@ -101,6 +103,9 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
     A = jnp.zeros((0, n), dt) if nl == 0 else jnp.asarray(A_np)
     b = jnp.zeros((0,), dt) if nl == 0 else jnp.ravel(jnp.asarray(nlp.linear_b(p), dt))
     F_fn = lambda a: nlp.stack(a, p)
+    # evaluations outside the iteration's main path: the compact form (each call site is
+    # compiled separately; the compact form compiles in a fraction of the time)
+    F_rare = lambda a: nlp.stack_compact(a, p)
     tol_s, tol_f, tol_c = opt.tol_stationarity, opt.tol_feasibility, opt.tol_complementarity
     mu_min = 1e-6 * min(tol_c, tol_f)
     kappa_sigma = 1e10
@@ -136,18 +141,18 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
     def start(x0):
         # (inconsistent affine limits need no test here: no step is then acceptable)
         x0, _ = project_start(x0, A_np, b, sz, opt)
-        F = F_fn(x0)
+        F = F_rare(x0)
         r, h, c = split(F, x0)
         J = jnp.sum(r * r)
         inv_J0 = 1.0 / jnp.where(J > 0, J, 1.0)
         # slacks pushed into the interior as IPOPT does (bound_push 1e-2)
-        s0 = jnp.maximum(-c, 1e-2 * jnp.maximum(1.0, jnp.abs(c)))
-        z0 = 0.1 / s0          # centred: s z = mu0
+        s0 = jnp.maximum(-c, _PUSH * jnp.maximum(1.0, jnp.abs(c)))
+        z0 = _MU0 / s0          # centred: s z = mu0
         inf = jnp.asarray(jnp.inf, dt)
         ok = jnp.all(jnp.isfinite(F))
         theta0 = jnp.sum(jnp.abs(h)) + jnp.sum(jnp.abs(c + s0))
         lim = jnp.stack([1e-4, 1e4]) * jnp.maximum(1.0, theta0)
-        return IPState(x0, s0, jnp.zeros((ne,), dt), z0, jnp.asarray(0.1, dt),
+        return IPState(x0, s0, jnp.zeros((ne,), dt), z0, jnp.asarray(_MU0, dt),
                        jnp.full((_FILTER, 2), jnp.inf, dt), jnp.asarray(0), lim,
                        jnp.asarray(0.0, dt), inv_J0,
                        jnp.asarray(0), jnp.asarray(0), jnp.asarray(False), ~ok, ok, inf, inf, inf)
@@ -363,7 +368,7 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
         return ~st.converged & ~st.failed & (st.it < opt.interior_max_iter)
 
     def finish(st: IPState) -> Solution:
-        F = F_fn(st.x)
+        F = F_rare(st.x)
         r, h, c = split(F, st.x)
         J0 = 1.0 / st.inv_J0
         # strict first-order test at the final point (the loop's last residuals are at st.x
