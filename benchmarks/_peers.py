@@ -289,10 +289,11 @@ def _casadi_callbacks(fns: JaxFunctions, p):
 
 
 def ipopt(fns: JaxFunctions, p, x0, *, hessian: str = "exact", tol: float = 1e-8,
-          max_iter: int = 3000, print_level: int = 0) -> PeerResult:
+          max_iter: int = 3000, print_level: int = 0, options: dict | None = None) -> PeerResult:
     """CasADi + IPOPT on the JAX functions through casadi Callbacks with exact first
     derivatives and the exact Hessian of the Lagrangian (``hessian="exact"``), or
-    IPOPT's limited-memory BFGS (``hessian="limited-memory"``)."""
+    IPOPT's limited-memory BFGS (``hessian="limited-memory"``); ``options``: more IPOPT
+    options by name (e.g. ``{"mu_strategy": "adaptive"}``)."""
     import casadi as ca
     x0 = np.asarray(x0, dtype=np.float64)
     cbs, counter, m = _casadi_callbacks(fns, p)
@@ -306,6 +307,7 @@ def ipopt(fns: JaxFunctions, p, x0, *, hessian: str = "exact", tol: float = 1e-8
         opts["hess_lag"] = cbs["hess_lag"]
     else:
         opts["ipopt.hessian_approximation"] = "limited-memory"
+    opts.update({f"ipopt.{k}": v for k, v in (options or {}).items()})
     solver = ca.nlpsol("ipopt_jrider", "ipopt", nlp, opts)
     b = fns.b(p)
     lbg = np.concatenate([np.zeros(fns.ne), np.full(fns.ni, -np.inf), np.full(b.size, -np.inf)])

@@ -443,8 +443,11 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
         def stacked_hessian(a, p, w):
             # w·[r; g] = sum over times of a function of that time's 30 angles, rates and
             # accelerations alone, so its Hessian in those is block diagonal over times:
-            # 30 tangents of the gradient (each seeded at every time at once) give every
-            # block, and dz_da maps them to a. The equalities (kinematics only) are small.
+            # tangents of the gradient, each seeded at every time at once, give every
+            # block, and dz_da maps them to a. The inverse dynamics is affine in the
+            # accelerations, so their block is zero and their columns are, by symmetry,
+            # rows of the others': 20 tangents (angles, rates) instead of 30. The
+            # equalities (kinematics only) are small.
             b = boundary_values(p.posture, p.rate, p.acceleration)
             th, thd, thdd = (m(a, b) for m in maps_all)
             _, rows = _saddle_rows(p, t_all)
@@ -457,10 +460,15 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
 
             z = jnp.stack([th.T, thd.T, thdd.T])                  # (3, 10, T)
             grad = jax.grad(phi)
-            Hz = jax.vmap(lambda v: jax.jvp(grad, (z,), (v,))[1])(jnp.asarray(seeds))
-            Hz = Hz.reshape(30, 30, T_all)                        # [k, l, t]
+            Hz = jax.vmap(lambda v: jax.jvp(grad, (z,), (v,))[1])(jnp.asarray(seeds[:20]))
+            Hz = Hz.reshape(20, 30, T_all)                        # [k, l, t], k < 20
+            Hz = jnp.concatenate([Hz, jnp.concatenate(
+                [jnp.swapaxes(Hz[:, 20:], 0, 1), jnp.zeros((10, 10, T_all), Hz.dtype)], axis=1)])
             dz = jnp.asarray(dz_da)
-            H = jnp.einsum("tkn,klt,tlm->nm", dz, Hz, dz)
+            # sum_t dz_tᵀ Hz_t dz_t as a batched product and one (n, 30 T) x (30 T, n)
+            # product (the three-operand einsum ran 1.3x slower)
+            E = jnp.einsum("klt,tlm->tkm", Hz, dz).reshape(-1, dz.shape[-1])
+            H = dz.reshape(-1, dz.shape[-1]).T @ E
             if n_eq:
                 H = H + jax.hessian(lambda x: jnp.dot(w_h, equality_live(x, p)))(a)
             return H
