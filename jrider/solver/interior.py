@@ -29,12 +29,18 @@ where those fail, with least-squares multipliers of the active set it points to 
 near the end the barrier system is too ill-conditioned (Sigma ~ z^2 / mu) for its own
 multipliers to meet the stationarity test while x no longer moves (seventh session: 7
 of 16 log-uniform weightings at n_p = 8 stalled there; with the least-squares
-certificate 15 of 16 converge, in fewer iterations). Measured on the n_p = 8 trot from a = 0 (2-core CPU): 66 Newton iterations, 6
-barrier decreases, J = 976 905.05 (IPOPT from the same start: 59 iterations, 996 381),
-0.5-0.7 s warm, 23 s compile. A solve that does not get there (iteration cap, no
-acceptable step: the method has no feasibility restoration of its own) says so
-(MAX_ITERATIONS, STALLED), and :func:`jrider.solver.solve` with ``method="auto"`` then
-runs the augmented Lagrangian from the same start, which does decide infeasibility.
+certificate 15 of 16 converge, in fewer iterations).
+
+Measured on the n_p = 8 trot from a = 0 (2-core CPU, seventh session): 65 Newton
+iterations, 6 barrier decreases, J = 976 905.05 (IPOPT from the same start: 59
+iterations, 996 381), 0.3-0.45 s warm, about 20 s compile. At n_p = 12 (90 parameters)
+it stalls: for 100 iterations the fraction to the boundary cuts every step to 1e-5-1e-2
+while the violation, mostly of the equalities (theta ~ 10), hardly falls (IPOPT solves
+it in 116 iterations with the same kind of short steps). A solve that does not get there
+(iteration cap, no acceptable step: the method has no feasibility restoration of its
+own) says so (MAX_ITERATIONS, STALLED), and :func:`jrider.solver.solve` with
+``method="auto"`` then runs the augmented Lagrangian from the same start, which does
+decide infeasibility.
 
 Two details that mattered on the trot. (1) The inequality multipliers z weight the
 constraint Hessians, and they move with the primal step length (min(alpha, alpha_z)):
