@@ -342,7 +342,10 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
 
     def equality(a, p):
         b = boundary_values(p.posture, p.rate, p.acceleration)
-        th = maps_eq0(a, b)
+        return _equality_of(maps_eq0(a, b), p)
+
+    def _equality_of(th, p):
+        """The equalities from the angles (T_eq + 1, 10) at t0 and t_eq."""
         ang = p.saddle.state(jnp.asarray(np.concatenate([[spec.t0], t_eq]))).angle
         xc = rider_com_offset(p.model, ang, th)[:, 0]
         yf = foot_com_offset(p.model, ang, th)[:, 1]
@@ -437,7 +440,10 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
         h, J_h = jax.jacfwd(lambda x: (equality_live(x, p),) * 2, has_aux=True)(a)[::-1]
         return jnp.concatenate([res, h, tl]), jnp.concatenate([J_res, J_h, J_tl])
 
-    n_res, n_eq = 13 * nq, int(live.size)
+    n_res, n_eq, n_eq_all = 13 * nq, int(live.size), int(vals.shape[1])
+    T_eq = t_eq.size + 1
+    G_eq = maps_eq0.G.reshape(T_eq, 10, spec.n_params)
+    seeds_eq = np.broadcast_to(np.eye(10)[:, None, :], (10, T_eq, 10))
 
     def stacked_hessian_with(rnea):
         def stacked_hessian(a, p, w):
@@ -470,7 +476,14 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
             E = jnp.einsum("klt,tlm->tkm", Hz, dz).reshape(-1, dz.shape[-1])
             H = dz.reshape(-1, dz.shape[-1]).T @ E
             if n_eq:
-                H = H + jax.hessian(lambda x: jnp.dot(w_h, equality_live(x, p)))(a)
+                # the equalities are sums of functions of one time's angles each (xc(t) -
+                # xc(t0)): the same block-diagonal structure, 10 tangents
+                th_eq = maps_eq0(a, b)
+                w_all = jnp.zeros((n_eq_all,), w.dtype).at[live].set(w_h)
+                g_eq = jax.grad(lambda th: jnp.dot(w_all, _equality_of(th, p)))
+                He = jax.vmap(lambda v: jax.jvp(g_eq, (th_eq,), (v,))[1])(jnp.asarray(seeds_eq))
+                E = jnp.einsum("jtl,tln->tjn", He, G_eq).reshape(-1, G_eq.shape[-1])
+                H = H + G_eq.reshape(-1, G_eq.shape[-1]).T @ E
             return H
         return stacked_hessian
 
