@@ -306,6 +306,21 @@ def _evaluate_impl(maps, t, a, p):
 _evaluate_jit = jax.jit(_evaluate_impl)
 
 
+def _gradient_tangents(fn, z, seeds):
+    """The tangents of grad fn at z along each of ``seeds`` (stacked on a leading axis):
+    Hessian-vector products, forward over reverse."""
+    grad = jax.grad(fn)
+    return jax.vmap(lambda v: jax.jvp(grad, (z,), (v,))[1])(jnp.asarray(seeds))
+
+
+def _sum_over_times(H_t, D):
+    """sum_t D_tᵀ H_t D_t (n, n) from per-time blocks H_t (K, K, T) [k, l, t] and maps
+    D (T, K, n): a batched product and one (n, K T) x (K T, n) product (a three-operand
+    einsum ran 1.3x slower)."""
+    E = jnp.einsum("klt,tlm->tkm", H_t, D).reshape(-1, D.shape[-1])
+    return D.reshape(-1, D.shape[-1]).T @ E
+
+
 def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
     tq, wq = piecewise_rule(spec.knots, n_gauss)
     tg = _grid_times(grid, spec, n_gauss)
@@ -452,8 +467,7 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
             # tangents of the gradient, each seeded at every time at once, give every
             # block, and dz_da maps them to a. The inverse dynamics is affine in the
             # accelerations, so their block is zero and their columns are, by symmetry,
-            # rows of the others': 20 tangents (angles, rates) instead of 30. The
-            # equalities (kinematics only) are small.
+            # rows of the others': 20 tangents (angles, rates) instead of 30.
             b = boundary_values(p.posture, p.rate, p.acceleration)
             th, thd, thdd = (m(a, b) for m in maps_all)
             _, rows = _saddle_rows(p, t_all)
@@ -465,25 +479,17 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
                 return jnp.dot(w_r, res) + jnp.dot(w_g, tl)
 
             z = jnp.stack([th.T, thd.T, thdd.T])                  # (3, 10, T)
-            grad = jax.grad(phi)
-            Hz = jax.vmap(lambda v: jax.jvp(grad, (z,), (v,))[1])(jnp.asarray(seeds[:20]))
-            Hz = Hz.reshape(20, 30, T_all)                        # [k, l, t], k < 20
+            Hz = _gradient_tangents(phi, z, seeds[:20]).reshape(20, 30, T_all)  # [k, l, t]
             Hz = jnp.concatenate([Hz, jnp.concatenate(
                 [jnp.swapaxes(Hz[:, 20:], 0, 1), jnp.zeros((10, 10, T_all), Hz.dtype)], axis=1)])
-            dz = jnp.asarray(dz_da)
-            # sum_t dz_tᵀ Hz_t dz_t as a batched product and one (n, 30 T) x (30 T, n)
-            # product (the three-operand einsum ran 1.3x slower)
-            E = jnp.einsum("klt,tlm->tkm", Hz, dz).reshape(-1, dz.shape[-1])
-            H = dz.reshape(-1, dz.shape[-1]).T @ E
+            H = _sum_over_times(Hz, jnp.asarray(dz_da))
             if n_eq:
-                # the equalities are sums of functions of one time's angles each (xc(t) -
-                # xc(t0)): the same block-diagonal structure, 10 tangents
-                th_eq = maps_eq0(a, b)
+                # each equality is xc(t) - xc(t0) (or the foot's): a sum of functions of
+                # one time's angles, the same structure, 10 tangents
                 w_all = jnp.zeros((n_eq_all,), w.dtype).at[live].set(w_h)
-                g_eq = jax.grad(lambda th: jnp.dot(w_all, _equality_of(th, p)))
-                He = jax.vmap(lambda v: jax.jvp(g_eq, (th_eq,), (v,))[1])(jnp.asarray(seeds_eq))
-                E = jnp.einsum("jtl,tln->tjn", He, G_eq).reshape(-1, G_eq.shape[-1])
-                H = H + G_eq.reshape(-1, G_eq.shape[-1]).T @ E
+                He = _gradient_tangents(lambda th: jnp.dot(w_all, _equality_of(th, p)),
+                                        maps_eq0(a, b), seeds_eq)          # [j, t, l]
+                H = H + _sum_over_times(jnp.moveaxis(He, 1, 2), jnp.asarray(G_eq))
             return H
         return stacked_hessian
 
