@@ -91,17 +91,18 @@ def bench(n_pieces: int, *, repeats: int, peers, log=print) -> dict:
     sol = al[0] if fell_back else ip[0]
     auto_s = ip[2] + (al[2] if fell_back else 0.0)
     auto_c = ip[1] + (al[1] if fell_back else 0.0)
-    rows = [dict(solver="jrider (auto)", seconds=auto_s, compile_seconds=auto_c,
-                 objective=float(sol.objective), violation=float(sol.max_violation),
-                 iterations=f"{int(sol.outer_iterations)}/{int(sol.inner_iterations)}",
-                 status=sol.status_name + (" (after interior STALLED)" if fell_back else ""),
-                 success=bool(sol.status == 0))]
+
+    def row(label, s_m, t_m, c_m, status):
+        return dict(solver=label, seconds=t_m, compile_seconds=c_m,
+                    objective=float(s_m.objective), violation=float(s_m.max_violation),
+                    iterations=f"{int(s_m.outer_iterations)}/{int(s_m.inner_iterations)}",
+                    status=status, success=bool(s_m.status == 0))
+
+    rows = [row("jrider (auto)", sol, auto_s, auto_c,
+                sol.status_name + (" (after interior STALLED)" if fell_back else ""))]
     for method, label in (("interior", "jrider interior"), ("augmented_lagrangian", "jrider AL")):
         s_m, c_m, t_m = per[method]
-        rows.append(dict(solver=label, seconds=t_m, compile_seconds=c_m,
-                         objective=float(s_m.objective), violation=float(s_m.max_violation),
-                         iterations=f"{int(s_m.outer_iterations)}/{int(s_m.inner_iterations)}",
-                         status=s_m.status_name, success=bool(s_m.status == 0)))
+        rows.append(row(label, s_m, t_m, c_m, s_m.status_name))
     log(f"  jrider (auto): warm {auto_s:.3f} s, compile {auto_c:.1f} s, {rows[0]['status']}")
     fns = _peers.jax_functions(problem.nlp, problem.params,
                                hessians=any(p in ("trust-constr", "ipopt") for p in peers))

@@ -53,7 +53,8 @@ class NLP:
     stacked_hessian: (a, p, w) -> (n, n), the Hessian of w·[r; h; g] in a, or None (then
                 ``jax.hessian`` of w·``stack_compact``). Give it when the structure makes
                 second derivatives cheaper than n tangents of a gradient (jrider's
-                problems: 30 per-time tangents of the inverse dynamics' gradient).
+                problems: 20 per-time tangents of the inverse dynamics' gradient and 10
+                of the equalities').
     inequality_pairs: True declares that the nonlinear inequalities are two-sided limits,
                 g = [u(a) - c1; -u(a) - c2]: the Jacobian's second half is exactly the
                 negated first half (the solver's QP then does half the work). A wrong

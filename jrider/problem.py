@@ -460,38 +460,36 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
     G_eq = maps_eq0.G.reshape(T_eq, 10, spec.n_params)
     seeds_eq = np.broadcast_to(np.eye(10)[:, None, :], (10, T_eq, 10))
 
-    def stacked_hessian_with(rnea):
-        def stacked_hessian(a, p, w):
-            # w·[r; g] = sum over times of a function of that time's 30 angles, rates and
-            # accelerations alone, so its Hessian in those is block diagonal over times:
-            # tangents of the gradient, each seeded at every time at once, give every
-            # block, and dz_da maps them to a. The inverse dynamics is affine in the
-            # accelerations, so their block is zero and their columns are, by symmetry,
-            # rows of the others': 20 tangents (angles, rates) instead of 30.
-            b = boundary_values(p.posture, p.rate, p.acceleration)
-            th, thd, thdd = (m(a, b) for m in maps_all)
-            _, rows = _saddle_rows(p, t_all)
-            w_r, w_h, w_g = w[:n_res], w[n_res:n_res + n_eq], w[n_res + n_eq:]
+    def stacked_hessian(a, p, w):
+        # w·[r; g] = sum over times of a function of that time's 30 angles, rates and
+        # accelerations alone, so its Hessian in those is block diagonal over times:
+        # tangents of the gradient, each seeded at every time at once, give every
+        # block, and dz_da maps them to a. The inverse dynamics is affine in the
+        # accelerations, so their block is zero and their columns are, by symmetry,
+        # rows of the others': 20 tangents (angles, rates) instead of 30.
+        b = boundary_values(p.posture, p.rate, p.acceleration)
+        th, thd, thdd = (m(a, b) for m in maps_all)
+        _, rows = _saddle_rows(p, t_all)
+        w_r, w_h, w_g = w[:n_res], w[n_res:n_res + n_eq], w[n_res + n_eq:]
 
-            def phi(z):
-                out = rnea(p.model, rows, z[0], z[1], z[2])
-                res, tl = _post(out.torques, out.horse_force, out.horse_moment, p)
-                return jnp.dot(w_r, res) + jnp.dot(w_g, tl)
+        def phi(z):
+            out = rnea_rows_compact(p.model, rows, z[0], z[1], z[2])
+            res, tl = _post(out.torques, out.horse_force, out.horse_moment, p)
+            return jnp.dot(w_r, res) + jnp.dot(w_g, tl)
 
-            z = jnp.stack([th.T, thd.T, thdd.T])                  # (3, 10, T)
-            Hz = _gradient_tangents(phi, z, seeds[:20]).reshape(20, 30, T_all)  # [k, l, t]
-            Hz = jnp.concatenate([Hz, jnp.concatenate(
-                [jnp.swapaxes(Hz[:, 20:], 0, 1), jnp.zeros((10, 10, T_all), Hz.dtype)], axis=1)])
-            H = _sum_over_times(Hz, jnp.asarray(dz_da))
-            if n_eq:
-                # each equality is xc(t) - xc(t0) (or the foot's): a sum of functions of
-                # one time's angles, the same structure, 10 tangents
-                w_all = jnp.zeros((n_eq_all,), w.dtype).at[live].set(w_h)
-                He = _gradient_tangents(lambda th: jnp.dot(w_all, _equality_of(th, p)),
-                                        maps_eq0(a, b), seeds_eq)          # [j, t, l]
-                H = H + _sum_over_times(jnp.moveaxis(He, 1, 2), jnp.asarray(G_eq))
-            return H
-        return stacked_hessian
+        z = jnp.stack([th.T, thd.T, thdd.T])                  # (3, 10, T)
+        Hz = _gradient_tangents(phi, z, seeds[:20]).reshape(20, 30, T_all)  # [k, l, t]
+        Hz = jnp.concatenate([Hz, jnp.concatenate(
+            [jnp.swapaxes(Hz[:, 20:], 0, 1), jnp.zeros((10, 10, T_all), Hz.dtype)], axis=1)])
+        H = _sum_over_times(Hz, jnp.asarray(dz_da))
+        if n_eq:
+            # each equality is xc(t) - xc(t0) (or the foot's): a sum of functions of
+            # one time's angles, the same structure, 10 tangents
+            w_all = jnp.zeros((n_eq_all,), w.dtype).at[live].set(w_h)
+            He = _gradient_tangents(lambda th: jnp.dot(w_all, _equality_of(th, p)),
+                                    maps_eq0(a, b), seeds_eq)          # [j, t, l]
+            H = H + _sum_over_times(jnp.moveaxis(He, 1, 2), jnp.asarray(G_eq))
+        return H
 
     nlp = NLP(
         n_params=spec.n_params, residual=residual, equality=equality_live,
@@ -503,9 +501,10 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
         # n = 10: 1.2 vs 0.6 ms). A whole solver iteration was not measurably faster for
         # it (benchmarks/inner_cost.py): the rest of the iteration dominates.
         stacked_jacobian=stacked_and_jacobian if spec.n_params > 30 else None,
-        # (the compact dynamics: with rnea_rows the Hessian runs in 2.5 instead of 4 ms
-        # but compiles in 15.5 instead of 2 s; jax.hessian of the compact form: 5 ms)
-        stacked_hessian=stacked_hessian_with(rnea_rows_compact) if spec.n_params > 30 else None,
+        # (2.2 ms against 5 for jax.hessian of the compact form; the compact dynamics in
+        # it: rnea_rows ran faster alone but compiled in 15.5 instead of 2 s, and the
+        # whole solve was not faster)
+        stacked_hessian=stacked_hessian if spec.n_params > 30 else None,
         inequality_pairs=True)       # _torque_limits: [T/lim - 1; -T/lim - 1]
     fns = {k: jax.jit(f) for k, f in (("objective", objective), ("terms", terms),
                                        ("residual", residual), ("inequality_all", inequality_all))}

@@ -127,16 +127,21 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
         theta = jnp.sum(jnp.abs(h)) + jnp.sum(jnp.abs(c + s))
         return theta, inv_J0 * jnp.sum(r * r) - mu * jnp.sum(jnp.log(s))
 
+    def dual_tests(grad_f, r_d, c, z):
+        """(stationarity, complementarity) of the strict tests, for the multipliers z
+        that give the Lagrangian's gradient r_d."""
+        scale = jnp.maximum(1.0, jnp.max(jnp.abs(grad_f), initial=0.0))
+        stat = jnp.max(jnp.abs(r_d), initial=0.0) / scale
+        return stat, jnp.max(jnp.abs(jnp.minimum(-c, z)), initial=0.0)
+
     def residuals(F, JF, x, s, y, z, inv_J0):
         r, h, c = split(F, x)
         Jr, Jh = JF[:m], JF[m:m + ne]
         Jc = jnp.concatenate([JF[m + ne:], A])
         grad_f = 2.0 * inv_J0 * (Jr.T @ r)
         r_d = grad_f + Jh.T @ y + Jc.T @ z
-        scale = jnp.maximum(1.0, jnp.max(jnp.abs(grad_f), initial=0.0))
-        stat = jnp.max(jnp.abs(r_d), initial=0.0) / scale
+        stat, comp = dual_tests(grad_f, r_d, c, z)
         feas = feasibility(F, x, A, b, sz)
-        comp = jnp.max(jnp.abs(jnp.minimum(-c, z)), initial=0.0)
         return r, h, c, Jr, Jh, Jc, grad_f, r_d, stat, feas, comp
 
     def barrier_error(stat, h, c, s, z, mu):
@@ -233,9 +238,9 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
             """(dx, dy, ds, dz) of the Newton system for primal residuals (r_p, h)."""
             rhs = -r_d - Jc.T @ ((r_c + z * r_p) / s)
             if ne:
-                rhs = rhs - rho * (Jh.T @ h)
-                dy = jnp.linalg.solve(Mschur, Jh @ solve_K(rhs) + h)
-                dx = solve_K(rhs) - KiJ @ dy
+                u = solve_K(rhs - rho * (Jh.T @ h))
+                dy = jnp.linalg.solve(Mschur, Jh @ u + h)
+                dx = u - KiJ @ dy
             else:
                 dy = jnp.zeros((0,), dt)
                 dx = solve_K(rhs)
@@ -341,10 +346,7 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
         lam = jnp.linalg.lstsq(M, -grad_f)[0]
         y_ls = lam[:ne]
         z_ls = jnp.zeros((nc,), dt).at[idx].set(jnp.where(on, lam[ne:], 0.0))
-        r_ls = grad_f + Jh.T @ y_ls + Jc.T @ z_ls
-        scale = jnp.maximum(1.0, jnp.max(jnp.abs(grad_f), initial=0.0))
-        stat_ls = jnp.max(jnp.abs(r_ls), initial=0.0) / scale
-        comp_ls = jnp.max(jnp.abs(jnp.minimum(-c, z_ls)), initial=0.0)
+        stat_ls, comp_ls = dual_tests(grad_f, grad_f + Jh.T @ y_ls + Jc.T @ z_ls, c, z_ls)
         ok = (stat_ls <= tol_s) & (comp_ls <= tol_c) & jnp.all(jnp.isfinite(lam))
         if _DEBUG:
             jax.debug.print("certify: stat {a} comp {b} n_on {c} stat_ip {d} comp_ip {e} minz {f}",

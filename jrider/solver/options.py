@@ -25,10 +25,11 @@ class SolverOptions:
                           point alone (STALLED or MAX_ITERATIONS where it does not
                           converge). "augmented_lagrangian": the augmented Lagrangian alone
                           (the only method before the sixth session). Default by
-                          measurement on the n_p = 8 trot from a = 0 (2-core CPU, one run):
-                          interior 66 Newton iterations, 0.70 s warm, J = 976 905.05;
-                          augmented Lagrangian 3 outer / 600 inner, about 3.8 s,
-                          J = 983 694.23; IPOPT 1.8 s, J = 996 381.22. Under ``jit`` or
+                          measurement on the n_p = 8 trot from a = 0 (2-core CPU, one run
+                          of benchmarks/solver.py, seventh session): interior 65 Newton
+                          iterations, 0.31 s warm, J = 976 905.05; augmented Lagrangian 3
+                          outer / 600 inner, 2.1 s, J = 983 694.23; IPOPT 1.26 s,
+                          J = 996 381.22. Under ``jit`` or
                           ``vmap`` of :func:`jrider.solver.solve` "auto" traces both
                           methods (the fallback is a ``lax.cond``, a select under vmap: the
                           augmented Lagrangian then runs for every member); called on
