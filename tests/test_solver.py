@@ -262,16 +262,23 @@ def test_infeasible_mixed_keeps_linear_limits():
     np.testing.assert_allclose(sol.max_violation, 2.0, atol=1e-8)
 
 
-def test_interior_point_alone_never_calls_an_infeasible_problem_solved():
-    # the interior point has no restoration: on infeasible problems it must stop without
-    # CONVERGED (STALLED: no acceptable step), never with a silent guess; "auto" then
-    # hands the start to the augmented Lagrangian, which gives the verdict
-    for nlp, x0 in ((INFEASIBLE, [0.7]), (MIXED_INFEASIBLE, [0.0]), (LINEAR_INFEASIBLE, [0.0])):
-        ip = solve(nlp, x0=jnp.array(x0), options=SolverOptions(method="interior"))
-        assert int(ip.status) == Status.STALLED, ip.status_name
-        assert float(ip.max_violation) >= 0.99
-        auto = solve(nlp, x0=jnp.array(x0))
-        assert int(auto.status) == Status.INFEASIBLE, auto.status_name
+@pytest.mark.parametrize("nlp, x0, x_least, violation", [
+    (INFEASIBLE, 0.7, 0.0, 1.0),            # |g+|^2 / 2 least at x = 0
+    (MIXED_INFEASIBLE, 0.0, -1.0, 2.0),     # the affine x <= -1 kept, x >= 1 violated by 2
+    (LINEAR_INFEASIBLE, 0.0, None, None)])  # inconsistent affine limits: decided at the start
+def test_interior_point_restoration_gives_the_infeasible_verdict(nlp, x0, x_least, violation):
+    # no acceptable step; the restoration (Newton on the violation, affine limits kept)
+    # stops at a stationary point of the violation, from there and from the start: the
+    # verdict, at the least-violation point; "auto" takes it without the AL
+    ip = solve(nlp, x0=jnp.array([x0]), options=SolverOptions(method="interior"))
+    assert int(ip.status) == Status.INFEASIBLE, ip.status_name
+    assert np.all(np.isfinite(np.asarray(ip.params)))
+    if x_least is not None:
+        np.testing.assert_allclose(ip.params, [x_least], atol=1e-6)
+        np.testing.assert_allclose(ip.max_violation, violation, rtol=1e-6)
+    auto = solve(nlp, x0=jnp.array([x0]))
+    np.testing.assert_array_equal(auto.params, ip.params)
+    assert int(auto.inner_iterations) == int(ip.inner_iterations)
 
 
 def test_auto_is_the_interior_point_where_it_converges():
@@ -404,8 +411,8 @@ def _slsqp(nlp, x0):
     return r.x, float(r.fun), viol
 
 
-# the interior point alone stops (STALLED, after 6 iterations) on this one: it has no
-# restoration; the default hands the start to the augmented Lagrangian
+# the interior point alone stalled on this one (after 6 iterations) before it had a
+# restoration phase (eighth session); it now converges in 16, the same optimum as the AL's
 @pytest.mark.parametrize("method", ["auto", "augmented_lagrangian"])
 def test_against_slsqp_random_nonconvex(method):
     nlp = _random_problem()

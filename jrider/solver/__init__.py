@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jrider.solver.options import SolverOptions
-from jrider.solver.result import KKT, Solution, Status
+from jrider.solver.result import KKT, Solution, Status, decided
 
 __all__ = ["solve", "SolverOptions", "Solution", "Status", "KKT"]
 
@@ -53,10 +53,10 @@ def _solve_interior(handle, options, x0, params):
 
 
 def _solve_auto(handle, options, x0, params):
-    """Both methods in one trace: the augmented Lagrangian where the interior point did
-    not converge (a lax.cond: a select of both under vmap)."""
+    """Both methods in one trace: the augmented Lagrangian where the interior point gave
+    no verdict (a lax.cond: a select of both under vmap)."""
     sol = _solve_interior(handle, options, x0, params)
-    return jax.lax.cond(sol.status == int(Status.CONVERGED), lambda: sol,
+    return jax.lax.cond(decided(sol.status), lambda: sol,
                         lambda: _solve_al(handle, options, x0, params))
 
 
@@ -76,7 +76,7 @@ def solve(nlp, *, x0=None, params=None, options: SolverOptions | None = None) ->
     parameter pytree (default ``nlp.params``); options: :class:`SolverOptions`.
     Returns a :class:`Solution`; check ``status`` / ``converged``. The method is
     ``options.method`` ("auto": interior point, then the augmented Lagrangian from the
-    same start if that did not converge; see SolverOptions).
+    same start if that ended neither CONVERGED nor INFEASIBLE; see SolverOptions).
     """
     nlp = getattr(nlp, "nlp", nlp)          # a jrider Problem carries its NLP
     options = SolverOptions() if options is None else options
@@ -90,6 +90,6 @@ def solve(nlp, *, x0=None, params=None, options: SolverOptions | None = None) ->
     if _traced((x0, params)):
         return _solve_auto_jit(handle, options, x0, params)
     sol = _solve_interior_jit(handle, options, x0, params)
-    if np.all(np.asarray(sol.status) == int(Status.CONVERGED)):
+    if np.all(decided(np.asarray(sol.status))):
         return sol
     return _solve_jit(handle, options, x0, params)

@@ -31,16 +31,26 @@ multipliers to meet the stationarity test while x no longer moves (seventh sessi
 of 16 log-uniform weightings at n_p = 8 stalled there; with the least-squares
 certificate 15 of 16 converge, in fewer iterations).
 
-Measured on the n_p = 8 trot from a = 0 (2-core CPU, seventh session): 65 Newton
-iterations, 6 barrier decreases, J = 976 905.05 (IPOPT from the same start: 59
-iterations, 996 381), 0.3-0.45 s warm, about 20 s compile. At n_p = 12 (90 parameters)
-it stalls: for 100 iterations the fraction to the boundary cuts every step to 1e-5-1e-2
-while the violation, mostly of the equalities (theta ~ 10), hardly falls (IPOPT solves
-it in 116 iterations with the same kind of short steps). A solve that does not get there
-(iteration cap, no acceptable step: the method has no feasibility restoration of its
-own) says so (MAX_ITERATIONS, STALLED), and :func:`jrider.solver.solve` with
-``method="auto"`` then runs the augmented Lagrangian from the same start, which does
-decide infeasibility.
+Feasibility restoration (IPOPT's phase, in the augmented Lagrangian's form). When the
+line search finds no acceptable step, the iterate enters the filter and the loop switches
+to minimising the violation alone, v = |h|^2/2 + |g+|^2/2, by the augmented Lagrangian's
+Levenberg-Marquardt steps (exact curvature of v, the affine limits kept by its QP). It
+returns to the barrier problem as soon as a point, with slacks s = max(-c, mu/100),
+z = mu/s and y = 0, lowers theta to 0.9 of where the phase began and is acceptable to the
+filter. If it stops above the feasibility tolerance at a stationary point of v, it tries
+once more from the start; a second stop is the INFEASIBLE verdict at the lesser
+violation of the two (local infeasibility, as IPOPT's). So the method decides by itself,
+and ``method="auto"`` calls the augmented Lagrangian only where it gives no verdict
+(STALLED: a restored feasible point that the filter still rejects; MAX_ITERATIONS).
+
+Measured on the trot from a = 0 (2-core CPU, eighth session): n_p = 8, 65 Newton
+iterations (no restoration), 6 barrier decreases, J = 976 905.05 (IPOPT from the same
+start: 59 iterations, 996 381), 0.3 s warm, about 20 s compile. n_p = 12 (90 parameters):
+two restorations, 305 iterations, J = 980 220.52, about 3 s (without the restoration it
+stalled after 101 iterations). Most of those iterations are short steps: for a hundred
+iterations at mu = 0.1 the fraction to the boundary cuts every step to 1e-5-1e-2 while
+theta, mostly the equalities, hardly falls (IPOPT's own trace has such steps too). The
+thesis default (n_p = 4): INFEASIBLE after 57 iterations, violation 0.52, 0.08 s.
 
 Two details that mattered on the trot. (1) The inequality multipliers z weight the
 constraint Hessians, and they move with the primal step length (min(alpha, alpha_z)):
@@ -59,7 +69,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from jrider.nlp import NLP
-from jrider.solver.inner import max_step
+from jrider.solver.inner import (ALData, gain_ratio, max_step, nielsen_update, phi_value, propose,
+                                 second_order_weights)
 from jrider.solver.outer import feasibility, project_start, sizes
 from jrider.solver.options import SolverOptions
 from jrider.solver.result import KKT, Solution, Status
@@ -81,6 +92,14 @@ class IPState(NamedTuple):
     filt_k: jax.Array   # next filter slot (a ring: the oldest entry goes first)
     theta_lim: jax.Array  # (theta_min, theta_max) of the filter, from theta at the start
     delta: jax.Array    # last inertia correction (0 if none was needed)
+    resto: jax.Array    # in the feasibility restoration phase
+    theta_r: jax.Array  # theta where the restoration began
+    tau_r: jax.Array    # relative LM damping of the restoration (-1: initial)
+    resto_try: jax.Array  # 0: from where the line search failed; 1: from the start
+    x_start: jax.Array  # (n,) the projected start
+    best_x: jax.Array   # (n,) least-violation point of the restorations
+    best_feas: jax.Array
+    infeasible: jax.Array  # both restorations stopped at stationary points of the violation
     inv_J0: jax.Array
     it: jax.Array       # Newton iterations
     n_mu: jax.Array     # barrier decreases
@@ -150,8 +169,7 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
         return jnp.maximum(jnp.maximum(stat, prim), jnp.max(jnp.abs(s * z - mu), initial=0.0))
 
     def start(x0):
-        # (inconsistent affine limits need no test here: no step is then acceptable)
-        x0, _ = project_start(x0, A_np, b, sz, opt)
+        x0, lin_ok = project_start(x0, A_np, b, sz, opt)     # False: A a <= b inconsistent
         F = F_rare(x0)
         r, h, c = split(F, x0)
         J = jnp.sum(r * r)
@@ -165,8 +183,10 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
         lim = jnp.stack([1e-4, 1e4]) * jnp.maximum(1.0, theta0)
         return IPState(x0, s0, jnp.zeros((ne,), dt), z0, jnp.asarray(_MU0, dt),
                        jnp.full((_FILTER, 2), jnp.inf, dt), jnp.asarray(0), lim,
-                       jnp.asarray(0.0, dt), inv_J0,
-                       jnp.asarray(0), jnp.asarray(0), jnp.asarray(False), ~ok, ok, inf, inf, inf)
+                       jnp.asarray(0.0, dt), jnp.asarray(False), inf, jnp.asarray(-1.0, dt),
+                       jnp.asarray(0), x0, x0, inf, ~lin_ok, inv_J0,
+                       jnp.asarray(0), jnp.asarray(0), jnp.asarray(False), ~ok | ~lin_ok, ok, inf,
+                       jnp.where(lin_ok, inf, feasibility(F, x0, A, b, sz)), inf)
 
     def hessian(x, r, y, z, inv_J0, Jr):
         w = jax.lax.stop_gradient(jnp.concatenate([2.0 * inv_J0 * r, y, z[:ni]]))
@@ -229,13 +249,22 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
             rho = 1e2 * jnp.maximum(jnp.max(jnp.abs(jnp.diag(K))), 1.0) / jnp.maximum(
                 jnp.max(jnp.diag(JhJh)), 1e-300)
             K = K + rho * JhJh
-        L, delta, fac_ok = factor(K, st.delta, jnp.maximum(jnp.max(jnp.abs(jnp.diag(W))), 1.0))
-        solve_K = lambda v: jax.scipy.linalg.cho_solve((L, True), v)
+        w_scale = jnp.maximum(jnp.max(jnp.abs(jnp.diag(W))), 1.0)
+        L, delta, fac_ok = factor(K, st.delta, w_scale)
         r_p = c + s
         r_c = mu - s * z
 
-        def direction(r_p, h):
+        def system(L):
+            """(L, K^-1 Jhᵀ, Schur complement on the equalities) for a factor L of K."""
+            if not ne:
+                return L, jnp.zeros((n, 0), dt), jnp.zeros((0, 0), dt)
+            KiJ = jax.scipy.linalg.cho_solve((L, True), Jh.T)          # (n, ne)
+            return L, KiJ, Jh @ KiJ + 1e-12 * jnp.eye(ne, dtype=dt)
+
+        def direction(sysm, r_p, h):
             """(dx, dy, ds, dz) of the Newton system for primal residuals (r_p, h)."""
+            L, KiJ, Mschur = sysm
+            solve_K = lambda v: jax.scipy.linalg.cho_solve((L, True), v)
             rhs = -r_d - Jc.T @ ((r_c + z * r_p) / s)
             if ne:
                 u = solve_K(rhs - rho * (Jh.T @ h))
@@ -247,10 +276,8 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
             ds = -r_p - Jc @ dx
             return dx, dy, ds, (r_c - z * ds) / s
 
-        if ne:
-            KiJ = solve_K(Jh.T)                                  # (n, ne)
-            Mschur = Jh @ KiJ + 1e-12 * jnp.eye(ne, dtype=dt)
-        dx, dy, ds, dz = direction(r_p, h)
+        sysm = system(L)
+        dx, dy, ds, dz = direction(sysm, r_p, h)
         a_max = max_step(s, ds, tau)
         a_z = max_step(z, dz, tau)
         # filter line search (Waechter & Biegler 2006): a trial is acceptable if it lowers
@@ -286,7 +313,7 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
             the constraint residuals replaced by their values at the trial point (the
             curvature a linearisation misses, the Maratos effect)."""
             _, h1, c1 = split(F1, xt)
-            dx2, dy2, ds2, dz2 = direction(a_max * r_p + (c1 + stt), a_max * h + h1)
+            dx2, dy2, ds2, dz2 = direction(sysm, a_max * r_p + (c1 + stt), a_max * h + h1)
             a2 = max_step(s, ds2, tau)
             x2, s2 = x + a2 * dx2, s + a2 * ds2
             th2, ph2 = measures(F_fn(x2), x2, s2, mu, st.inv_J0)
@@ -326,8 +353,14 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
         new = st._replace(x=x_n, s=s_n, y=y_n, z=z_n, mu=mu, filt=filt, filt_k=filt_k,
                           delta=delta,
                           it=st.it + 1, n_mu=n_mu, stat=stat, feas=feas, comp=comp)
-        return jax.tree.map(lambda a, o: jnp.where(ls_ok, a, o), new, st)._replace(
-            failed=~ls_ok, it=st.it + 1)
+        # no acceptable step: the restoration phase, from here, with this iterate in the
+        # filter (IPOPT's), at the barrier parameter of this iteration
+        fail_filt = st.filt.at[st.filt_k].set(jnp.stack([theta0, phib0]))
+        enter = st._replace(mu=mu, n_mu=n_mu, resto=jnp.asarray(True), theta_r=theta0,
+                            tau_r=jnp.asarray(-1.0, dt), filt=fail_filt,
+                            filt_k=(st.filt_k + 1) % filt.shape[0],
+                            stat=stat, feas=feas, comp=comp, it=st.it + 1)
+        return jax.tree.map(lambda a, o: jnp.where(ls_ok, a, o), new, enter)
 
     k_act = min(nc, n)
 
@@ -353,9 +386,96 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
                             a=stat_ls, b=comp_ls, c=jnp.sum(on), d=stat, e=comp, f=jnp.min(lam[ne:]))
         return ok, y_ls, z_ls, stat_ls, comp_ls
 
+    no_al = ALData(jnp.zeros((ne,), dt), jnp.zeros((ni,), dt), jnp.ones((ne,), dt),
+                   jnp.ones((ni,), dt), jnp.asarray(0.0, dt), b)
+
+    def restore(st: IPState, F, JF, finite):
+        """One step of the feasibility restoration: the augmented Lagrangian's
+        Levenberg-Marquardt step (:func:`jrider.solver.inner.propose`) on the violation
+        alone, v = |h|^2/2 + |g+|^2/2 (no objective, no multipliers, unit penalties), the
+        affine limits kept by its QP; its damping grown until v falls. The phase returns
+        to the barrier problem when the point, with slacks s = max(-c, mu/100), has
+        theta <= 0.9 theta_r (theta where it began) and is acceptable to the filter.
+        Stopped above the feasibility tolerance at a stationary point of v (or where no
+        step lowers v by more than rounding), it tries once more from the start, as the
+        augmented Lagrangian does; if that also stops, the verdict is INFEASIBLE at the
+        least-violation point of the two (local infeasibility)."""
+        x, mu = st.x, st.mu
+        lin_viol = lambda x: jnp.max(A @ x - b, initial=0.0)
+        # Newton on v (its exact curvature made positive definite by propose): at an
+        # infeasible point the residuals [h; g+] stay large, and Gauss-Newton crawls
+        curvature = lambda x, F: nlp.hessian(x, p, jax.lax.stop_gradient(
+            second_order_weights(F, no_al, m, ne)))
+        prop = lambda tau: propose(x, F, JF, tau, no_al, A=A_np, m=m, ne=ne,
+                                   qp_max_iter=opt.qp_max_iter, qp_tol=opt.qp_tol,
+                                   ni=ni, kinks_in_qp=True, ineq_pairs=nlp.inequality_pairs,
+                                   curvature=curvature)
+
+        def attempt(tau):
+            pr = prop(tau)
+            xt = x + jnp.where(jnp.isfinite(pr.d), pr.d, 0.0)
+            Ft = F_fn(xt)
+            vt = phi_value(Ft, no_al, m, ne)
+            gain, pred = gain_ratio(pr, vt)
+            ok = jnp.all(jnp.isfinite(pr.d)) & jnp.isfinite(vt) & (
+                ((pred > 0) & (gain > 1e-4))
+                # a step onto the affine limits (the barrier iterates need not keep them)
+                # is taken even where it raises v: the phase works inside them
+                | ((lin_viol(x) > tol_f) & (lin_viol(xt) <= tol_f)))
+            return pr, xt, Ft, vt, gain, ok
+
+        def lm_cond(cr):
+            return ~cr[-1] & (cr[0] < 1e16)
+
+        def lm_body(cr):
+            tau, nielsen = nielsen_update(cr[0], cr[1], False, 0.0)
+            return (tau, nielsen) + attempt(tau)
+
+        tau0 = jnp.where(st.tau_r > 0, st.tau_r, opt.damping_init)
+        tau, nielsen, pr, xt, Ft, vt, gain, ok = jax.lax.while_loop(
+            lm_cond, lm_body, (tau0, jnp.asarray(2.0, dt)) + attempt(tau0))
+        tau_n, _ = nielsen_update(tau, nielsen, True, gain)
+        v = pr.phi
+        x_n = jnp.where(ok, xt, x)
+        F_n = jax.tree.map(lambda a, o: jnp.where(ok, a, o), Ft, F)
+        c_n = split(F_n, x_n)[2]
+        s_n = jnp.maximum(-c_n, 1e-2 * mu)
+        th, ph = measures(F_n, x_n, s_n, mu, st.inv_J0)
+        dominated = jnp.any((th >= st.filt[:, 0]) & (ph >= st.filt[:, 1]))
+        feas_n = feasibility(F_n, x_n, A, b, sz)
+        # stationary: no step lowers v by more than rounding, or v's projected gradient
+        # (the QP's affine multipliers included) vanishes
+        stuck = finite & ((~ok) | (v - vt <= 1e-12 * v) | (pr.stat <= tol_s)) & (feas_n > tol_f)
+        back = finite & ((ok & (th <= 0.9 * st.theta_r) & ~dominated)
+                         # feasible but not acceptable: back all the same (if the line
+                         # search fails again, the iteration cap ends it: MAX_ITERATIONS)
+                         | (((~ok) | (pr.stat <= tol_s)) & (feas_n <= tol_f)))
+        better = feas_n < st.best_feas
+        best_x = jnp.where(better, x_n, st.best_x)
+        best_feas = jnp.minimum(feas_n, st.best_feas)
+        again = stuck & (st.resto_try == 0)
+        verdict = stuck & (st.resto_try == 1)
+        if _DEBUG:
+            jax.debug.print("resto {t}: v {a} vt {b} tau {c} gain {d} th {e} theta_r {f} back {g} "
+                            "stuck {h} stat {i}", t=st.resto_try, a=v, b=vt, c=tau, d=gain, e=th,
+                            f=st.theta_r, g=back, h=stuck, i=pr.stat)
+        out = st._replace(x=jnp.where(again, st.x_start, jnp.where(verdict, best_x, x_n)),
+                          tau_r=jnp.where(again, -1.0, tau_n), it=st.it + 1,
+                          resto_try=st.resto_try + again, best_x=best_x, best_feas=best_feas,
+                          infeasible=verdict, failed=verdict | ~finite, finite=finite,
+                          feas=jnp.where(verdict, best_feas, st.feas))
+        returned = out._replace(s=s_n, z=jnp.clip(mu / s_n, 0.0, 1e3), y=jnp.zeros_like(st.y),
+                                resto=jnp.asarray(False), resto_try=jnp.asarray(0),
+                                delta=jnp.asarray(0.0, dt))
+        return jax.tree.map(lambda a, o: jnp.where(back, a, o), returned, out)
+
     def body(st: IPState) -> IPState:
         F, JF = nlp.stack_and_jacobian(st.x, p)
         finite = jnp.all(jnp.isfinite(F)) & jnp.all(jnp.isfinite(JF))
+        return jax.lax.cond(st.resto, lambda: restore(st, F, JF, finite),
+                            lambda: optimise(st, F, JF, finite))
+
+    def optimise(st: IPState, F, JF, finite) -> IPState:
         res = residuals(F, JF, st.x, st.s, st.y, st.z, st.inv_J0)
         stat, feas, comp = res[-3:]
         conv = (stat <= tol_s) & (feas <= tol_f) & (comp <= tol_c)
@@ -391,8 +511,9 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
             cost_scale=J0, outer_iterations=st.n_mu, inner_iterations=st.it,
             status=jnp.where(st.converged, int(Status.CONVERGED),
                              jnp.where(~st.finite, int(Status.NON_FINITE),
+                             jnp.where(st.infeasible, int(Status.INFEASIBLE),
                                        jnp.where(st.failed, int(Status.STALLED),
-                                                 int(Status.MAX_ITERATIONS)))))
+                                                 int(Status.MAX_ITERATIONS))))))
         return sol
 
     return start, body, cond, finish

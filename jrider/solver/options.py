@@ -18,15 +18,15 @@ class SolverOptions:
 
     method:               "auto" (default): the interior-point method
                           (:mod:`jrider.solver.interior`, IPOPT's algorithm with exact
-                          Hessians: fast, but without a feasibility restoration), and, for a
-                          start where it does not reach CONVERGED, the augmented Lagrangian
-                          from the same start (the Solution is then the augmented
-                          Lagrangian's, its counts included). "interior": the interior
-                          point alone (STALLED or MAX_ITERATIONS where it does not
-                          converge). "augmented_lagrangian": the augmented Lagrangian alone
-                          (the only method before the sixth session). Default by
-                          measurement on the n_p = 8 trot from a = 0 (2-core CPU, one run
-                          of benchmarks/solver.py, seventh session): interior 65 Newton
+                          Hessians and a feasibility restoration), and, for a start where
+                          it gives no verdict (neither CONVERGED nor INFEASIBLE: STALLED,
+                          MAX_ITERATIONS, NON_FINITE), the augmented Lagrangian from the
+                          same start (the Solution is then the augmented Lagrangian's, its
+                          counts included). "interior": the interior point alone.
+                          "augmented_lagrangian": the augmented Lagrangian alone (the only
+                          method before the sixth session). Default by measurement on the
+                          n_p = 8 trot from a = 0 (2-core CPU, one run of
+                          benchmarks/solver.py, seventh session): interior 65 Newton
                           iterations, 0.31 s warm, J = 976 905.05; augmented Lagrangian 3
                           outer / 600 inner, 2.1 s, J = 983 694.23; IPOPT 1.26 s,
                           J = 996 381.22. Under ``jit`` or
@@ -34,7 +34,8 @@ class SolverOptions:
                           methods (the fallback is a ``lax.cond``, a select under vmap: the
                           augmented Lagrangian then runs for every member); called on
                           concrete arrays it runs and compiles the fallback only when needed.
-    interior_max_iter:    Newton iterations of the interior-point method.
+    interior_max_iter:    Newton iterations of the interior-point method, restoration
+                          steps included (the 90-parameter trot from a = 0 needs 305).
 
     Outer (augmented-Lagrangian) loop:
 
@@ -162,7 +163,7 @@ class SolverOptions:
     qp_tol: float = 1e-12
     active_tol: float = 1e-6
     kkt_newton_steps: int = 5
-    interior_max_iter: int = 300
+    interior_max_iter: int = 500
     method: str = "auto"
 
     def __post_init__(self):

@@ -13,33 +13,37 @@ class Status(enum.IntEnum):
 
     CONVERGED:      first-order optimality within the tolerances (stationarity,
                     feasibility, complementarity; see SolverOptions).
-    INFEASIBLE:     the augmented Lagrangian stalled above ``infeasible_violation`` with
-                    its penalties capped (``infeasible_patience`` outer iterations
-                    without a 1 % fall of the violation), and the feasibility
-                    restoration that followed (minimising the violation alone, see
-                    SolverOptions.feasibility_restoration) ended above it too, at a
-                    stationary point of the violation or without lowering it; or the
-                    affine limits alone are inconsistent. ``params`` is the
-                    least-violation point found (its ``kkt`` and multipliers are the
-                    augmented Lagrangian's last estimates). For nonlinear constraints
-                    this is *local* infeasibility, as IPOPT's "converged to a point of
-                    local infeasibility": no first-order change of the parameters lowers
-                    the violation there, which a feasible problem can have too (the
-                    90-parameter trot after a rounding-level change of its Jacobian ends
-                    so at violation 3.5e-2, where IPOPT, from the same start, finds a
-                    feasible point). Try other starts (``jrider.multistart``) before
-                    concluding that a problem has no solution.
+    INFEASIBLE:     a local-infeasibility verdict; ``params`` is the least-violation point
+                    found. Interior point: no acceptable step (the filter line search
+                    failed), and its feasibility restoration (Newton steps on the
+                    violation alone, the affine limits kept) stopped above the
+                    feasibility tolerance at a stationary point of the violation, both
+                    from where the line search failed and from the start. Augmented
+                    Lagrangian: it stalled above ``infeasible_violation`` with its
+                    penalties capped (``infeasible_patience`` outer iterations without a
+                    1 % fall of the violation), and the feasibility restoration that
+                    followed (see SolverOptions.feasibility_restoration) ended above it
+                    too, at a stationary point of the violation or without lowering it.
+                    Either method: or the affine limits alone are inconsistent. ``kkt``
+                    and the multipliers are the method's last estimates. For nonlinear
+                    constraints this is *local* infeasibility, as IPOPT's "converged to a
+                    point of local infeasibility": no first-order change of the
+                    parameters lowers the violation there, which a feasible problem can
+                    have too (the 90-parameter trot after a rounding-level change of its
+                    Jacobian once ended so, in the augmented Lagrangian, at violation
+                    3.5e-2, where IPOPT, from the same start, finds a feasible point).
+                    Try other starts (``jrider.multistart``) before concluding that a
+                    problem has no solution.
     MAX_ITERATIONS: ``max_outer`` outer iterations without meeting the tolerances;
                     ``params`` is the last iterate (check ``kkt``).
     NON_FINITE:     the cost or constraints were NaN/inf at the start, or every step the
                     inner solver tried led to non-finite values; ``params`` is the last
                     finite iterate (never NaN).
-    STALLED:        (interior-point method only) the filter line search found no
-                    acceptable step, or the Newton matrix could not be made positive
-                    definite; ``params`` is the last iterate. The interior-point method
-                    has no feasibility restoration: with ``method="auto"`` (the default)
-                    the augmented Lagrangian is run from the same start instead, which
-                    decides between CONVERGED and INFEASIBLE.
+    STALLED:        (interior-point method only) its feasibility restoration returned a
+                    point that was feasible but that the filter still rejected, or no
+                    finite step could be found; ``params`` is the last iterate. With
+                    ``method="auto"`` (the default) the augmented Lagrangian is then run
+                    from the same start, which decides between CONVERGED and INFEASIBLE.
     """
 
     CONVERGED = 0
@@ -47,6 +51,13 @@ class Status(enum.IntEnum):
     MAX_ITERATIONS = 2
     NON_FINITE = 3
     STALLED = 4
+
+
+def decided(status):
+    """True (elementwise) where a status is a verdict, CONVERGED or INFEASIBLE: what
+    ``method="auto"`` takes from the interior point without asking the augmented
+    Lagrangian. Works on numpy and traced jax arrays."""
+    return (status == int(Status.CONVERGED)) | (status == int(Status.INFEASIBLE))
 
 
 class KKT(NamedTuple):

@@ -21,6 +21,7 @@ from jrider import solver as _solver
 from jrider.nlp import NLP
 from jrider.problem import Problem, ProblemParams, TERM_NAMES, check_params
 from jrider.solver import Solution, SolverOptions, Status
+from jrider.solver.result import decided
 from jrider.sweep import sharding as _sh
 
 #: default chunk on accelerators: members solved at once (rounded up to a multiple of
@@ -251,9 +252,27 @@ def _mapped(mesh, f, n_batched, n_replicated=1):
     another, and the advance step was compiled twice)."""
     spec, rep = _sh.batch_spec(), jax.sharding.PartitionSpec()
     return jax.jit(jax.shard_map(
-        jax.vmap(f, in_axes=(0,) * n_batched + (None,) * n_replicated), mesh=mesh,
+        _block_map(f, n_batched, n_replicated), mesh=mesh,
         in_specs=(spec,) * n_batched + (rep,) * n_replicated, out_specs=spec,
         check_vma=False), out_shardings=jax.sharding.NamedSharding(mesh, spec))
+
+
+def _block_map(f, n_batched, n_replicated):
+    """vmap(f) over a device's block, or f itself on its one member when the block has
+    one (chunk = devices, the CPU default): unbatched, every lax.cond in the solvers stays
+    a branch, where under vmap it is a select that computes both sides (the interior
+    point's feasibility restoration and end-point certificate at every iteration)."""
+    vf = jax.vmap(f, in_axes=(0,) * n_batched + (None,) * n_replicated)
+
+    def g(*args):
+        leaves = jax.tree_util.tree_leaves(args[:n_batched])
+        if not leaves or leaves[0].shape[0] != 1:
+            return vf(*args)
+        first = jax.tree_util.tree_map(lambda v: v[0], args[:n_batched])
+        out = f(*first, *args[n_batched:])
+        return jax.tree_util.tree_map(lambda v: v[None], out)
+
+    return g
 
 
 def _member_terms(problem, a, p):
@@ -416,13 +435,13 @@ def run_batch(problem, batched, x0, *, chunk=None, options=None, mesh=None,
                                         progress)
         return sol, terms, raw, chunk, nd, c_s, s_s
     # the interior point on every member (chunks: it has no rounds to refill between),
-    # then, for "auto", the augmented Lagrangian on the members it did not converge
+    # then, for "auto", the augmented Lagrangian on the members it gave no verdict
     ip_opt = dataclasses.replace(options, method="interior")
     auto = method == "auto"
     sol, terms, raw, c_s, s_s = _run_chunks(
         prob, nlp, base, batched, x0, chunk, ip_opt, mesh, progress,
-        count=(lambda out: int(np.sum(out[0].status == int(Status.CONVERGED)))) if auto else None)
-    redo = np.flatnonzero(sol.status != int(Status.CONVERGED)) if auto else np.zeros(0, int)
+        count=(lambda out: int(np.sum(decided(out[0].status)))) if auto else None)
+    redo = np.flatnonzero(~decided(sol.status)) if auto else np.zeros(0, int)
     if redo.size:
         al_opt = dataclasses.replace(options, method="augmented_lagrangian")
         n_ok = B - redo.size
@@ -508,8 +527,8 @@ def sweep(problem, *, weights=None, postures=None, models=None, saddles=None, x0
     independent: a failed member has its own status.
 
     With ``options.method`` "auto" (the default) every member is first solved by the
-    interior-point method, in static chunks of ``chunk``; the members it did not converge
-    are then solved by the augmented Lagrangian from their starts, by ``schedule``. So
+    interior-point method, in static chunks of ``chunk``; the members it gave no verdict
+    (neither CONVERGED nor INFEASIBLE) are then solved by the augmented Lagrangian from their starts, by ``schedule``. So
     each member gets what a single :func:`jrider.solve` gives it. "interior" stops after
     the first stage; "augmented_lagrangian" runs only the second.
     """
