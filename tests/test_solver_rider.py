@@ -2,7 +2,8 @@
 n_p = 8 converges to a local optimum that SLSQP, started there, cannot improve; the
 thesis default (n_p = 4) is reported infeasible no worse than SLSQP's best; a weighting
 on which the augmented Lagrangian stalls in a locally infeasible region is rescued by the
-feasibility restoration.
+feasibility restoration; the 90-parameter trot converges through the interior point's
+restoration phase.
 
 About a minute per problem on 2 cores (most of it the solver's compile)."""
 from __future__ import annotations
@@ -111,6 +112,19 @@ def test_interior_point_certifies_where_its_own_multipliers_stall(trot8):
     assert stat <= 1e-8 and feas <= 1e-8 and comp <= 1e-8, (stat, feas, comp)
     assert np.all(np.asarray(sol.multipliers_ineq) >= 0)
     assert np.all(np.asarray(sol.multipliers_linear) >= 0)
+
+
+def test_trot_np12_interior_point_restores_feasibility_and_converges():
+    # 90 parameters from a = 0: the filter line search fails twice far from feasibility
+    # (theta ~ 10 after 101 iterations, the seventh session's STALLED); each time the
+    # restoration phase lowers the violation and hands back to the barrier problem.
+    # Checked against the NLP's own derivatives, not the solver's residuals.
+    problem = jrider.sitting_trot(n_pieces=12)
+    sol = jrider.solve(problem, options=SolverOptions(method="interior"))
+    assert int(sol.status) == Status.CONVERGED, sol.status_name
+    stat, feas, comp = _first_order(problem.nlp, sol)
+    assert stat <= 1e-8 and feas <= 1e-8 and comp <= 1e-8, (stat, feas, comp)
+    assert int(sol.inner_iterations) > 101        # it did get past the old failure point
 
 
 def test_thesis_default_is_infeasible_no_worse_than_slsqp():

@@ -153,29 +153,43 @@ def test_infeasible_member_is_reported_and_the_rest_solved(sweep8):
     assert np.all(np.isfinite(sweep8.solution.params))
 
 
-def test_refill_with_3_slots_equals_unchunked(sweep8):
+AL_ONLY = SolverOptions(method="augmented_lagrangian")
+
+
+@pytest.fixture(scope="module")
+def al8():
+    """The refill scheduler's reference: the AL alone, one slot (the CPU default)."""
+    return sweep(NLP_TINY, weights=W8, overrides={"torque_limits": TL8}, options=AL_ONLY)
+
+
+def test_refill_with_3_slots_equals_unchunked(al8):
+    # (the AL alone: with "auto" the interior point decides every member of this batch,
+    # the infeasible one included, and the refill stage has nothing to do)
     seen = []
-    r = sweep(NLP_TINY, weights=W8, overrides={"torque_limits": TL8}, chunk=3,
+    r = sweep(NLP_TINY, weights=W8, overrides={"torque_limits": TL8}, chunk=3, options=AL_ONLY,
               progress=lambda done, total, s: seen.append((done, total)))
     # members leave their slots as they finish (not 3 at a time), the next ones come in
     done = [d for d, _ in seen]
     assert r.chunk == 3 and all(t == B8 for _, t in seen) and done[-1] == B8
     assert done == sorted(set(done)) and len(seen) > 3, seen
     # another vmap width rounds differently; the solver's tolerances are 1e-8
-    np.testing.assert_allclose(r.solution.params, sweep8.solution.params, rtol=1e-7, atol=1e-9)
-    np.testing.assert_allclose(r.solution.inner_iterations, sweep8.solution.inner_iterations)
-    assert r.status == sweep8.status
+    np.testing.assert_allclose(r.solution.params, al8.solution.params, rtol=1e-7, atol=1e-9)
+    # (al8's one-member blocks run unbatched, these vmapped over 3: a stopping test met
+    # within rounding may come one inner step earlier or later)
+    assert np.max(np.abs(r.solution.inner_iterations - al8.solution.inner_iterations)) <= 1
+    assert r.status == al8.status and r.status[BAD] == "INFEASIBLE"
     # fewer members than slots at the end: the same compiled code
-    r2 = sweep(NLP_TINY, weights=W8[:7], overrides={"torque_limits": TL8[:7]}, chunk=3)
+    r2 = sweep(NLP_TINY, weights=W8[:7], overrides={"torque_limits": TL8[:7]}, chunk=3,
+               options=AL_ONLY)
     assert r2.compile_seconds == 0.0 and r2.size == 7
 
 
-def test_static_chunks_with_padding_equal_unchunked(sweep8):
+def test_static_chunks_with_padding_equal_unchunked(sweep8, al8):
     seen = []
     r = sweep(NLP_TINY, weights=W8, overrides={"torque_limits": TL8}, chunk=3,
               schedule="chunks", progress=lambda done, total, s: seen.append((done, total)))
-    # the default method: the interior point's chunks report the members they converged,
-    # then the augmented Lagrangian's chunks (of the rest) report theirs
+    # the default method: the interior point's chunks report the members they decided,
+    # then the augmented Lagrangian's chunks (of the rest, if any) report theirs
     done = [d for d, _ in seen]
     assert r.chunk == 3 and done == sorted(done) and done[-1] == B8 and len(seen) >= 3, seen
     seen = []
@@ -183,7 +197,8 @@ def test_static_chunks_with_padding_equal_unchunked(sweep8):
                schedule="chunks", options=SolverOptions(method="augmented_lagrangian"),
                progress=lambda done, total, s: seen.append((done, total)))
     assert seen == [(3, 8), (6, 8), (8, 8)]      # 3 + 3 + (2 + 1 pad)
-    assert al.status[BAD] == "INFEASIBLE"
+    assert al.status == al8.status and al.status[BAD] == "INFEASIBLE"
+    np.testing.assert_allclose(al.solution.params, al8.solution.params, rtol=1e-7, atol=1e-9)
     np.testing.assert_allclose(r.solution.params, sweep8.solution.params, rtol=1e-7, atol=1e-9)
     assert r.status == sweep8.status
     with pytest.raises(ValueError, match="schedule"):
@@ -369,14 +384,16 @@ def test_default_chunk_is_one_slot_per_cpu_device():
 
 
 def test_fallback_members_get_their_cost_terms():
-    """The thesis default (n_p = 4) is infeasible: the interior point stalls on every
-    member, the augmented Lagrangian's refill stage solves them, and the cost terms come
-    from that stage's own compiled function (its start and terms pieces take arguments of
-    the same shapes: a compile cache keyed by shapes alone handed back the wrong one)."""
+    """The thesis default (n_p = 4) is infeasible; capped at 3 Newton iterations the
+    interior point gives no verdict on any member, the augmented Lagrangian's refill stage
+    decides them, and the cost terms come from that stage's own compiled function (its
+    start and terms pieces take arguments of the same shapes: a compile cache keyed by
+    shapes alone handed back the wrong one)."""
     problem = jrider.sitting_trot(n_pieces=4)
     W = log_uniform_weights(2, low=0.1, high=10.0, seed=0)
-    r = sweep(problem, weights=W, chunk=1)
+    r = sweep(problem, weights=W, chunk=1, options=SolverOptions(interior_max_iter=3))
     assert r.status == ("INFEASIBLE", "INFEASIBLE")
+    assert np.all(r.solution.outer_iterations > 1)          # the AL's counts, not the IP's
     assert r.terms.shape == (2, 12) and np.all(np.isfinite(r.terms))
     for i in range(2):
         p = problem.params.replace(weights=jnp.asarray(W[i]))
