@@ -11,8 +11,8 @@ the peers' jitted objective/gradient/Jacobians/Hessians) are reported separately
 local-optimality check starts SLSQP from jrider's solution: jrider's point passes if
 SLSQP finds no feasible point (violation <= 1e-6) lower by more than 1e-6 relative.
 Ratios are peer time / jrider time (> 1: jrider faster), jrider's being the default
-method ("auto": the interior point, plus the augmented Lagrangian where it did not
-converge); both methods are also timed alone.
+method ("auto": the interior point, plus the augmented Lagrangian where it gave no
+verdict, neither CONVERGED nor INFEASIBLE); both methods are also timed alone.
 """
 from __future__ import annotations
 
@@ -32,6 +32,7 @@ import numpy as np
 import jrider
 from jrider import solver as _solver
 from jrider.solver import SolverOptions
+from jrider.solver.result import decided
 
 import _peers
 
@@ -77,7 +78,7 @@ def bench(n_pieces: int, *, repeats: int, peers, log=print) -> dict:
     n = problem.n_params
     log(f"\n== sitting trot, n_pieces = {n_pieces}: {n} parameters ==")
     # each method compiled and timed alone; the default ("auto") is the interior point,
-    # plus the augmented Lagrangian where the interior point did not converge: its row is
+    # plus the augmented Lagrangian where the interior point gave no verdict: its row is
     # composed from the two (time and compile summed when it falls back), which is what
     # jrider.solve on concrete arrays runs
     per = {}
@@ -87,7 +88,7 @@ def bench(n_pieces: int, *, repeats: int, peers, log=print) -> dict:
         log(f"  jrider {method}: compile {c_m:.1f} s, warm {per[method][2]:.3f} s, "
             f"J={float(sol_m.objective):.8g}, viol={float(sol_m.max_violation):.2e}, {sol_m.status_name}")
     ip, al = per["interior"], per["augmented_lagrangian"]
-    fell_back = int(ip[0].status) != 0
+    fell_back = not bool(decided(ip[0].status))
     sol = al[0] if fell_back else ip[0]
     auto_s = ip[2] + (al[2] if fell_back else 0.0)
     auto_c = ip[1] + (al[1] if fell_back else 0.0)
@@ -99,7 +100,7 @@ def bench(n_pieces: int, *, repeats: int, peers, log=print) -> dict:
                     status=status, success=bool(s_m.status == 0))
 
     rows = [row("jrider (auto)", sol, auto_s, auto_c,
-                sol.status_name + (" (after interior STALLED)" if fell_back else ""))]
+                sol.status_name + (f" (after interior {ip[0].status_name})" if fell_back else ""))]
     for method, label in (("interior", "jrider interior"), ("augmented_lagrangian", "jrider AL")):
         s_m, c_m, t_m = per[method]
         rows.append(row(label, s_m, t_m, c_m, s_m.status_name))

@@ -188,10 +188,6 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
                        jnp.asarray(0), jnp.asarray(0), jnp.asarray(False), ~ok | ~lin_ok, ok, inf,
                        jnp.where(lin_ok, inf, feasibility(F, x0, A, b, sz)), inf)
 
-    def hessian(x, r, y, z, inv_J0, Jr):
-        w = jax.lax.stop_gradient(jnp.concatenate([2.0 * inv_J0 * r, y, z[:ni]]))
-        return 2.0 * inv_J0 * (Jr.T @ Jr) + nlp.hessian(x, p, w)
-
     def factor(K, delta_last, w_scale):
         """(Cholesky of K + delta I, delta, ok): IPOPT's inertia-correction schedule. A
         factor with a squared pivot below 1e-10 w_scale (the Hessian's largest diagonal
@@ -226,8 +222,9 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
 
         return jax.lax.cond(ok0, lambda: (L0, jnp.asarray(0.0, dt), ok0), search)
 
-    def step(st: IPState, F, res):
-        """One Newton iteration from st.x, where F and the residuals ``res`` are."""
+    def step(st: IPState, F, res, S):
+        """One Newton iteration from st.x, where F, the residuals ``res`` and the
+        Lagrangian Hessian's second-order part S are."""
         x, s, y, z, mu = st.x, st.s, st.y, st.z, st.mu
         r, h, c, Jr, Jh, Jc, grad_f, r_d, stat, feas, comp = res
         # barrier decreases (several in one iteration if the error allows)
@@ -237,7 +234,7 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
             mu = jnp.where(dec, jnp.maximum(mu_min, jnp.minimum(0.2 * mu, mu ** 1.5)), mu)
             n_mu = n_mu + dec
         tau = jnp.maximum(0.99, 1.0 - mu)
-        W = hessian(x, r, y, z, st.inv_J0, Jr)
+        W = 2.0 * st.inv_J0 * (Jr.T @ Jr) + S
         W = 0.5 * (W + W.T)
         Sigma = z / s
         K = W + Jc.T @ (Sigma[:, None] * Jc)
@@ -389,7 +386,7 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
     no_al = ALData(jnp.zeros((ne,), dt), jnp.zeros((ni,), dt), jnp.ones((ne,), dt),
                    jnp.ones((ni,), dt), jnp.asarray(0.0, dt), b)
 
-    def restore(st: IPState, F, JF, finite):
+    def restore(st: IPState, F, JF, finite, S):
         """One step of the feasibility restoration: the augmented Lagrangian's
         Levenberg-Marquardt step (:func:`jrider.solver.inner.propose`) on the violation
         alone, v = |h|^2/2 + |g+|^2/2 (no objective, no multipliers, unit penalties), the
@@ -402,10 +399,10 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
         least-violation point of the two (local infeasibility)."""
         x, mu = st.x, st.mu
         lin_viol = lambda x: jnp.max(A @ x - b, initial=0.0)
-        # Newton on v (its exact curvature made positive definite by propose): at an
-        # infeasible point the residuals [h; g+] stay large, and Gauss-Newton crawls
-        curvature = lambda x, F: nlp.hessian(x, p, jax.lax.stop_gradient(
-            second_order_weights(F, no_al, m, ne)))
+        # Newton on v (S: its exact curvature's second-order part, made positive definite
+        # by propose): at an infeasible point the residuals [h; g+] stay large, and
+        # Gauss-Newton crawls
+        curvature = lambda x, F: S
         prop = lambda tau: propose(x, F, JF, tau, no_al, A=A_np, m=m, ne=ne,
                                    qp_max_iter=opt.qp_max_iter, qp_tol=opt.qp_tol,
                                    ni=ni, kinks_in_qp=True, ineq_pairs=nlp.inequality_pairs,
@@ -414,7 +411,7 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
         def attempt(tau):
             pr = prop(tau)
             xt = x + jnp.where(jnp.isfinite(pr.d), pr.d, 0.0)
-            Ft = F_fn(xt)
+            Ft = F_rare(xt)
             vt = phi_value(Ft, no_al, m, ne)
             gain, pred = gain_ratio(pr, vt)
             ok = jnp.all(jnp.isfinite(pr.d)) & jnp.isfinite(vt) & (
@@ -472,10 +469,15 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
     def body(st: IPState) -> IPState:
         F, JF = nlp.stack_and_jacobian(st.x, p)
         finite = jnp.all(jnp.isfinite(F)) & jnp.all(jnp.isfinite(JF))
-        return jax.lax.cond(st.resto, lambda: restore(st, F, JF, finite),
-                            lambda: optimise(st, F, JF, finite))
+        # the second-order part of the Hessian, of the Lagrangian or (restoring) of the
+        # violation: one call site for both phases (each call site compiles on its own)
+        w = jnp.where(st.resto, second_order_weights(F, no_al, m, ne),
+                      jnp.concatenate([2.0 * st.inv_J0 * F[:m], st.y, st.z[:ni]]))
+        S = nlp.hessian(st.x, p, jax.lax.stop_gradient(w))
+        return jax.lax.cond(st.resto, lambda: restore(st, F, JF, finite, S),
+                            lambda: optimise(st, F, JF, finite, S))
 
-    def optimise(st: IPState, F, JF, finite) -> IPState:
+    def optimise(st: IPState, F, JF, finite, S) -> IPState:
         res = residuals(F, JF, st.x, st.s, st.y, st.z, st.inv_J0)
         stat, feas, comp = res[-3:]
         conv = (stat <= tol_s) & (feas <= tol_f) & (comp <= tol_c)
@@ -490,7 +492,7 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
                 here._replace(y=y_ls, z=jnp.maximum(z_ls, 0.0), stat=stat_ls, comp=comp_ls,
                               converged=jnp.asarray(True)), here)
             conv = conv | ok_ls
-        return jax.lax.cond(conv | ~finite, lambda: here, lambda: step(here, F, res))
+        return jax.lax.cond(conv | ~finite, lambda: here, lambda: step(here, F, res, S))
 
     def cond(st: IPState):
         return ~st.converged & ~st.failed & (st.it < opt.interior_max_iter)
