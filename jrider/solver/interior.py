@@ -36,7 +36,7 @@ line search finds no acceptable step, the iterate enters the filter and the loop
 to minimising the violation alone, v = |h|^2/2 + |g+|^2/2, by the augmented Lagrangian's
 Levenberg-Marquardt steps (exact curvature of v, the affine limits kept by its QP). It
 returns to the barrier problem as soon as a point, with slacks s = max(-c, mu/100),
-z = mu/s and y = 0, lowers theta to 0.9 of where the phase began and is acceptable to the
+z = mu/s and y = 0, lowers theta to 1/100 of where the phase began and is acceptable to the
 filter. If it stops above the feasibility tolerance at a stationary point of v, it tries
 once more from the start; a second stop is the INFEASIBLE verdict at the lesser
 violation of the two (local infeasibility, as IPOPT's). So the method decides by itself,
@@ -46,11 +46,20 @@ and ``method="auto"`` calls the augmented Lagrangian only where it gives no verd
 Measured on the trot from a = 0 (2-core CPU, eighth session): n_p = 8, 65 Newton
 iterations (no restoration), 6 barrier decreases, J = 976 905.05 (IPOPT from the same
 start: 59 iterations, 996 381), 0.3 s warm, about 20 s compile. n_p = 12 (90 parameters):
-two restorations, 305 iterations, J = 980 220.52, about 3 s (without the restoration it
-stalled after 101 iterations). Most of those iterations are short steps: for a hundred
-iterations at mu = 0.1 the fraction to the boundary cuts every step to 1e-5-1e-2 while
-theta, mostly the equalities, hardly falls (IPOPT's own trace has such steps too). The
-thesis default (n_p = 4): INFEASIBLE after 57 iterations, violation 0.52, 0.08 s.
+101 iterations, then one restoration of 40 steps (before it existed, the method stalled there), 179
+iterations in all, J = 982 327.53, about 2 s (IPOPT: 116 iterations, 962 073, 5.3 s).
+Most of the first 101 are short steps: at mu = 0.1 the fraction to the boundary cuts
+every step to 1e-5-1e-2 while theta, mostly the equalities, hardly falls (IPOPT's own
+trace has such steps too). The
+thesis default (n_p = 4): INFEASIBLE after 41 iterations, violation 0.68, 0.07 s (IPOPT:
+Infeasible_Problem_Detected at 1.04, 0.32 s).
+
+Why 1/100 and not IPOPT's 0.9: at 0.9 the barrier problem resumed from a point only just
+acceptable and its steps were cut short again for another hundred iterations (n_p = 12,
+default weights and 5 log-uniform weightings: 5 of 6 converged in 1940 iterations; at 1/100,
+6 of 6 in 1056; at 1/1000, the default weights hit the cap, the restored point's slacks
+being too close to their bounds for the barrier problem). The n_p = 8 trot and its 16
+log-uniform weightings take the same iterations either way.
 
 Two details that mattered on the trot. (1) The inequality multipliers z weight the
 constraint Hessians, and they move with the primal step length (min(alpha, alpha_z)):
@@ -80,6 +89,7 @@ _DEBUG = False
 _FILTER = 64      # filter entries kept
 _MU0 = 0.1        # first barrier parameter (IPOPT's)
 _PUSH = 1e-2      # slacks start at least this far inside, relative (IPOPT's bound_push)
+_RESTORED = 1e-2  # the restoration returns once theta is below this times its start
 
 
 class IPState(NamedTuple):
@@ -392,7 +402,7 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
         alone, v = |h|^2/2 + |g+|^2/2 (no objective, no multipliers, unit penalties), the
         affine limits kept by its QP; its damping grown until v falls. The phase returns
         to the barrier problem when the point, with slacks s = max(-c, mu/100), has
-        theta <= 0.9 theta_r (theta where it began) and is acceptable to the filter.
+        theta <= _RESTORED theta_r (theta where it began) and is acceptable to the filter.
         Stopped above the feasibility tolerance at a stationary point of v (or where no
         step lowers v by more than rounding), it tries once more from the start, as the
         augmented Lagrangian does; if that also stops, the verdict is INFEASIBLE at the
@@ -443,7 +453,7 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
         # stationary: no step lowers v by more than rounding, or v's projected gradient
         # (the QP's affine multipliers included) vanishes
         stuck = finite & ((~ok) | (v - vt <= 1e-12 * v) | (pr.stat <= tol_s)) & (feas_n > tol_f)
-        back = finite & ((ok & (th <= 0.9 * st.theta_r) & ~dominated)
+        back = finite & ((ok & (th <= _RESTORED * st.theta_r) & ~dominated)
                          # feasible but not acceptable: back all the same (if the line
                          # search fails again, the iteration cap ends it: MAX_ITERATIONS)
                          | (((~ok) | (pr.stat <= tol_s)) & (feas_n <= tol_f)))
