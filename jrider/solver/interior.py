@@ -45,12 +45,12 @@ and ``method="auto"`` calls the augmented Lagrangian only where it gives no verd
 
 Measured on the trot from a = 0 (2-core CPU, eighth session): n_p = 8, 65 Newton
 iterations (no restoration), 6 barrier decreases, J = 976 905.05 (IPOPT from the same
-start: 59 iterations, 996 381), 0.3 s warm, about 20 s compile. n_p = 12 (90 parameters):
-101 iterations, then one restoration of 40 steps (before it existed, the method stalled there), 179
-iterations in all, J = 982 327.53, about 2 s (IPOPT: 116 iterations, 962 073, 5.3 s).
-Most of the first 101 are short steps: at mu = 0.1 the fraction to the boundary cuts
-every step to 1e-5-1e-2 while theta, mostly the equalities, hardly falls (IPOPT's own
-trace has such steps too). The
+start: 59 iterations, 996 381), 0.3 s warm, about 20 s compile. n_p = 12 (90
+parameters): 101 iterations, then one restoration of 40 steps (before it existed, the
+method stalled there), 179 iterations in all, J = 982 327.53, about 2-3 s (IPOPT: 116
+iterations, 962 073, 5.3 s). Most of the first 101 are short steps: at mu = 0.1 the
+fraction to the boundary cuts every step to 1e-5-1e-2 while theta, mostly the
+equalities, hardly falls (IPOPT's own trace has such steps too). The
 thesis default (n_p = 4): INFEASIBLE after 41 iterations, violation 0.68, 0.07 s (IPOPT:
 Infeasible_Problem_Detected at 1.04, 0.32 s).
 
