@@ -48,11 +48,11 @@ iterations (no restoration), 6 barrier decreases, J = 976 905.05 (IPOPT from the
 start: 59 iterations, 996 381), 0.3 s warm, about 20 s compile. n_p = 12 (90
 parameters): 101 iterations, then one restoration of 40 steps (before it existed, the
 method stalled there), 179 iterations in all, J = 982 327.53, about 2-3 s (IPOPT: 116
-iterations, 962 073, 5.3 s). Most of the first 101 are short steps: at mu = 0.1 the
+iterations, 962 073, 4.8 s). Most of the first 101 are short steps: at mu = 0.1 the
 fraction to the boundary cuts every step to 1e-5-1e-2 while theta, mostly the
 equalities, hardly falls (IPOPT's own trace has such steps too). The
-thesis default (n_p = 4): INFEASIBLE after 41 iterations, violation 0.68, 0.07 s (IPOPT:
-Infeasible_Problem_Detected at 1.04, 0.32 s).
+thesis default (n_p = 4): INFEASIBLE after 33 iterations, violation 0.53, 0.045 s (IPOPT:
+Infeasible_Problem_Detected at 1.04, 0.35 s).
 
 Why 1/100 and not IPOPT's 0.9: at 0.9 the barrier problem resumed from a point only just
 acceptable and its steps were cut short again for another hundred iterations (n_p = 12,
