@@ -34,14 +34,16 @@ certificate 15 of 16 converge, in fewer iterations).
 Feasibility restoration (IPOPT's phase, in the augmented Lagrangian's form). When the
 line search finds no acceptable step, the iterate enters the filter and the loop switches
 to minimising the violation alone, v = |h|^2/2 + |g+|^2/2, by the augmented Lagrangian's
-Levenberg-Marquardt steps (exact curvature of v, the affine limits kept by its QP). It
+Levenberg-Marquardt steps (the affine limits kept by its QP; exact curvature of v, or
+Gauss-Newton on the second try below). It
 returns to the barrier problem as soon as a point, with slacks s = max(-c, mu/100),
 z = mu/s and y = 0, lowers theta to 1/100 of where the phase began and is acceptable to the
-filter. If it stops above the feasibility tolerance at a stationary point of v, it tries
-once more from the start; a second stop is the INFEASIBLE verdict at the lesser
+filter. If it stops above ``infeasible_violation`` (1e-3, the augmented Lagrangian's
+threshold) at a stationary point of v, it tries once more from the start; a second stop is the INFEASIBLE verdict at the lesser
 violation of the two (local infeasibility, as IPOPT's). So the method decides by itself,
 and ``method="auto"`` calls the augmented Lagrangian only where it gives no verdict
-(STALLED: a restored feasible point that the filter still rejects; MAX_ITERATIONS).
+(STALLED: the restoration stopped between the tolerance and infeasible_violation;
+MAX_ITERATIONS).
 
 Measured on the trot from a = 0 (2-core CPU, eighth session): n_p = 8, 65 Newton
 iterations (no restoration), 6 barrier decreases, J = 976 905.05 (IPOPT from the same
@@ -51,8 +53,8 @@ method stalled there), 179 iterations in all, J = 982 327.53, about 2-3 s (IPOPT
 iterations, 962 073, 4.8 s). Most of the first 101 are short steps: at mu = 0.1 the
 fraction to the boundary cuts every step to 1e-5-1e-2 while theta, mostly the
 equalities, hardly falls (IPOPT's own trace has such steps too). The
-thesis default (n_p = 4): INFEASIBLE after 33 iterations, violation 0.53, 0.045 s (IPOPT:
-Infeasible_Problem_Detected at 1.04, 0.35 s).
+thesis default (n_p = 4): INFEASIBLE after 170 iterations, violation 0.53, about 0.2 s
+(IPOPT: Infeasible_Problem_Detected at 1.04, 0.35 s).
 
 Why 1/100 and not IPOPT's 0.9: at 0.9 the barrier problem resumed from a point only just
 acceptable and its steps were cut short again for another hundred iterations (n_p = 12,
@@ -398,21 +400,26 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
 
     def restore(st: IPState, F, JF, finite, S):
         """One step of the feasibility restoration: the augmented Lagrangian's
-        Levenberg-Marquardt step (:func:`jrider.solver.inner.propose`) on the violation
-        alone, v = |h|^2/2 + |g+|^2/2 (no objective, no multipliers, unit penalties), the
+        Levenberg-Marquardt step (:func:`jrider.solver.inner.propose`, Newton on the first
+        try and Gauss-Newton on the second) on the violation alone, v = |h|^2/2 + |g+|^2/2 (no objective, no multipliers, unit penalties), the
         affine limits kept by its QP; its damping grown until v falls. The phase returns
         to the barrier problem when the point, with slacks s = max(-c, mu/100), has
         theta <= _RESTORED theta_r (theta where it began) and is acceptable to the filter.
-        Stopped above the feasibility tolerance at a stationary point of v (or where no
+        Stopped above ``infeasible_violation`` at a stationary point of v (or where no
         step lowers v by more than rounding), it tries once more from the start, as the
         augmented Lagrangian does; if that also stops, the verdict is INFEASIBLE at the
         least-violation point of the two (local infeasibility)."""
         x, mu = st.x, st.mu
         lin_viol = lambda x: jnp.max(A @ x - b, initial=0.0)
-        # Newton on v (S: its exact curvature's second-order part, made positive definite
-        # by propose): at an infeasible point the residuals [h; g+] stay large, and
-        # Gauss-Newton crawls
-        curvature = lambda x, F: S
+        # From where the line search failed: Newton on v (S: its exact curvature's
+        # second-order part, made positive definite by propose), which at an infeasible
+        # point, where [h; g+] stays large, converges where Gauss-Newton crawls. From the
+        # start: Gauss-Newton, as the augmented Lagrangian's restoration. Newton from a = 0
+        # ends at the same local minimum of v (0.027) for every weighting of the n_p = 8
+        # trot, Gauss-Newton at v = 0: with Newton in both tries, 5 of the first 300 of
+        # 1024 log-uniform weightings were declared INFEASIBLE (the seventh session's
+        # augmented Lagrangian converged all 1024); with this, none.
+        curvature = lambda x, F: jnp.where(st.resto_try == 1, 0.0, S)
         prop = lambda tau: propose(x, F, JF, tau, no_al, A=A_np, m=m, ne=ne,
                                    qp_max_iter=opt.qp_max_iter, qp_tol=opt.qp_tol,
                                    ni=ni, kinks_in_qp=True, ineq_pairs=nlp.inequality_pairs,
@@ -452,11 +459,16 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
         feas_n = feasibility(F_n, x_n, A, b, sz)
         # stationary: no step lowers v by more than rounding, or v's projected gradient
         # (the QP's affine multipliers included) vanishes
-        stuck = finite & ((~ok) | (v - vt <= 1e-12 * v) | (pr.stat <= tol_s)) & (feas_n > tol_f)
+        stationary = finite & ((~ok) | (v - vt <= 1e-12 * v) | (pr.stat <= tol_s))
+        stuck = stationary & (feas_n > opt.infeasible_violation)
+        # stopped at or below infeasible_violation but above the tolerance: a precision
+        # limit (v ~ 1e-16 is rounding) or a shallow local minimum of v, not a verdict (as
+        # in the augmented Lagrangian): STALLED, and "auto" asks the augmented Lagrangian
+        undecided = stationary & (feas_n <= opt.infeasible_violation) & (feas_n > tol_f)
         back = finite & ((ok & (th <= _RESTORED * st.theta_r) & ~dominated)
                          # feasible but not acceptable: back all the same (if the line
                          # search fails again, the iteration cap ends it: MAX_ITERATIONS)
-                         | (((~ok) | (pr.stat <= tol_s)) & (feas_n <= tol_f)))
+                         | (stationary & (feas_n <= tol_f)))
         better = feas_n < st.best_feas
         best_x = jnp.where(better, x_n, st.best_x)
         best_feas = jnp.minimum(feas_n, st.best_feas)
@@ -469,7 +481,8 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
         out = st._replace(x=jnp.where(again, st.x_start, jnp.where(verdict, best_x, x_n)),
                           tau_r=jnp.where(again, -1.0, tau_n), it=st.it + 1,
                           resto_try=st.resto_try + again, best_x=best_x, best_feas=best_feas,
-                          infeasible=verdict, failed=verdict | ~finite, finite=finite,
+                          infeasible=verdict, failed=verdict | undecided | ~finite,
+                          finite=finite,
                           feas=jnp.where(verdict, best_feas, st.feas))
         returned = out._replace(s=s_n, z=jnp.clip(mu / s_n, 0.0, 1e3), y=jnp.zeros_like(st.y),
                                 resto=jnp.asarray(False), resto_try=jnp.asarray(0),

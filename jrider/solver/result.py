@@ -15,9 +15,9 @@ class Status(enum.IntEnum):
                     feasibility, complementarity; see SolverOptions).
     INFEASIBLE:     a local-infeasibility verdict; ``params`` is the least-violation point
                     found. Interior point: no acceptable step (the filter line search
-                    failed), and its feasibility restoration (Newton steps on the
-                    violation alone, the affine limits kept) stopped above the
-                    feasibility tolerance at a stationary point of the violation, both
+                    failed), and its feasibility restoration (Levenberg-Marquardt steps
+                    on the violation alone, the affine limits kept) stopped above
+                    ``infeasible_violation`` at a stationary point of the violation, both
                     from where the line search failed and from the start. Augmented
                     Lagrangian: it stalled above ``infeasible_violation`` with its
                     penalties capped (``infeasible_patience`` outer iterations without a
@@ -39,9 +39,10 @@ class Status(enum.IntEnum):
     NON_FINITE:     the cost or constraints were NaN/inf at the start, or every step the
                     inner solver tried led to non-finite values; ``params`` is the last
                     finite iterate (never NaN).
-    STALLED:        (interior-point method only) its feasibility restoration returned a
-                    point that was feasible but that the filter still rejected, or no
-                    finite step could be found; ``params`` is the last iterate. With
+    STALLED:        (interior-point method only) its feasibility restoration stopped at
+                    a violation between the tolerance and ``infeasible_violation`` (a
+                    precision limit or a shallow minimum of the violation, not a
+                    verdict); ``params`` is the last iterate. With
                     ``method="auto"`` (the default) the augmented Lagrangian is then run
                     from the same start, which decides between CONVERGED and INFEASIBLE.
     """
