@@ -267,7 +267,7 @@ def test_infeasible_mixed_keeps_linear_limits():
     (MIXED_INFEASIBLE, 0.0, -1.0, 2.0),     # the affine x <= -1 kept, x >= 1 violated by 2
     (LINEAR_INFEASIBLE, 0.0, None, None)])  # inconsistent affine limits: decided at the start
 def test_interior_point_restoration_gives_the_infeasible_verdict(nlp, x0, x_least, violation):
-    # no acceptable step; the restoration (Newton on the violation, affine limits kept)
+    # no acceptable step; the restoration (LM steps on the violation, affine limits kept)
     # stops at a stationary point of the violation, from there and from the start: the
     # verdict, at the least-violation point; "auto" takes it without the AL
     ip = solve(nlp, x0=jnp.array([x0]), options=SolverOptions(method="interior"))

@@ -39,8 +39,9 @@ Gauss-Newton on the second try below). It
 returns to the barrier problem as soon as a point, with slacks s = max(-c, mu/100),
 z = mu/s and y = 0, lowers theta to 1/100 of where the phase began and is acceptable to the
 filter. If it stops above ``infeasible_violation`` (1e-3, the augmented Lagrangian's
-threshold) at a stationary point of v, it tries once more from the start; a second stop is the INFEASIBLE verdict at the lesser
-violation of the two (local infeasibility, as IPOPT's). So the method decides by itself,
+threshold) at a stationary point of v, it tries once more from the start; a second stop
+is the INFEASIBLE verdict at the lesser violation of the two (local infeasibility, as
+IPOPT's). So the method decides by itself,
 and ``method="auto"`` calls the augmented Lagrangian only where it gives no verdict
 (STALLED: the restoration stopped between the tolerance and infeasible_violation;
 MAX_ITERATIONS).
@@ -157,6 +158,10 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
         r, h, c = split(F, x)
         theta = jnp.sum(jnp.abs(h)) + jnp.sum(jnp.abs(c + s))
         return theta, inv_J0 * jnp.sum(r * r) - mu * jnp.sum(jnp.log(s))
+
+    def dominated(filt, th, ph):
+        """Whether an earlier iterate in the filter (K, 2) dominates (theta, phi)."""
+        return jnp.any((th >= filt[:, 0]) & (ph >= filt[:, 1]))
 
     def dual_tests(grad_f, r_d, c, z):
         """(stationarity, complementarity) of the strict tests, for the multipliers z
@@ -303,8 +308,7 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
             f_type = switching & (alpha * (-dphi) ** 2.3 > theta0 ** 1.1) & (theta0 <= theta_min)
             armijo = ph <= phib0 + 1e-4 * alpha * dphi
             suff = (th <= (1.0 - 1e-5) * theta0) | (ph <= phib0 - 1e-8 * theta0)
-            dominated = jnp.any((th >= filt[:, 0]) & (ph >= filt[:, 1]))
-            ok = (jnp.where(f_type, armijo, suff) & ~dominated & (th <= theta_max)
+            ok = (jnp.where(f_type, armijo, suff) & ~dominated(filt, th, ph) & (th <= theta_max)
                   & jnp.isfinite(th) & jnp.isfinite(ph))
             return ok, f_type
 
@@ -401,8 +405,9 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
     def restore(st: IPState, F, JF, finite, S):
         """One step of the feasibility restoration: the augmented Lagrangian's
         Levenberg-Marquardt step (:func:`jrider.solver.inner.propose`, Newton on the first
-        try and Gauss-Newton on the second) on the violation alone, v = |h|^2/2 + |g+|^2/2 (no objective, no multipliers, unit penalties), the
-        affine limits kept by its QP; its damping grown until v falls. The phase returns
+        try and Gauss-Newton on the second) on the violation alone, v = |h|^2/2 +
+        |g+|^2/2 (no objective, no multipliers, unit penalties), the affine limits kept by
+        its QP; its damping grown until v falls. The phase returns
         to the barrier problem when the point, with slacks s = max(-c, mu/100), has
         theta <= _RESTORED theta_r (theta where it began) and is acceptable to the filter.
         Stopped above ``infeasible_violation`` at a stationary point of v (or where no
@@ -419,7 +424,7 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
         # trot, Gauss-Newton at v = 0: with Newton in both tries, 5 of the first 300 of
         # 1024 log-uniform weightings were declared INFEASIBLE (the seventh session's
         # augmented Lagrangian converged all 1024); with this, none.
-        curvature = lambda x, F: jnp.where(st.resto_try == 1, 0.0, S)
+        curvature = lambda x, F: S          # zero on the second try (see body)
         prop = lambda tau: propose(x, F, JF, tau, no_al, A=A_np, m=m, ne=ne,
                                    qp_max_iter=opt.qp_max_iter, qp_tol=opt.qp_tol,
                                    ni=ni, kinks_in_qp=True, ineq_pairs=nlp.inequality_pairs,
@@ -451,11 +456,10 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
         tau_n, _ = nielsen_update(tau, nielsen, True, gain)
         v = pr.phi
         x_n = jnp.where(ok, xt, x)
-        F_n = jax.tree.map(lambda a, o: jnp.where(ok, a, o), Ft, F)
+        F_n = jnp.where(ok, Ft, F)
         c_n = split(F_n, x_n)[2]
         s_n = jnp.maximum(-c_n, 1e-2 * mu)
         th, ph = measures(F_n, x_n, s_n, mu, st.inv_J0)
-        dominated = jnp.any((th >= st.filt[:, 0]) & (ph >= st.filt[:, 1]))
         feas_n = feasibility(F_n, x_n, A, b, sz)
         # stationary: no step lowers v by more than rounding, or v's projected gradient
         # (the QP's affine multipliers included) vanishes
@@ -465,7 +469,7 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
         # limit (v ~ 1e-16 is rounding) or a shallow local minimum of v, not a verdict (as
         # in the augmented Lagrangian): STALLED, and "auto" asks the augmented Lagrangian
         undecided = stationary & (feas_n <= opt.infeasible_violation) & (feas_n > tol_f)
-        back = finite & ((ok & (th <= _RESTORED * st.theta_r) & ~dominated)
+        back = finite & ((ok & (th <= _RESTORED * st.theta_r) & ~dominated(st.filt, th, ph))
                          # feasible but not acceptable: back all the same (if the line
                          # search fails again, the iteration cap ends it: MAX_ITERATIONS)
                          | (stationary & (feas_n <= tol_f)))
@@ -496,7 +500,9 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
         # violation: one call site for both phases (each call site compiles on its own)
         w = jnp.where(st.resto, second_order_weights(F, no_al, m, ne),
                       jnp.concatenate([2.0 * st.inv_J0 * F[:m], st.y, st.z[:ni]]))
-        S = nlp.hessian(st.x, p, jax.lax.stop_gradient(w))
+        # (the restoration's second try is Gauss-Newton: no second-order part to compute)
+        S = jax.lax.cond(st.resto & (st.resto_try == 1), lambda: jnp.zeros((n, n), dt),
+                         lambda: nlp.hessian(st.x, p, jax.lax.stop_gradient(w)))
         return jax.lax.cond(st.resto, lambda: restore(st, F, JF, finite, S),
                             lambda: optimise(st, F, JF, finite, S))
 

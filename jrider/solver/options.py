@@ -35,7 +35,7 @@ class SolverOptions:
                           augmented Lagrangian then runs for every member); called on
                           concrete arrays it runs and compiles the fallback only when needed.
     interior_max_iter:    Newton iterations of the interior-point method, restoration
-                          steps included (the 90-parameter trot from a = 0 needs 305).
+                          steps included (the 90-parameter trot from a = 0 needs 179).
 
     Outer (augmented-Lagrangian) loop:
 

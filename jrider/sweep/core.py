@@ -528,8 +528,9 @@ def sweep(problem, *, weights=None, postures=None, models=None, saddles=None, x0
 
     With ``options.method`` "auto" (the default) every member is first solved by the
     interior-point method, in static chunks of ``chunk``; the members it gave no verdict
-    (neither CONVERGED nor INFEASIBLE) are then solved by the augmented Lagrangian from their starts, by ``schedule``. So
-    each member gets what a single :func:`jrider.solve` gives it. "interior" stops after
+    (neither CONVERGED nor INFEASIBLE) are then solved by the augmented Lagrangian from
+    their starts, by ``schedule``. So each member gets what a single :func:`jrider.solve`
+    gives it. "interior" stops after
     the first stage; "augmented_lagrangian" runs only the second.
     """
     prob, nlp, base = _resolve(problem)
