@@ -114,6 +114,28 @@ def test_interior_point_certifies_where_its_own_multipliers_stall(trot8):
     assert np.all(np.asarray(sol.multipliers_linear) >= 0)
 
 
+@pytest.mark.parametrize("member", [105, 38])
+def test_interior_point_ends_a_feasible_stall_with_the_kkt_polish(trot8, member):
+    # Members of the 1024 log-uniform weightings (seed 0) that the eighth session's
+    # interior point did not decide. 105: the line search kept failing at a feasible,
+    # nearly stationary point (certificate at 4.6e-8); each restoration returned at once
+    # with fresh multipliers, until the cap (MAX_ITERATIONS at 500). Now that stall ends
+    # the loop and Newton's method on the certificate's active set certifies the point.
+    # 38: the restoration's first try crawled for 380 steps, then STALLED; now it starts
+    # again from the start after 100 and the solve converges. Checked against the NLP's
+    # own derivatives.
+    problem, _ = trot8
+    w = log_uniform_weights(1024, low=0.1, high=10.0, seed=0)[member]
+    nlp = dataclasses.replace(problem.nlp, params=problem.params.replace(weights=jax.numpy.asarray(w)))
+    sol = jrider.solve(nlp, options=SolverOptions(method="interior"))
+    assert int(sol.status) == Status.CONVERGED, sol.status_name
+    assert int(sol.inner_iterations) < SolverOptions().interior_max_iter     # not the cap
+    stat, feas, comp = _first_order(nlp, sol)
+    assert stat <= 1e-8 and feas <= 1e-8 and comp <= 1e-8, (stat, feas, comp)
+    assert np.all(np.asarray(sol.multipliers_ineq) >= -1e-8)
+    assert np.all(np.asarray(sol.multipliers_linear) >= -1e-8)
+
+
 def test_trot_np12_interior_point_restores_feasibility_and_converges():
     # 90 parameters from a = 0: the filter line search fails twice far from feasibility
     # (theta ~ 10 after 101 iterations, the seventh session's STALLED); each time the

@@ -46,6 +46,20 @@ and ``method="auto"`` calls the augmented Lagrangian only where it gives no verd
 (STALLED: the restoration stopped between the tolerance and infeasible_violation;
 MAX_ITERATIONS).
 
+Two ends that are not verdicts (ninth session). A first restoration try that has not
+returned after 100 steps is a crawl and starts again from the start, as a stationary one
+does. A loop that stops undecided (STALLED, MAX_ITERATIONS) within 1e-4 of feasible ends
+with the KKT-Newton polish (:mod:`jrider.solver.polish`) on the active set of the
+least-squares certificate at its last point; in particular a line search that fails at
+a feasible point, where fresh barrier multipliers only repeat the failure, now stops the
+loop instead of cycling between one barrier iteration and one restoration step until the
+cap. On the first 300 of 1024 log-uniform weightings at n_p = 8 the interior point alone
+decides 300 (CONVERGED) instead of 294 (2 STALLED, 4 MAX_ITERATIONS), in 18 296
+iterations instead of 18 485; the polish costs about 4 s more compile.
+The return test uses the violation |h|_1 + |c+|_1 itself: theta at the returned slacks
+s = max(-c, mu/100) also counts mu/100 for every constraint within mu/100 of active, a
+floor that a point with several active constraints never gets under.
+
 Measured on the trot from a = 0 (2-core CPU, eighth session): n_p = 8, 65 Newton
 iterations (no restoration), 6 barrier decreases, J = 976 905.05 (IPOPT from the same
 start: 59 iterations, 996 381), 0.3 s warm, about 20 s compile. n_p = 12 (90
@@ -85,6 +99,7 @@ from jrider.solver.inner import (ALData, gain_ratio, max_step, nielsen_update, p
                                  second_order_weights)
 from jrider.solver.outer import feasibility, project_start, sizes
 from jrider.solver.options import SolverOptions
+from jrider.solver.polish import kkt_polish
 from jrider.solver.result import KKT, Solution, Status
 
 
@@ -93,6 +108,8 @@ _FILTER = 64      # filter entries kept
 _MU0 = 0.1        # first barrier parameter (IPOPT's)
 _PUSH = 1e-2      # slacks start at least this far inside, relative (IPOPT's bound_push)
 _RESTORED = 1e-2  # the restoration returns once theta is below this times its start
+_RESTO_CRAWL = 100  # steps of a first restoration try before it starts again from the start
+_POLISH_FROM = 1e-4  # an undecided end this close to feasible is polished (kkt_polish)
 
 
 class IPState(NamedTuple):
@@ -109,6 +126,7 @@ class IPState(NamedTuple):
     theta_r: jax.Array  # theta where the restoration began
     tau_r: jax.Array    # relative LM damping of the restoration (-1: initial)
     resto_try: jax.Array  # 0: from where the line search failed; 1: from the start
+    resto_it0: jax.Array  # iteration at which the current try began
     x_start: jax.Array  # (n,) the projected start
     best_x: jax.Array   # (n,) least-violation point of the restorations
     best_feas: jax.Array
@@ -201,7 +219,7 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
         return IPState(x0, s0, jnp.zeros((ne,), dt), z0, jnp.asarray(_MU0, dt),
                        jnp.full((_FILTER, 2), jnp.inf, dt), jnp.asarray(0), lim,
                        jnp.asarray(0.0, dt), jnp.asarray(False), inf, jnp.asarray(-1.0, dt),
-                       jnp.asarray(0), x0, x0, inf, ~lin_ok, inv_J0,
+                       jnp.asarray(0), jnp.asarray(0), x0, x0, inf, ~lin_ok, inv_J0,
                        jnp.asarray(0), jnp.asarray(0), jnp.asarray(False), ~ok | ~lin_ok, ok, inf,
                        jnp.where(lin_ok, inf, feasibility(F, x0, A, b, sz)), inf)
 
@@ -372,7 +390,8 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
         enter = st._replace(mu=mu, n_mu=n_mu, resto=jnp.asarray(True), theta_r=theta0,
                             tau_r=jnp.asarray(-1.0, dt), filt=fail_filt,
                             filt_k=(st.filt_k + 1) % filt.shape[0],
-                            stat=stat, feas=feas, comp=comp, it=st.it + 1)
+                            stat=stat, feas=feas, comp=comp, it=st.it + 1,
+                            resto_it0=st.it + 1)
         return jax.tree.map(lambda a, o: jnp.where(ls_ok, a, o), new, enter)
 
     k_act = min(nc, n)
@@ -457,9 +476,14 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
         v = pr.phi
         x_n = jnp.where(ok, xt, x)
         F_n = jnp.where(ok, Ft, F)
-        c_n = split(F_n, x_n)[2]
+        _, h_n, c_n = split(F_n, x_n)
         s_n = jnp.maximum(-c_n, 1e-2 * mu)
         th, ph = measures(F_n, x_n, s_n, mu, st.inv_J0)
+        # the violation itself, for the return test: theta at s_n also counts c + s_n =
+        # mu/100 for every constraint within mu/100 of active, a floor that a point with
+        # several active constraints never gets under (n_p = 8 weighting 38: theta 2.7e-3
+        # at |h| ~ 5e-8, against 6.5e-4 to return; the phase then stalled)
+        th_v = jnp.sum(jnp.abs(h_n)) + jnp.sum(jnp.maximum(c_n, 0.0))
         feas_n = feasibility(F_n, x_n, A, b, sz)
         # stationary: no step lowers v by more than rounding, or v's projected gradient
         # (the QP's affine multipliers included) vanishes
@@ -469,14 +493,26 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
         # limit (v ~ 1e-16 is rounding) or a shallow local minimum of v, not a verdict (as
         # in the augmented Lagrangian): STALLED, and "auto" asks the augmented Lagrangian
         undecided = stationary & (feas_n <= opt.infeasible_violation) & (feas_n > tol_f)
-        back = finite & ((ok & (th <= _RESTORED * st.theta_r) & ~dominated(st.filt, th, ph))
-                         # feasible but not acceptable: back all the same (if the line
-                         # search fails again, the iteration cap ends it: MAX_ITERATIONS)
-                         | (stationary & (feas_n <= tol_f)))
+        # Entered at a feasible point, where the line search failed because the barrier
+        # problem's own multipliers no longer give a usable step (x nearly stationary):
+        # returning with fresh multipliers only repeated the failure (n_p = 8, 3 of the
+        # first 300 log-uniform weightings: one barrier iteration and one restoration
+        # step in turn until the cap). It ends the loop as STALLED, and the KKT-Newton
+        # polish (interior_point) tries to certify the point. Entered infeasible and
+        # feasible now, it returns to the barrier problem, acceptable or not.
+        feasible_here = stationary & (feas_n <= tol_f)
+        done_feasible = feasible_here & (st.feas <= tol_f)
+        back = finite & ~done_feasible & (
+            (ok & (th_v <= _RESTORED * st.theta_r) & ~dominated(st.filt, th, ph)) | feasible_here)
         better = feas_n < st.best_feas
         best_x = jnp.where(better, x_n, st.best_x)
         best_feas = jnp.minimum(feas_n, st.best_feas)
-        again = stuck & (st.resto_try == 0)
+        # A first try that has not returned after _RESTO_CRAWL steps crawls (damping ~1e8,
+        # v falling by 1e-11 of itself per step: n_p = 8 weightings 38 and 202, 250-380
+        # steps): it goes on from the start, as a stationary one would. Not the second
+        # try: a verdict needs a stationary point.
+        crawl = (st.resto_try == 0) & (st.it + 1 - st.resto_it0 >= _RESTO_CRAWL)
+        again = (stuck | crawl) & (st.resto_try == 0) & ~back
         verdict = stuck & (st.resto_try == 1)
         if _DEBUG:
             jax.debug.print("resto {t}: v {a} vt {b} tau {c} gain {d} th {e} theta_r {f} back {g} "
@@ -484,10 +520,12 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
                             f=st.theta_r, g=back, h=stuck, i=pr.stat)
         out = st._replace(x=jnp.where(again, st.x_start, jnp.where(verdict, best_x, x_n)),
                           tau_r=jnp.where(again, -1.0, tau_n), it=st.it + 1,
+                          resto_it0=jnp.where(again, st.it + 1, st.resto_it0),
                           resto_try=st.resto_try + again, best_x=best_x, best_feas=best_feas,
-                          infeasible=verdict, failed=verdict | undecided | ~finite,
+                          infeasible=verdict,
+                          failed=verdict | undecided | done_feasible | ~finite,
                           finite=finite,
-                          feas=jnp.where(verdict, best_feas, st.feas))
+                          feas=jnp.where(verdict, best_feas, jnp.where(done_feasible, feas_n, st.feas)))
         returned = out._replace(s=s_n, z=jnp.clip(mu / s_n, 0.0, 1e3), y=jnp.zeros_like(st.y),
                                 resto=jnp.asarray(False), resto_try=jnp.asarray(0),
                                 delta=jnp.asarray(0.0, dt))
@@ -545,6 +583,24 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
                              jnp.where(st.infeasible, int(Status.INFEASIBLE),
                                        jnp.where(st.failed, int(Status.STALLED),
                                                  int(Status.MAX_ITERATIONS))))))
-        return sol
+        undecided = st.finite & ~st.converged & ~st.infeasible
+        go = undecided & (st.feas <= _POLISH_FROM) & (opt.kkt_newton_steps > 0)
+        return jax.lax.cond(go, lambda: polish(st, sol), lambda: sol)
+
+    def polish(st: IPState, sol: Solution) -> Solution:
+        """The KKT-Newton polish (:func:`jrider.solver.polish.kkt_polish`) of a loop that
+        stopped undecided (STALLED, MAX_ITERATIONS) at a nearly feasible point, on the
+        active set and with the multipliers of the least-squares certificate there:
+        CONVERGED if Newton's method meets the strict tests, the solution unchanged
+        otherwise (then "auto" asks the augmented Lagrangian)."""
+        F, JF = nlp.stack_and_jacobian_compact(st.x, p)
+        res = residuals(F, JF, st.x, st.s, st.y, st.z, st.inv_J0)
+        _, y_ls, z_ls, _, _ = certify(res, st.s, st.z)
+        J0 = sol.cost_scale
+        on = z_ls != 0
+        cand = sol._replace(multipliers_eq=J0 * y_ls, multipliers_ineq=J0 * z_ls[:ni],
+                            multipliers_linear=J0 * z_ls[ni:], active_ineq=on[:ni],
+                            active_linear=on[ni:])
+        return kkt_polish(nlp, cand, p, opt)
 
     return start, body, cond, finish
