@@ -8,6 +8,11 @@ CasADi + IPOPT (exact Hessian via JAX) on the same jrider functions.
     python benchmarks/sweep.py --gpu                    # the batch on the GPU devices JAX sees
     python benchmarks/sweep.py --schedule refill chunks # both schedules side by side
     python benchmarks/sweep.py --chunk 1 16             # chunk sizes side by side
+    python benchmarks/sweep.py --cpu-devices 1 2        # CPU meshes of 1 and 2 devices side by side
+
+On the CPU the host is split into as many JAX devices as the largest ``--cpu-devices``
+(default: 1 and one per core, side by side); each mesh takes the first N of them, and by
+default solves N members at once, one per device.
 
 Weightings: log-uniform factors in [0.1, 10] on unit weights (seed 0); member k is the same
 weighting at every B. The serial peers solve only the first ``--serial`` members (default
@@ -34,7 +39,7 @@ import jax
 import numpy as np
 
 import jrider
-from jrider.sweep import batch_mesh, log_uniform_weights, sweep
+from jrider.sweep import batch_mesh, log_uniform_weights, sweep, use_cpu_devices
 
 import _peers
 
@@ -56,18 +61,19 @@ def serial_peer(name, fns, problem, W, log, ipopt_hessian="exact"):
     return out
 
 
-def bench(n_pieces, sizes, *, serial, peers, chunks, repeats, mesh, ipopt_hessian="exact",
+def bench(n_pieces, sizes, *, serial, peers, chunks, repeats, meshes, ipopt_hessian="exact",
           schedules=("refill",), log=print) -> dict:
     problem = jrider.sitting_trot(n_pieces=n_pieces)
     n = problem.n_params
     W = log_uniform_weights(max(max(sizes), serial), low=0.1, high=10.0, seed=0)
-    log(f"\n== sitting trot, n_pieces = {n_pieces}: {n} parameters; devices: {mesh.devices.size} "
-        f"x {mesh.devices.flat[0].platform} ==")
+    log(f"\n== sitting trot, n_pieces = {n_pieces}: {n} parameters; device meshes: "
+        f"{', '.join(f'{m.devices.size} x {m.devices.flat[0].platform}' for m in meshes)} ==")
     jr, seen = [], set()
-    for B, c, sched in ((B, c, sched) for B in sizes for c in chunks for sched in schedules):
+    for B, c, sched, mesh in ((B, c, sched, mesh) for B in sizes for c in chunks for sched in schedules
+                              for mesh in meshes):
         c = None if c is None else min(B, c)
         # one slot: every schedule is the same serial run; chunks above B are B
-        run_key = (B, c, sched if c != 1 else None)
+        run_key = (B, c, sched if c != 1 else None, mesh.devices.size)
         if run_key in seen:
             continue
         seen.add(run_key)
@@ -78,17 +84,19 @@ def bench(n_pieces, sizes, *, serial, peers, chunks, repeats, mesh, ipopt_hessia
             ts.append(run().solve_seconds)
         t = statistics.median(ts)
         feas = res.feasible(FEAS_TOL)
-        jr.append(dict(B=B, chunk=res.chunk, schedule=sched, seconds=t, per_second=B / t,
+        jr.append(dict(B=B, chunk=res.chunk, schedule=sched, devices=int(res.n_devices), seconds=t,
+                       per_second=B / t, iterations=int(np.sum(res.solution.inner_iterations)),
                        compile_seconds=res.compile_seconds, n_feasible=int(feas.sum()),
                        statuses={s: res.status.count(s) for s in set(res.status)},
                        objective=res.objective.tolist(),
                        violation=np.asarray(res.solution.max_violation).tolist()))
-        log(f"  jrider B={B:5d} (chunk {res.chunk}, {sched}): {t:.2f} s warm, {B / t:.2f} solutions/s, "
+        log(f"  jrider B={B:5d} ({res.n_devices} device(s), chunk {res.chunk}, {sched}): {t:.2f} s warm, "
+            f"{B / t:.2f} solutions/s, {jr[-1]['iterations']} iterations in all, "
             f"compile {res.compile_seconds:.1f} s, {int(feas.sum())}/{B} feasible, {jr[-1]['statuses']}")
     # reference members for the agreement check: the largest jrider run covers them
     ref = jr[-1] if jr[-1]["B"] >= serial else None
     if ref is None:
-        res = sweep(problem, weights=W[:serial], mesh=mesh)
+        res = sweep(problem, weights=W[:serial], mesh=meshes[-1])
         ref = dict(objective=res.objective.tolist(), violation=np.asarray(res.solution.max_violation).tolist())
     fns = _peers.jax_functions(problem.nlp, problem.params,
                                hessians=("trust-constr" in peers or ("ipopt" in peers and ipopt_hessian == "exact")))
@@ -129,13 +137,13 @@ def table(results) -> str:
     lines = []
     for r in results:
         names = list(r["peers"])
-        hdr = f"{'n':>3} {'B':>5} {'schedule':>8} {'jrider sol/s':>12} {'compile s':>9} {'feasible':>9} " + \
+        hdr = f"{'n':>3} {'B':>5} {'dev':>3} {'schedule':>8} {'jrider sol/s':>12} {'compile s':>9} {'feasible':>9} " + \
               " ".join(f"{nm + ' sol/s':>14} {'ratio':>7}" for nm in names)
         lines += [hdr, "-" * len(hdr)]
         for j in r["jrider"]:
             cells = " ".join(f"{r['peers'][nm]['per_second']:>14.3f} {j['per_second'] / r['peers'][nm]['per_second']:>7.2f}"
                              for nm in names)
-            lines.append(f"{r['n_params']:>3} {j['B']:>5} {j['schedule']:>8} {j['per_second']:>12.3f} {j['compile_seconds']:>9.1f} "
+            lines.append(f"{r['n_params']:>3} {j['B']:>5} {j.get('devices', 1):>3} {j['schedule']:>8} {j['per_second']:>12.3f} {j['compile_seconds']:>9.1f} "
                          f"{j['n_feasible']:>4}/{j['B']:<4} {cells}")
         for nm in names:
             p = r["peers"][nm]
@@ -161,8 +169,15 @@ def main(argv=None) -> int:
                     help="IPOPT's Hessian: exact (JAX; compiles for minutes) or limited-memory BFGS")
     ap.add_argument("--schedule", nargs="+", default=["refill"], choices=("refill", "chunks"),
                     help="jrider's sweep schedule(s), run side by side")
+    ap.add_argument("--cpu-devices", type=int, nargs="+", default=None, metavar="N",
+                    help="CPU meshes of N devices each, side by side (default: 1 and one per core)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
+    cpu_meshes = sorted(set(args.cpu_devices or [1, os.cpu_count() or 1]))
+    if min(cpu_meshes) < 1:
+        ap.error(f"--cpu-devices must be >= 1, got {min(cpu_meshes)}")
+    if not args.gpu:
+        use_cpu_devices(max(cpu_meshes))        # before JAX's first computation
     sizes = args.sizes or ([1, 16] if args.quick else [1, 16, 256, 1024])
     serial = args.serial or (4 if args.quick else 16)
     repeats = args.repeats or 1
@@ -174,11 +189,11 @@ def main(argv=None) -> int:
             devs = jax.devices("cpu")
     else:
         devs = jax.devices("cpu")
-    mesh = batch_mesh(devs)
-    print(f"jax {jax.__version__}; batch mesh over {len(devs)} x {devs[0].device_kind} ({devs[0].platform}); "
-          f"{os.cpu_count()} CPU cores")
+    meshes = [batch_mesh(devs)] if args.gpu else [batch_mesh(devs[:k]) for k in cpu_meshes]
+    print(f"jax {jax.__version__}; batch meshes over {', '.join(str(m.devices.size) for m in meshes)} x "
+          f"{devs[0].device_kind} ({devs[0].platform}); {os.cpu_count()} CPU cores")
     results = [bench(k, sizes, serial=serial, peers=args.peers, chunks=args.chunk or [None], repeats=repeats,
-                     mesh=mesh, ipopt_hessian=args.ipopt_hessian, schedules=tuple(args.schedule))
+                     meshes=meshes, ipopt_hessian=args.ipopt_hessian, schedules=tuple(args.schedule))
                for k in args.pieces]
     print("\n" + table(results))
     if args.json:

@@ -110,6 +110,9 @@ def _common(p: argparse.ArgumentParser, case: str):
                    help="solve from N starting points at once and keep the best (needs "
                         "jrider.multistart)")
     g.add_argument("--seed", type=int, default=0, help="random seed of --starts (default 0)")
+    g.add_argument("--cpu-devices", type=int, default=None, metavar="N",
+                   help="with --starts: split the CPU into N JAX devices, one start solving "
+                        "on each at once (default: one per core)")
     dev = g.add_mutually_exclusive_group()
     dev.add_argument("--gpu", action="store_true", help="run on the GPU (error if none)")
     dev.add_argument("--cpu", action="store_true", help="run on the CPU (default: JAX's choice)")
@@ -295,6 +298,32 @@ def check_device(args):
     return devs[0]
 
 
+def use_cpu_devices(args, wanted: bool = True):
+    """Split the CPU into ``--cpu-devices`` JAX devices (default: one per core) for work
+    that is a batch of independent solves (sweeps, --starts); must run before JAX's first
+    computation. Without --cpu-devices, a JAX that already runs is left as it is (the
+    in-process tests). Returns the CPU device count set, or None."""
+    n = getattr(args, "cpu_devices", None)
+    if n is not None and n < 1:
+        raise UsageError(f"--cpu-devices must be >= 1, got {n}")
+    if not wanted:
+        return None
+    if n is None:
+        try:
+            from jax._src import xla_bridge
+            started = xla_bridge.backends_are_initialized()
+        except Exception:       # private API moved: do not touch a running JAX
+            started = True
+        if started:
+            return None
+        n = os.cpu_count() or 1
+    from jrider.sweep.sharding import use_cpu_devices as split
+    try:
+        return split(n)
+    except RuntimeError as e:
+        raise UsageError(f"--cpu-devices {n}: {e}") from None
+
+
 def use_cache(args):
     """Turn on JAX's persistent compilation cache unless --no-cache; returns its folder
     (None when off). A folder that cannot be made is a UsageError."""
@@ -343,6 +372,7 @@ def validate(args) -> dict:
                          "yet; run without --starts")
     settings = dict(out=resolve_out(args), weights=parse_weights(args.weights),
                     posture_deg=parse_posture(args.posture_deg))
+    settings["cpu_devices"] = use_cpu_devices(args, wanted=args.starts > 1)
     settings["device"] = check_device(args)
     settings["cache"] = use_cache(args)
     if args.markers:

@@ -373,8 +373,40 @@ def test_cli_sweep_trot(tmp_path):
         assert (out / f).exists(), f
     s = json.loads((out / "summary.json").read_text())
     assert s["members"] == 4 and sum(s["status_counts"].values()) == 4
+    assert s["n_devices"] == os.cpu_count()            # the default: one member per core
     z = np.load(out / "sweep.npz")
     assert z["params"].shape == (4, 10) and z["raw_terms"].shape == (4, 12)
+
+
+_CPU_DEVICES_SCRIPT = """
+import jrider, jax, pytest
+from jrider.sweep import use_cpu_devices
+with pytest.raises(ValueError, match="n = 0"):
+    use_cpu_devices(0)
+assert use_cpu_devices(3) == 3 and len(jax.devices()) == 3
+assert jax.numpy.ones(2).sum() == 2                   # the backend runs now
+assert use_cpu_devices(3) == 3                        # the same count: accepted
+with pytest.raises(RuntimeError, match="already runs with 3 device"):
+    use_cpu_devices(2)
+print("ok")
+"""
+
+
+def test_use_cpu_devices_splits_the_host_before_jax_starts_and_checks_after():
+    r = subprocess.run([sys.executable, "-c", _CPU_DEVICES_SCRIPT], capture_output=True,
+                       text=True, timeout=300, env={k: v for k, v in os.environ.items() if k != "XLA_FLAGS"})
+    assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr[-2000:]
+
+
+def test_cli_rejects_bad_cpu_devices_before_solving(tmp_path, capsys):
+    from jrider.sweep.cli import main
+    assert main(["--n", "2", "--cpu-devices", "0", "--out", str(tmp_path / "a")]) == 2
+    assert "--cpu-devices must be >= 1, got 0" in capsys.readouterr().err
+    # this process's JAX already runs with its devices: another count is refused, by name
+    n = len(jax.devices("cpu")) + 1
+    assert main(["--n", "2", "--cpu-devices", str(n), "--out", str(tmp_path / "b")]) == 2
+    assert f"--cpu-devices {n}: " in capsys.readouterr().err
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
 
 
 def test_default_chunk_is_one_slot_per_cpu_device():

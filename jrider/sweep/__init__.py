@@ -12,11 +12,11 @@ from jrider.sweep.core import (SweepResult, default_chunk, member_angles, prepar
 from jrider.sweep.designs import grid_weights, load_design, log_uniform_weights, simplex_weights
 from jrider.sweep.multistart import (LocalOptimum, MultistartResult, cluster_optima,
                                      feasible_starts, multistart)
-from jrider.sweep.sharding import batch_mesh
+from jrider.sweep.sharding import batch_mesh, use_cpu_devices
 
 __all__ = ["sweep", "SweepResult", "multistart", "MultistartResult", "LocalOptimum",
            "log_uniform_weights", "simplex_weights", "grid_weights", "load_design",
-           "feasible_starts", "cluster_optima", "member_angles", "batch_mesh",
+           "feasible_starts", "cluster_optima", "member_angles", "batch_mesh", "use_cpu_devices",
            "prepare_batch", "run_batch", "default_chunk"]
 
 

@@ -55,6 +55,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
     p.add_argument("--no-figures", action="store_true")
     p.add_argument("--max-outer", type=int, default=None, help="solver: outer iterations")
+    p.add_argument("--cpu-devices", type=int, default=None, metavar="N",
+                   help="split the CPU into N JAX devices, one member solving on each at once "
+                        "(default: one per core; 1: one member at a time)")
     p.add_argument("--no-cache", action="store_true",
                    help="do not keep compiled programs on disk (default: $JRIDER_CACHE_DIR, "
                         "else ~/.cache/jrider/xla)")
@@ -90,6 +93,12 @@ def run(args) -> int:
     from jrider.problem import normalised_weights
     from jrider.solver import SolverOptions
     from jrider.sweep import sweep
+    from jrider.cli import UsageError, use_cache, use_cpu_devices
+    try:
+        use_cpu_devices(args)           # before JAX's first computation
+    except UsageError as e:
+        _log(f"jrider sweep: {e}")
+        return 2
 
     try:
         if args.pieces < 1:
@@ -99,7 +108,6 @@ def run(args) -> int:
     except (ValueError, OSError) as e:
         _log(f"jrider sweep: {e}")
         return 2
-    from jrider.cli import UsageError, use_cache
     try:
         use_cache(args)
     except UsageError as e:

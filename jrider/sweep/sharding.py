@@ -6,9 +6,14 @@ vmapped solver on its own slice with ``jax.shard_map``, so the members of one de
 never wait for another device's while-loop iterations. Chunk sizes are rounded up to a
 multiple of the device count.
 
-* one CPU:      nothing to do (a 1-device mesh).
-* several CPU devices (testing): ``XLA_FLAGS=--xla_force_host_platform_device_count=4``
-  in the environment before JAX starts.
+* one CPU:      a 1-device mesh by default: one member at a time.
+* every core of the CPU: ``jrider.sweep.use_cpu_devices(os.cpu_count())`` right after
+  ``import jrider`` (before JAX's first computation) splits the host into that many JAX
+  devices, one member solving on each at once (``jrider sweep`` and ``jrider trot
+  --starts`` do it by default, ``--cpu-devices``). On the 2-core benchmark machine, 2
+  devices gave 1.4-1.5x the solutions per second of 1 at n_p = 8 (docs/sweep.md).
+  ``XLA_FLAGS=--xla_force_host_platform_device_count=4`` does the same from the
+  environment (the tests' sharded-equals-unsharded check uses it).
 * several GPUs on one host: nothing to do; ``jax.devices()`` lists them all.
 * several hosts: start the same script on every host and, before any other JAX call,
 
@@ -36,6 +41,26 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 AXIS = "batch"
+
+
+def use_cpu_devices(n: int) -> int:
+    """Split the host CPU into ``n`` JAX devices (``jax_num_cpu_devices``), so that a
+    sweep's mesh solves ``n`` members at once. Call it before JAX's first computation;
+    once the CPU backend runs, its device count is fixed and a different ``n`` is a
+    RuntimeError (the same ``n`` is accepted). Returns the CPU device count."""
+    n = int(n)
+    if n < 1:
+        raise ValueError(f"use_cpu_devices: n = {n}; it must be >= 1")
+    try:
+        jax.config.update("jax_num_cpu_devices", n)
+    except RuntimeError:
+        have = len(jax.devices("cpu"))
+        if have != n:
+            raise RuntimeError(
+                f"use_cpu_devices({n}): JAX's CPU backend already runs with {have} "
+                f"device(s); call it right after `import jrider`, before any JAX "
+                f"computation") from None
+    return len(jax.devices("cpu"))
 
 
 def batch_mesh(devices: Optional[Sequence[Any]] = None) -> Mesh:
