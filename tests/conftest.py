@@ -1,0 +1,18 @@
+"""Suite-wide fixtures."""
+import gc
+
+import jax
+import pytest
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _compiled_programs_freed_after_each_module():
+    """Free every compiled XLA program once a test module is done. XLA's CPU runtime maps
+    each compiled kernel into its own memory mappings: tests/test_solver.py alone leaves
+    about 24 800 of them (1 000 after jax.clear_caches()), and the whole suite in one
+    process passed the kernel's limit (vm.max_map_count, 65 530 here), after which LLVM
+    segfaulted inside a later compile (ninth session: in test_sweep.py, at 85 % of a CI
+    run; the eighth session's crash in the cache write was most likely the same)."""
+    yield
+    jax.clear_caches()
+    gc.collect()
