@@ -54,8 +54,8 @@ least-squares certificate at its last point; in particular a line search that fa
 a feasible point, where fresh barrier multipliers only repeat the failure, now stops the
 loop instead of cycling between one barrier iteration and one restoration step until the
 cap. On the first 300 of 1024 log-uniform weightings at n_p = 8 the interior point alone
-decides 300 (CONVERGED) instead of 294 (2 STALLED, 4 MAX_ITERATIONS), in 18 296
-iterations instead of 18 485; the polish costs about 4 s more compile.
+decides 300 (CONVERGED, 18 296 iterations in all) instead of 294 (2 STALLED, 4
+MAX_ITERATIONS); the polish costs about 4 s more compile.
 The return test uses the violation |h|_1 + |c+|_1 itself: theta at the returned slacks
 s = max(-c, mu/100) also counts mu/100 for every constraint within mu/100 of active, a
 floor that a point with several active constraints never gets under.
