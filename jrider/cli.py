@@ -274,18 +274,23 @@ def load_markers(path: str, periodic: bool):
     return motion, [str(w.message).splitlines()[0] for w in caught]
 
 
+def _jax_started() -> bool:
+    """Whether JAX's backends already run (their platform and CPU device count are then
+    fixed). A private JAX call: if it moves, assume they run and change nothing."""
+    try:
+        from jax._src import xla_bridge
+        return bool(xla_bridge.backends_are_initialized())
+    except Exception:
+        return True
+
+
 def check_device(args):
     """Select the JAX platform before JAX initialises (--cpu/--gpu); UsageError if absent."""
     import jax
     if not (args.gpu or args.cpu):
         return None
     want = "gpu" if args.gpu else "cpu"
-    try:
-        from jax._src import xla_bridge
-        initialised = xla_bridge.backends_are_initialized()
-    except Exception:           # private API moved: assume initialised, use default_device
-        initialised = True
-    if not initialised:
+    if not _jax_started():
         jax.config.update("jax_platforms", "cuda,rocm" if want == "gpu" else "cpu")
     try:
         devs = jax.devices(want)
@@ -309,12 +314,7 @@ def use_cpu_devices(args, wanted: bool = True):
     if not wanted:
         return None
     if n is None:
-        try:
-            from jax._src import xla_bridge
-            started = xla_bridge.backends_are_initialized()
-        except Exception:       # private API moved: do not touch a running JAX
-            started = True
-        if started:
+        if _jax_started():
             return None
         n = os.cpu_count() or 1
     from jrider.sweep.sharding import use_cpu_devices as split
