@@ -583,7 +583,7 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
                              jnp.where(st.infeasible, int(Status.INFEASIBLE),
                                        jnp.where(st.failed, int(Status.STALLED),
                                                  int(Status.MAX_ITERATIONS))))))
-        undecided = st.finite & ~st.converged & ~st.infeasible
+        undecided = (sol.status == int(Status.STALLED)) | (sol.status == int(Status.MAX_ITERATIONS))
         go = undecided & (st.feas <= _POLISH_FROM) & (opt.kkt_newton_steps > 0)
         return jax.lax.cond(go, lambda: polish(st, sol), lambda: sol)
 
