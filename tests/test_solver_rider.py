@@ -136,6 +136,28 @@ def test_interior_point_ends_a_feasible_stall_with_the_kkt_polish(trot8, member)
     assert np.all(np.asarray(sol.multipliers_linear) >= -1e-8)
 
 
+def test_host_side_polish_is_the_traced_polish(trot8):
+    # Untraced, solve runs the polish as a program of its own, only where the loop's end
+    # needs it; traced (sweep, jit, vmap), it is a lax.cond in the solve's program. Member
+    # 105 ends the loop STALLED at a feasible point: both must give the same Solution.
+    # (x0 and params are the jit's arguments: closed-over constants would be folded into
+    # the program and change its rounding, 183 iterations instead of 175.)
+    from jrider.solver import _Structure, _interior_unpolished_jit
+    from jrider.solver.interior import needs_polish
+    problem, _ = trot8
+    opt = SolverOptions(method="interior")
+    w = log_uniform_weights(1024, low=0.1, high=10.0, seed=0)[105]
+    nlp = dataclasses.replace(problem.nlp, params=problem.params.replace(weights=jax.numpy.asarray(w)))
+    x0 = jax.numpy.zeros((nlp.n_params,))
+    end, _ = _interior_unpolished_jit(_Structure(nlp), opt, x0, nlp.params)
+    assert needs_polish(np.asarray(end.status), np.asarray(end.max_violation), opt)
+    host = jrider.solve(nlp, x0=x0, options=opt)
+    traced = jax.jit(lambda x0, p: jrider.solve(nlp, x0=x0, params=p, options=opt))(x0, nlp.params)
+    assert int(host.status) == int(traced.status) == Status.CONVERGED, host.status_name
+    for a, b in zip(jax.tree.leaves(host), jax.tree.leaves(traced)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
 def test_trot_np12_interior_point_restores_feasibility_and_converges():
     # 90 parameters from a = 0: the filter line search fails twice far from feasibility
     # (theta ~ 10 after 101 iterations, the seventh session's STALLED); each time the

@@ -55,7 +55,17 @@ a feasible point, where fresh barrier multipliers only repeat the failure, now s
 loop instead of cycling between one barrier iteration and one restoration step until the
 cap. On the first 300 of 1024 log-uniform weightings at n_p = 8 the interior point alone
 decides 300 (CONVERGED, 18 296 iterations in all) instead of 294 (2 STALLED, 4
-MAX_ITERATIONS); the polish costs about 4 s more compile.
+MAX_ITERATIONS). Traced callers (jrider.sweep, solve under jit/vmap) keep the polish in
+their program (a lax.cond); the untraced solve runs the loop without it
+(``interior_point(..., polish=False)``) and compiles and runs :func:`polish_end` only
+where :func:`needs_polish`, with bit-identical results (n_p = 8 member 105: same
+Solution, every leaf). Lowering + compile of the loop's program, side by side in one
+process (tenth session, 2-core CPU under a load average of 5, about 5x slower than
+usual): n_p = 4, 173 s with the polish and 174 s without (median of 2); n_p = 8, 193 s
+and 186 s (one each); the polish as its own program 51 s and 47 s. So under that load
+the saving inside the loop's program was within the noise (the ninth session's "about
+4 s" is not confirmed); the polish's own program is compiled only by solves that need
+it, not by the CLI's default (INFEASIBLE).
 The return test uses the violation |h|_1 + |c+|_1 itself: theta at the returned slacks
 s = max(-c, mu/100) also counts mu/100 for every constraint within mu/100 of active, a
 floor that a point with several active constraints never gets under.
@@ -143,14 +153,44 @@ class IPState(NamedTuple):
     comp: jax.Array
 
 
-def interior_point(nlp: NLP, x0, p, opt: SolverOptions) -> Solution:
-    """The traced interior-point solve from x0 (projected onto A a <= b) at params p."""
-    start, body, cond, finish = _machine(nlp, p, opt)
-    return finish(jax.lax.while_loop(cond, body, start(x0)))
+class LoopEnd(NamedTuple):
+    """What the end-of-loop polish reads of the loop's last state."""
+    x: jax.Array
+    s: jax.Array
+    y: jax.Array
+    z: jax.Array
+    inv_J0: jax.Array
+
+
+def needs_polish(status, max_violation, opt: SolverOptions):
+    """Whether a loop's end is polished: undecided (STALLED, MAX_ITERATIONS) within
+    _POLISH_FROM of feasible. Works on numpy and traced jax arrays."""
+    undecided = (status == int(Status.STALLED)) | (status == int(Status.MAX_ITERATIONS))
+    return undecided & (max_violation <= _POLISH_FROM) & (opt.kkt_newton_steps > 0)
+
+
+def interior_point(nlp: NLP, x0, p, opt: SolverOptions, *, polish: bool = True):
+    """The traced interior-point solve from x0 (projected onto A a <= b) at params p: a
+    Solution. polish=False: (Solution, LoopEnd) without the end-of-loop polish, for a
+    caller that decides on the host whether to run :func:`polish_end` (its compile is
+    then paid only by the solves that need it)."""
+    start, body, cond, finish, polish_fn = _machine(nlp, p, opt)
+    sol, end = finish(jax.lax.while_loop(cond, body, start(x0)))
+    if not polish:
+        return sol, end
+    return jax.lax.cond(needs_polish(sol.status, sol.max_violation, opt),
+                        lambda: polish_fn(end, sol), lambda: sol)
+
+
+def polish_end(nlp: NLP, end: LoopEnd, sol: Solution, p, opt: SolverOptions) -> Solution:
+    """The end-of-loop polish of ``interior_point(..., polish=False)``'s result, for a
+    Solution that :func:`needs_polish`; what ``interior_point`` does in its program."""
+    return _machine(nlp, p, opt)[4](end, sol)
 
 
 def _machine(nlp: NLP, p, opt: SolverOptions):
-    """(start(x0) -> IPState, body, cond, finish(IPState) -> Solution)."""
+    """(start(x0) -> IPState, body, cond, finish(IPState) -> (Solution, LoopEnd),
+    polish(LoopEnd, Solution) -> Solution)."""
     dt = jnp.float64
     sz = sizes(nlp, p)
     n, m, ne, ni, nl = sz
@@ -583,11 +623,9 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
                              jnp.where(st.infeasible, int(Status.INFEASIBLE),
                                        jnp.where(st.failed, int(Status.STALLED),
                                                  int(Status.MAX_ITERATIONS))))))
-        undecided = (sol.status == int(Status.STALLED)) | (sol.status == int(Status.MAX_ITERATIONS))
-        go = undecided & (st.feas <= _POLISH_FROM) & (opt.kkt_newton_steps > 0)
-        return jax.lax.cond(go, lambda: polish(st, sol), lambda: sol)
+        return sol, LoopEnd(st.x, st.s, st.y, st.z, st.inv_J0)
 
-    def polish(st: IPState, sol: Solution) -> Solution:
+    def polish(st: LoopEnd, sol: Solution) -> Solution:
         """The KKT-Newton polish (:func:`jrider.solver.polish.kkt_polish`) of a loop that
         stopped undecided (STALLED, MAX_ITERATIONS) at a nearly feasible point, on the
         active set and with the multipliers of the least-squares certificate there:
@@ -603,4 +641,4 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
                             active_linear=on[ni:])
         return kkt_polish(nlp, cand, p, opt)
 
-    return start, body, cond, finish
+    return start, body, cond, finish, polish
