@@ -60,12 +60,10 @@ their program (a lax.cond); the untraced solve runs the loop without it
 (``interior_point(..., polish=False)``) and compiles and runs :func:`polish_end` only
 where :func:`needs_polish`, with bit-identical results (n_p = 8 member 105: same
 Solution, every leaf). Lowering + compile of the loop's program, side by side in one
-process (tenth session, 2-core CPU under a load average of 5, about 5x slower than
-usual): n_p = 4, 173 s with the polish and 174 s without (median of 2); n_p = 8, 193 s
-and 186 s (one each); the polish as its own program 51 s and 47 s. So under that load
-the saving inside the loop's program was within the noise (the ninth session's "about
-4 s" is not confirmed); the polish's own program is compiled only by solves that need
-it, not by the CLI's default (INFEASIBLE).
+process (tenth session, 2-core CPU, median of 2, a machine about 2x slower than the
+ninth session's): n_p = 4, 64.2 s with the polish and 51.9 s without; the polish as its
+own program 14.6 s, compiled only by solves that need it, not by the CLI's default
+(INFEASIBLE).
 The return test uses the violation |h|_1 + |c+|_1 itself: theta at the returned slacks
 s = max(-c, mu/100) also counts mu/100 for every constraint within mu/100 of active, a
 floor that a point with several active constraints never gets under.
