@@ -1,8 +1,9 @@
 """A primal-dual interior-point method (IPOPT's algorithm, simplified) as one flat
 ``lax.while_loop``: the fast path of :func:`jrider.solver.solve` (``method="interior"``).
 
-Scaled problem, as the augmented Lagrangian sees it: f~ = |r|^2 / J0 (J0 the cost at the
-projected start), h = 0, and every inequality, nonlinear and affine, stacked as
+Scaled problem, as the augmented Lagrangian sees it but for a factor 2 (see "Objective
+scale" below): f~ = 2 |r|^2 / J0 (J0 the cost at the projected start; the Solution's
+cost_scale is J0 / 2), h = 0, and every inequality, nonlinear and affine, stacked as
 c(x) = [g(x); A x - b] <= 0 with slacks s > 0, c + s = 0. For a barrier parameter mu the
 loop takes Newton steps on the perturbed KKT conditions
 
@@ -86,6 +87,27 @@ default weights and 5 log-uniform weightings: 5 of 6 converged in 1940 iteration
 being too close to their bounds for the barrier problem). The n_p = 8 trot and its 16
 log-uniform weightings take the same iterations either way.
 
+Objective scale (tenth session). The weight of the barrier against the objective decides
+which local optimum the central path leads to. IPOPT's gradient-based scaling makes its
+objective 22-365x larger than |r|^2 / J0 on the n_p = 8 trot, and IPOPT from a = 0
+reaches lower optima than this method did at |r|^2 / J0 (median +21 % on the first 32
+log-uniform weightings); given |r|^2 / J0 itself (nlp_scaling_method none,
+obj_scaling_factor 1/J0), IPOPT lands on the same higher optima (+22 % on 8 of them).
+Factor c in f~ = c |r|^2 / J0, interior point alone from a = 0, log-uniform weightings
+0-63 at n_p = 8 (objective against IPOPT's from the same start; iterations in all):
+
+    c = 1: 33/64 no higher than IPOPT, mean +2.6 %, 31 more than 5 % higher, 4368 its
+    c = 2: 52/64,                      mean -3.0 %, 11,                        4196 its
+    c = 3: 46/64,                      mean -1.8 %, 15,                        5063 its
+    c = 5: 42/64,                      mean -0.9 %, 17, 11 148 its (3 MAX_ITERATIONS, 1 STALLED)
+
+and on weightings 64-127, held out: HOLDOUT. The
+defaults keep their optima (n_p = 4 INFEASIBLE at 0.528, 170 iterations; n_p = 8 J =
+976 905.05 in 50 iterations instead of 65; n_p = 12 J = 982 327.53 in 182 instead of
+184). IPOPT's own scaling (c of 22-365) gave other, mostly higher, optima here and 2-3x
+the iterations, and the dependence is not monotone (the ninth session: mu0 = 0.03 was
+worse than both 0.1 and 0.01), so c = 2 is a measured choice, not a rule.
+
 Two details that mattered on the trot. (1) The inequality multipliers z weight the
 constraint Hessians, and they move with the primal step length (min(alpha, alpha_z)):
 with IPOPT's separate full dual step they jumped after the tiny first steps from a = 0,
@@ -118,6 +140,7 @@ _PUSH = 1e-2      # slacks start at least this far inside, relative (IPOPT's bou
 _RESTORED = 1e-2  # the restoration returns once theta is below this times its start
 _RESTO_CRAWL = 100  # steps of a first restoration try before it starts again from the start
 _POLISH_FROM = 1e-4  # an undecided end this close to feasible is polished (kkt_polish)
+_OBJECTIVE_SCALE = 2.0  # f~ = 2 |r|^2 / J0: the barrier's weight against the objective (module doc)
 
 
 class IPState(NamedTuple):
@@ -246,7 +269,7 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
         F = F_rare(x0)
         r, h, c = split(F, x0)
         J = jnp.sum(r * r)
-        inv_J0 = 1.0 / jnp.where(J > 0, J, 1.0)
+        inv_J0 = _OBJECTIVE_SCALE / jnp.where(J > 0, J, 1.0)
         # slacks pushed into the interior as IPOPT does (bound_push 1e-2)
         s0 = jnp.maximum(-c, _PUSH * jnp.maximum(1.0, jnp.abs(c)))
         z0 = _MU0 / s0          # centred: s z = mu0

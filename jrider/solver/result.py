@@ -83,7 +83,9 @@ class Solution(NamedTuple):
     active_ineq, active_linear: (ni,), (nl,) bool, inequalities active at a*
                    (g >= -active_tol or multiplier > 0): with the multipliers, what an
                    implicit differentiation of a* through the KKT system needs.
-    cost_scale:    J0, the cost at the (projected) start the solver divided J by.
+    cost_scale:    what the solver divided J by: J0, the cost at the (projected) start
+                   (augmented Lagrangian), or J0 / 2 (interior point, whose scaled
+                   objective is 2 J / J0).
     outer_iterations, inner_iterations: counts. Augmented Lagrangian: outer iterations and
                    inner (LM) steps in all; interior point: barrier-parameter decreases
                    and Newton iterations.
