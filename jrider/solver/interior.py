@@ -101,8 +101,13 @@ Factor c in f~ = c |r|^2 / J0, interior point alone from a = 0, log-uniform weig
     c = 3: 46/64,                      mean -1.8 %, 15,                        5063 its
     c = 5: 42/64,                      mean -0.9 %, 17, 11 148 its (3 MAX_ITERATIONS, 1 STALLED)
 
-and on weightings 64-127, held out: HOLDOUT. The
-defaults keep their optima (n_p = 4 INFEASIBLE at 0.528, 170 iterations; n_p = 8 J =
+and on weightings 64-127, held out (IPOPT solved 55 of them and reported
+Infeasible_Problem_Detected on 9; this method converged on all 64 at either c):
+
+    c = 1: 29/55 no higher than IPOPT, mean +2.2 %,  25 more than 5 % higher, 3748 its (64)
+    c = 2: 39/55,                      mean -0.25 %, 15,                        3999 its (64)
+
+The defaults keep their optima (n_p = 4 INFEASIBLE at 0.528, 170 iterations; n_p = 8 J =
 976 905.05 in 50 iterations instead of 65; n_p = 12 J = 982 327.53 in 182 instead of
 184). IPOPT's own scaling (c of 22-365) gave other, mostly higher, optima here and 2-3x
 the iterations, and the dependence is not monotone (the ninth session: mu0 = 0.03 was
