@@ -123,7 +123,10 @@ def test_interior_point_ends_a_feasible_stall_with_the_kkt_polish(trot8, member)
     # the loop and Newton's method on the certificate's active set certifies the point.
     # 38: the restoration's first try crawled for 380 steps, then STALLED; now it starts
     # again from the start after 100 and the solve converges. Checked against the NLP's
-    # own derivatives.
+    # own derivatives. (Since the tenth session's objective scale, 2 |r|^2 / J0, 105 still
+    # ends its loop STALLED at a feasible point, 96 iterations, and is polished; 38
+    # converges in 57 iterations without a restoration, so the crawl restart is not
+    # exercised here any more.)
     problem, _ = trot8
     w = log_uniform_weights(1024, low=0.1, high=10.0, seed=0)[member]
     nlp = dataclasses.replace(problem.nlp, params=problem.params.replace(weights=jax.numpy.asarray(w)))
