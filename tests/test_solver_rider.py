@@ -144,7 +144,8 @@ def test_host_side_polish_is_the_traced_polish(trot8):
     # needs it; traced (sweep, jit, vmap), it is a lax.cond in the solve's program. Member
     # 105 ends the loop STALLED at a feasible point: both must give the same Solution.
     # (x0 and params are the jit's arguments: closed-over constants would be folded into
-    # the program and change its rounding, 183 iterations instead of 175.)
+    # the program and change its rounding; at the ninth session's objective scale, 183
+    # iterations instead of 175.)
     from jrider.solver import _Structure, _interior_unpolished_jit
     from jrider.solver.interior import needs_polish
     problem, _ = trot8
@@ -152,8 +153,8 @@ def test_host_side_polish_is_the_traced_polish(trot8):
     w = log_uniform_weights(1024, low=0.1, high=10.0, seed=0)[105]
     nlp = dataclasses.replace(problem.nlp, params=problem.params.replace(weights=jax.numpy.asarray(w)))
     x0 = jax.numpy.zeros((nlp.n_params,))
-    end, _ = _interior_unpolished_jit(_Structure(nlp), opt, x0, nlp.params)
-    assert needs_polish(np.asarray(end.status), np.asarray(end.max_violation), opt)
+    loop_sol, _ = _interior_unpolished_jit(_Structure(nlp), opt, x0, nlp.params)
+    assert needs_polish(np.asarray(loop_sol.status), np.asarray(loop_sol.max_violation), opt)
     host = jrider.solve(nlp, x0=x0, options=opt)
     traced = jax.jit(lambda x0, p: jrider.solve(nlp, x0=x0, params=p, options=opt))(x0, nlp.params)
     assert int(host.status) == int(traced.status) == Status.CONVERGED, host.status_name
