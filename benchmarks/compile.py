@@ -5,14 +5,16 @@
 
 For each size: XLA compile (lower + compile) of
   * the stacked function's Jacobian (the solver's hot loop) and the Hessian of a
-    weighted sum of it, from the link-by-link walk (``NLP.stacked``) and from the
-    compact form (``NLP.stacked_compact``);
-  * the whole solver as shipped (second derivatives from the compact form), the same
-    with the compact form switched off (the walk everywhere), and without the KKT-Newton
-    polish (no second derivatives at all);
-and the warm run time of each derivative (median of 30 calls), since the compact form
-trades run time for compile time. Every compile is a fresh function (no cache), and the
-variants alternate within each repeat; medians over the repeats.
+    weighted sum of it: as shipped (the compact inverse dynamics on whole link arrays,
+    13 per-time cotangents and 10 per-time angle tangents, ``NLP.stacked_jacobian`` and
+    ``NLP.stacked_hessian``), by jax.jacfwd / jax.hessian of the same compact function,
+    and by jax.jacfwd / jax.hessian of the problem's unstacked functions (residual,
+    equalities and torque limits apart, through the link-by-link walk ``rnea_rows``);
+  * the whole solver as shipped, the same on the unstacked walk functions, and without
+    the KKT-Newton polish;
+and the warm run time of each derivative (median of 30 calls). Every compile is a fresh
+function (no cache), and the variants alternate within each repeat; medians over the
+repeats.
 """
 from __future__ import annotations
 
@@ -48,18 +50,23 @@ def _run_ms(exe, *args, n=30):
 
 def variants(prob):
     nlp, p = prob.nlp, prob.params
-    walk = dataclasses.replace(nlp, stacked_compact=None)
+    walk = dataclasses.replace(nlp, stacked=None, stacked_jacobian=None, stacked_compact=None,
+                               stacked_hessian=None)
+    fwd = dataclasses.replace(nlp, stacked_jacobian=None, stacked_hessian=None)
     a = jnp.asarray(np.random.default_rng(0).normal(size=prob.n_params) * 0.05)
     w = jnp.asarray(np.random.default_rng(1).normal(size=nlp.stack(a, p).shape[0]))
-    hess = lambda f: (lambda x, pp, ww: jax.hessian(lambda y: ww @ f(y, pp))(x))
     x0 = jnp.zeros(prob.n_params)
+    jac = lambda q: (lambda x, pp, ww: q.stack_and_jacobian(x, pp))
+    hess = lambda q: (lambda x, pp, ww: q.hessian(x, pp, ww))
     return {
-        "jacobian (walk)": (lambda x, pp, ww: nlp.stack_and_jacobian(x, pp), (a, p, w), True),
-        "jacobian (compact)": (lambda x, pp, ww: nlp.stack_and_jacobian_compact(x, pp), (a, p, w), True),
-        "hessian (walk)": (hess(nlp.stack), (a, p, w), True),
-        "hessian (compact)": (hess(nlp.stack_compact), (a, p, w), True),
+        "jacobian (shipped)": (jac(nlp), (a, p, w), True),
+        "jacobian (jacfwd)": (jac(fwd), (a, p, w), True),
+        "jacobian (walk)": (jac(walk), (a, p, w), True),
+        "hessian (shipped)": (hess(nlp), (a, p, w), True),
+        "hessian (jax.hessian)": (hess(fwd), (a, p, w), True),
+        "hessian (walk)": (hess(walk), (a, p, w), True),
         "solver (shipped)": (lambda x, pp: solve_impl(nlp, x, pp, SolverOptions()), (x0, p), False),
-        "solver (walk only)": (lambda x, pp: solve_impl(walk, x, pp, SolverOptions()), (x0, p), False),
+        "solver (walk)": (lambda x, pp: solve_impl(walk, x, pp, SolverOptions()), (x0, p), False),
         "solver (no polish)": (lambda x, pp: solve_impl(nlp, x, pp, SolverOptions(kkt_newton_steps=0)),
                                (x0, p), False),
     }

@@ -14,8 +14,11 @@ F_j = S f, T_j = S n - r_j x F_j; the horse supplies the total.
 Two forms of the same algorithm: :func:`rnea_rows` walks the tree link by link (fast to
 run: XLA fuses the walk into a few loops), :func:`rnea_rows_compact` works on whole link
 arrays with static incidence matrices (a third of the operations: its derivatives compile
-about 7x faster, its Jacobian runs about 2x slower). The solver's hot loop uses the first,
-its second derivatives the second (``python benchmarks/compile.py``).
+about 7x faster; its forward-mode Jacobian runs about 2x slower). Since the eleventh
+session the problems' solver functions use the compact form throughout, with reverse-mode
+Jacobians (13 cotangents a time, as fast as the walk's 30 tangents) and Hessians that
+use its ``omega_sq`` input; the walk serves single evaluations (reports, the checked
+``inverse_dynamics``). ``python benchmarks/compile.py`` compares the two.
 """
 from __future__ import annotations
 
@@ -134,12 +137,15 @@ _ROOT = np.eye(_m.N_LINKS)[0]
 _SUBTREE_LINKS = np.vstack([np.ones((1, _m.N_LINKS)), _m.SUBTREE])
 
 
-def rnea_rows_compact(model: RiderModel, base: BaseState, q, qd, qdd) -> DynamicsResult:
+def rnea_rows_compact(model: RiderModel, base: BaseState, q, qd, qdd,
+                      omega_sq=None) -> DynamicsResult:
     """:func:`rnea_rows` (same layouts, same numbers to rounding) in compact form: whole
     (11, *batch) link arrays and static incidence matrices instead of a walk link by
     link (see :func:`jrider.kinematics.link_kinematics_compact` for why both exist).
+    omega_sq (11, *batch): the squared absolute link rates, if given (then the result
+    depends on qd only through it; see link_kinematics_compact).
     """
-    k = link_kinematics_compact(model, base, q, qd, qdd)
+    k = link_kinematics_compact(model, base, q, qd, qdd, omega_sq)
     col = lambda v: _col(v, q.ndim - 1)
     gx, gy = model.gravity[0], model.gravity[1]
     m = col(model.mass)
@@ -151,8 +157,9 @@ def rnea_rows_compact(model: RiderModel, base: BaseState, q, qd, qdd) -> Dynamic
     c0, s0, w0, al0 = k.c[0], k.s[0], k.w[0], k.al[0]
     ex, ey = _rot(c0, s0, model.saddle_com[0], model.saddle_com[1])
     ms = model.saddle_mass
-    sfx = ms * (base.acceleration[0] - al0 * ey - w0 * w0 * ex - gx)
-    sfy = ms * (base.acceleration[1] + al0 * ex - w0 * w0 * ey - gy)
+    w0sq = w0 * w0 if omega_sq is None else omega_sq[0]
+    sfx = ms * (base.acceleration[0] - al0 * ey - w0sq * ex - gx)
+    sfy = ms * (base.acceleration[1] + al0 * ex - w0sq * ey - gy)
     sn = model.saddle_inertia * al0 + ex * sfy - ey * sfx
 
     # applied loads: point in the loaded link's frame, direction in LOAD_FRAME's (or world)

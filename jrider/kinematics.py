@@ -133,17 +133,25 @@ def _col(v, ndim_batch: int):
 _PARENT_OF_JOINT = np.eye(_m.N_LINKS)[_JP]      # (10, 11) one-hot: row j picks link JP[j]
 
 
-def link_kinematics_compact(model: RiderModel, base: BaseState, q, qd, qdd) -> LinkKinematics:
+def link_kinematics_compact(model: RiderModel, base: BaseState, q, qd, qdd,
+                            omega_sq=None) -> LinkKinematics:
     """The same kinematics as :func:`link_kinematics_rows`, each field one (11, *batch)
     array, written with the static ancestry matrix along the link axis instead of a walk
     link by link.
 
+    omega_sq: (11, *batch) or None. If given, the squared absolute link rates w^2 in the
+    centripetal terms of the accelerations (oax, oay, cax, cay) are taken from it instead
+    of from qd: the accelerations, and so the inverse dynamics, depend on the rates only
+    through w^2 (a planar chain has no cross terms w_i w_k in absolute coordinates), and
+    are affine in it, which the structured Hessian of the problem uses. The velocities
+    (w, ovx, ..., cvy) still come from qd.
+
     Why both: this form traces to a third of the operations, so its derivatives compile
     about 7x faster (trot, n_p = 8: Hessian of the stacked function 19.0 s -> 2.6 s), but
     the dense (11 x 10) products cost more flops than the walk's adds: its Jacobian runs
-    about 2x slower on CPU (3.1 vs 1.6 ms; ``python benchmarks/compile.py``). jrider uses
-    it where compile time dominates (second-order derivatives, a few evaluations per
-    solve) and the walk in the solver's hot loop.
+    about 2x slower on CPU (3.1 vs 1.6 ms; ``python benchmarks/compile.py``). The
+    problems' solver functions use it throughout, with reverse-mode Jacobians (see
+    :mod:`jrider.dynamics`).
     """
     nb = q.ndim - 1
     col = lambda v: _col(v, nb)
@@ -155,7 +163,8 @@ def link_kinematics_compact(model: RiderModel, base: BaseState, q, qd, qdd) -> L
     rx, ry = col(model.joint_placement[:, 0]), col(model.joint_placement[:, 1])
     dx = cp * rx - sp * ry                          # joint j's origin from its parent's
     dy = sp * rx + cp * ry
-    w2 = wp * wp
+    ww = w * w if omega_sq is None else omega_sq
+    w2 = _lead(_PARENT_OF_JOINT, ww) if omega_sq is not None else wp * wp
     ox, oy = _lead(_m.ANCESTRY, dx), _lead(_m.ANCESTRY, dy)
     ovx = base.velocity[0][None] + _lead(_m.ANCESTRY, -wp * dy)
     ovy = base.velocity[1][None] + _lead(_m.ANCESTRY, wp * dx)
@@ -164,7 +173,6 @@ def link_kinematics_compact(model: RiderModel, base: BaseState, q, qd, qdd) -> L
     kx, ky = col(model.com[:, 0]), col(model.com[:, 1])
     ex = c * kx - s * ky
     ey = s * kx + c * ky
-    ww = w * w
     return LinkKinematics(
         phi=phi, c=c, s=s, w=w, al=al, ox=ox, oy=oy, ovx=ovx, ovy=ovy, oax=oax, oay=oay,
         cx=ox + ex, cy=oy + ey, cvx=ovx - w * ey, cvy=ovy + w * ex,

@@ -42,19 +42,22 @@ class NLP:
                 time of every derivative of it, is smaller.
     stacked_jacobian: (a, p) -> ([r; h; g], its Jacobian (m+ne+ni, n)), or None (then
                 ``jax.jacfwd`` of ``stack``). Give it when the structure makes the
-                Jacobian cheaper than n forward-mode tangents (jrider's problems: 30
-                per-time tangents of the inverse dynamics instead of n).
+                Jacobian cheaper than n forward-mode tangents (jrider's problems: 13
+                per-time cotangents of the inverse dynamics instead of n tangents).
     stacked_compact: the same function as ``stacked``, written to trace to few operations
                 rather than to run fast, or None (then ``stack``). The solver uses it
                 where compile time dominates run time: second derivatives and the few
-                evaluations of the KKT-Newton acceleration (jrider's problems: the
-                inverse dynamics on whole link arrays; the trot's Hessian compiles in
-                2.6 s instead of 19 s, and runs about 1.2x slower).
+                evaluations of the KKT-Newton acceleration. (jrider's problems give
+                None since the eleventh session: their ``stacked`` is itself the
+                compact form, the inverse dynamics on whole link arrays, which with
+                reverse-mode Jacobians runs as fast as the link-by-link walk and
+                compiles in a fraction of its time.)
     stacked_hessian: (a, p, w) -> (n, n), the Hessian of w·[r; h; g] in a, or None (then
                 ``jax.hessian`` of w·``stack_compact``). Give it when the structure makes
                 second derivatives cheaper than n tangents of a gradient (jrider's
-                problems: 20 per-time tangents of the inverse dynamics' gradient and 10
-                of the equalities').
+                problems: 10 per-time tangents of the inverse dynamics' gradient along
+                the angles, the rates entering only through the squared link rates,
+                and 10 of the equalities').
     inequality_pairs: True declares that the nonlinear inequalities are two-sided limits,
                 g = [u(a) - c1; -u(a) - c2]: the Jacobian's second half is exactly the
                 negated first half (the solver's QP then does half the work). A wrong

@@ -416,15 +416,14 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
         tl = _torque_limits(torques[:, nq:], p) if torque_constraints else res[:0]
         return res, tl
 
-    def stacked_with(rnea):
-        def stacked(a, p):
-            b = boundary_values(p.posture, p.rate, p.acceleration)
-            out = _dynamics_at(maps_all, t_all, a, b, p, rnea)[-1]
-            res, tl = _post(out.torques, out.horse_force, out.horse_moment, p)
-            return jnp.concatenate([res, equality_live(a, p), tl])
-        return stacked
-
-    stacked = stacked_with(rnea_rows)
+    def stacked(a, p):
+        # the compact dynamics (whole link arrays): it runs faster than the walk here and
+        # compiles in a fraction of its time (eleventh session: the n_p = 8 interior
+        # point's loop 62 -> 31 s, one process side by side)
+        b = boundary_values(p.posture, p.rate, p.acceleration)
+        out = _dynamics_at(maps_all, t_all, a, b, p, rnea_rows_compact)[-1]
+        res, tl = _post(out.torques, out.horse_force, out.horse_moment, p)
+        return jnp.concatenate([res, equality_live(a, p), tl])
 
     # d(theta, theta', theta'')/da at every time (constant: the maps are affine in a),
     # as (T, 30, n) with row r*10 + j = derivative order r of joint j.
@@ -432,9 +431,13 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
     dz_da = np.stack([m.G.reshape(T_all, 10, -1) for m in maps_all], axis=1)
     dz_da = dz_da.reshape(T_all, 30, spec.n_params)
     # The inverse dynamics at one time depends on a only through that time's 30 angles,
-    # rates and accelerations: 30 seeds of forward mode (each seeded at every time at
-    # once) give all the per-time Jacobians, and dz_da maps them to a.
-    seeds = np.broadcast_to(np.eye(30).reshape(30, 3, 10, 1), (30, 3, 10, T_all))
+    # rates and accelerations and gives 13 outputs there (10 torques, the horse's force
+    # and moment): 13 cotangents of reverse mode, each seeded at every time at once,
+    # give all the per-time Jacobians, and dz_da maps them to a.
+    _e13 = np.eye(13)[:, :, None] * np.ones((1, 1, T_all))
+    cot_seeds = (_e13[:, :10], _e13[:, 10:12], _e13[:, 12])
+    # tangents along the angles, each seeded at every time (the Hessian's)
+    seeds_angles = np.broadcast_to(np.eye(10)[:, :, None], (10, 10, T_all))
 
     def stacked_and_jacobian(a, p):
         b = boundary_values(p.posture, p.rate, p.acceleration)
@@ -442,14 +445,16 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
         _, rows = _saddle_rows(p, t_all)
 
         def dyn(z):
-            out = rnea_rows(p.model, rows, z[0], z[1], z[2])
+            out = rnea_rows_compact(p.model, rows, z[0], z[1], z[2])
             return out.torques, out.horse_force, out.horse_moment
 
         z = jnp.stack([th.T, thd.T, thdd.T])                  # (3, 10, T)
-        out, dyn_jvp = jax.linearize(dyn, z)
-        d_dz = jax.vmap(dyn_jvp)(jnp.asarray(seeds))          # (30, ..., T) per output
+        out, dyn_vjp = jax.vjp(dyn, z)
+        rows_o = jax.vmap(lambda c: dyn_vjp(c)[0])(
+            tuple(jnp.asarray(c) for c in cot_seeds)).reshape(13, 30, T_all)   # [o, k, t]
+        d_dz = (rows_o[:10], rows_o[10:12], rows_o[12])
         dz = jnp.asarray(dz_da)
-        d_da = tuple(jnp.einsum("k...t,tkn->...tn", d, dz) for d in d_dz)
+        d_da = tuple(jnp.einsum("...kt,tkn->...tn", d, dz) for d in d_dz)
         (res, tl), post_jvp = jax.linearize(lambda *o: _post(*o, p), *out)
         J_res, J_tl = jax.vmap(post_jvp, in_axes=-1, out_axes=-1)(*d_da)
         h, J_h = jax.jacfwd(lambda x: (equality_live(x, p),) * 2, has_aux=True)(a)[::-1]
@@ -462,25 +467,39 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
 
     def stacked_hessian(a, p, w):
         # w·[r; g] = sum over times of a function of that time's 30 angles, rates and
-        # accelerations alone, so its Hessian in those is block diagonal over times:
-        # tangents of the gradient, each seeded at every time at once, give every
-        # block, and dz_da maps them to a. The inverse dynamics is affine in the
-        # accelerations, so their block is zero and their columns are, by symmetry,
-        # rows of the others': 20 tangents (angles, rates) instead of 30.
+        # accelerations alone, so its Hessian in those is block diagonal over times, and
+        # dz_da maps the blocks to a. It is linear in the inverse dynamics' outputs, and
+        # those are affine in the accelerations and, given the angles, in the squared
+        # absolute link rates u = w^2 (w = w_base + ANCESTRY qd; a planar chain has no
+        # terms w_i w_k, rnea_rows_compact's omega_sq): as phi(q, u, qdd), only the
+        # angles have curvature. So 10 tangents of its gradient along the angles (each
+        # seeded at every time at once) give the angle rows; the rate block is the
+        # curvature of u alone, ANCESTRYᵀ diag(2 dphi/du) ANCESTRY; the (rates, rates),
+        # (rates, accelerations) and (accelerations, accelerations) pairs have none but
+        # that. (Twice as fast as 20 tangents through qd.)
         b = boundary_values(p.posture, p.rate, p.acceleration)
         th, thd, thdd = (m(a, b) for m in maps_all)
         _, rows = _saddle_rows(p, t_all)
         w_r, w_h, w_g = w[:n_res], w[n_res:n_res + n_eq], w[n_res + n_eq:]
+        anc = jnp.asarray(_m.ANCESTRY)                                    # (11, 10)
 
-        def phi(z):
-            out = rnea_rows_compact(p.model, rows, z[0], z[1], z[2])
+        def phi(q, u, qdd):
+            out = rnea_rows_compact(p.model, rows, q, jnp.zeros_like(q), qdd, omega_sq=u)
             res, tl = _post(out.torques, out.horse_force, out.horse_moment, p)
             return jnp.dot(w_r, res) + jnp.dot(w_g, tl)
 
-        z = jnp.stack([th.T, thd.T, thdd.T])                  # (3, 10, T)
-        Hz = _gradient_tangents(phi, z, seeds[:20]).reshape(20, 30, T_all)  # [k, l, t]
-        Hz = jnp.concatenate([Hz, jnp.concatenate(
-            [jnp.swapaxes(Hz[:, 20:], 0, 1), jnp.zeros((10, 10, T_all), Hz.dtype)], axis=1)])
+        omega = rows.rate[None] + anc @ thd.T                             # (11, T)
+        q, qdd = th.T, thdd.T
+        grad_q = lambda q: jax.grad(phi, argnums=(0, 1, 2))(q, omega * omega, qdd)
+        (_, g_u, _), tangents = jax.linearize(grad_q, q)
+        H_qq, H_qu, H_qa = jax.vmap(tangents)(jnp.asarray(seeds_angles))   # [k, ., t]
+        H_qv = jnp.einsum("kmt,mt,mj->kjt", H_qu, 2.0 * omega, anc)       # d u/d qd = 2 w anc
+        H_vv = jnp.einsum("mi,mt,mj->ijt", anc, 2.0 * g_u, anc)
+        zero = jnp.zeros_like(H_qq)
+        Hz = jnp.concatenate([
+            jnp.concatenate([H_qq, H_qv, H_qa], axis=1),
+            jnp.concatenate([jnp.swapaxes(H_qv, 0, 1), H_vv, zero], axis=1),
+            jnp.concatenate([jnp.swapaxes(H_qa, 0, 1), zero, zero], axis=1)])   # [k, l, t]
         H = _sum_over_times(Hz, jnp.asarray(dz_da))
         if n_eq:
             # each equality is xc(t) - xc(t0) (or the foot's): a sum of functions of
@@ -495,16 +514,13 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
         n_params=spec.n_params, residual=residual, equality=equality_live,
         inequality=torque_ineq if torque_constraints else None,
         linear_A=A_lin, linear_b=linear_b, params=params, stacked=stacked,
-        stacked_compact=stacked_with(rnea_rows_compact),
-        # 30 seeds beat n tangents only above n = 30 (per Jacobian, 2-core CPU: n = 50:
-        # 2.2 vs 2.8 ms alone, 1.0 vs 1.5 ms inside a loop; n = 90: 5.8 vs 9.0 ms alone;
-        # n = 10: 1.2 vs 0.6 ms). A whole solver iteration was not measurably faster for
-        # it (benchmarks/inner_cost.py): the rest of the iteration dominates.
-        stacked_jacobian=stacked_and_jacobian if spec.n_params > 30 else None,
-        # (2.2 ms against 5 for jax.hessian of the compact form; the compact dynamics in
-        # it: rnea_rows ran faster alone but compiled in 15.5 instead of 2 s, and the
-        # whole solve was not faster)
-        stacked_hessian=stacked_hessian if spec.n_params > 30 else None,
+        # 13 cotangents against n tangents of jax.jacfwd (eleventh session, 2-core CPU,
+        # one process side by side, median of 100): n = 10: 1.59 vs 1.27 ms; n = 30:
+        # 3.12 vs 3.43 ms; n = 50: 3.79 vs 6.13 ms
+        stacked_jacobian=stacked_and_jacobian if spec.n_params > 13 else None,
+        # 10 angle tangents against n tangents of jax.hessian's gradient: n = 10: 2.34 vs
+        # 2.29 ms; n = 30: 6.1 vs 19.0 ms; n = 50: 7.2 vs 27.7 ms (same compile times)
+        stacked_hessian=stacked_hessian if spec.n_params > 13 else None,
         inequality_pairs=True)       # _torque_limits: [T/lim - 1; -T/lim - 1]
     fns = {k: jax.jit(f) for k, f in (("objective", objective), ("terms", terms),
                                        ("residual", residual), ("inequality_all", inequality_all))}

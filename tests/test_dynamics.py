@@ -126,6 +126,30 @@ def test_compact_form_matches_pinocchio_and_the_walk():
         np.testing.assert_allclose(batched.torques[i], ref.torques, rtol=1e-13, atol=1e-11)
 
 
+
+def test_compact_form_depends_on_the_rates_only_through_squared_link_rates():
+    """rnea_rows_compact(..., omega_sq=u): given the angles, the inverse dynamics depends
+    on the rates only through the squared absolute link rates u = (w_base + ANCESTRY
+    qd)^2, and is affine in u (what the problem's structured Hessian relies on)."""
+    from jrider.model import ANCESTRY
+    model = default_model(loads=True)
+    rng = np.random.default_rng(12)
+    base, q, qd, qdd = random_state(rng, batch=(5,))
+    b, q, qd, qdd = to_rows(BaseState(*map(jnp.asarray, base)), q, qd, qdd)
+    omega = b.rate[None] + jnp.asarray(ANCESTRY) @ qd                  # (11, 5)
+    ref = rnea_rows_compact(model, b, q, qd, qdd)
+    out = rnea_rows_compact(model, b, q, jnp.zeros_like(qd), qdd, omega_sq=omega ** 2)
+    for x, y in zip(out, ref):
+        np.testing.assert_allclose(x, y, rtol=1e-13, atol=1e-11)
+    flat = lambda u: jnp.concatenate([jnp.ravel(x) for x in rnea_rows_compact(
+        model, b, q, jnp.asarray(rng.normal(size=qd.shape)), qdd, omega_sq=u)])
+    u0 = omega ** 2
+    second = jax.jacfwd(jax.jacfwd(flat))(u0)
+    assert float(jnp.max(jnp.abs(second))) == 0.0                      # affine in u
+    du = jnp.asarray(rng.normal(size=u0.shape))
+    np.testing.assert_allclose(flat(u0 + du) - flat(u0), jax.jvp(flat, (u0,), (du,))[1],
+                               rtol=1e-9, atol=1e-9)
+
 def test_urdf_names_and_angles():
     model = default_model()
     pm = _pin_model(model)

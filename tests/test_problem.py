@@ -1,4 +1,6 @@
 """The optimisation problem: sizes, exact gradients, residual form, traced inputs, errors."""
+import dataclasses
+
 import numpy as np
 import jax
 import jax.numpy as jnp
@@ -97,38 +99,40 @@ def test_structured_jacobian_equals_forward_mode(trot8):
                                    atol=1e-12 * float(jnp.max(jnp.abs(JF_b[i]))))
 
 
-def test_compact_stacked_equals_stacked(trot8):
-    """NLP.stacked_compact (the inverse dynamics on whole link arrays, for the solver's
-    second derivatives) is the same function as stacked: values, Jacobian and the
-    Hessian of a weighted sum, at other parameters too."""
+def test_stacked_equals_the_walk_form(trot8):
+    """NLP.stacked (the inverse dynamics on whole link arrays, rnea_rows_compact, once
+    for all times) against the problem's residual, equality and torque limits (the
+    link-by-link walk, rnea_rows), and NLP.stacked_jacobian (13 per-time cotangents)
+    against jax.jacfwd of the walk form, at other parameters too."""
     nlp = trot8.nlp
-    assert nlp.stacked_compact is not None and nlp.stacked_compact is not nlp.stacked
+    assert nlp.stacked is not None and nlp.stacked_jacobian is not None
+    walk = dataclasses.replace(nlp, stacked=None, stacked_jacobian=None, stacked_hessian=None)
     rng = np.random.default_rng(6)
     a = jnp.asarray(rng.normal(size=50) * 0.1)
     p = trot8.params.replace(weights=jnp.asarray(rng.uniform(0.1, 3.0, size=12)),
                              model=trot8.params.model.replace(mass=trot8.params.model.mass * 0.9))
-    F, JF = jax.jit(nlp.stack_and_jacobian_compact)(a, p)
-    F_ref, JF_ref = jax.jit(nlp.stack_and_jacobian)(a, p)
+    F, JF = jax.jit(nlp.stack_and_jacobian)(a, p)
+    F_ref, JF_ref = jax.jit(walk.stack_and_jacobian)(a, p)
+    assert F.dtype == JF.dtype == jnp.float64
     np.testing.assert_allclose(F, F_ref, rtol=1e-13, atol=1e-12)
+    np.testing.assert_allclose(jax.jit(nlp.stack)(a, p), F_ref, rtol=1e-13, atol=1e-12)
     np.testing.assert_allclose(JF, JF_ref, rtol=1e-12, atol=1e-12 * float(jnp.max(jnp.abs(JF_ref))))
-    w = jnp.asarray(rng.normal(size=F.shape[0]))
-    hess = lambda fn: jax.jit(jax.hessian(lambda x: w @ fn(x, p)))(a)
-    H, H_ref = hess(nlp.stack_compact), hess(nlp.stack)
-    np.testing.assert_allclose(H, H_ref, rtol=1e-11, atol=1e-11 * float(jnp.max(jnp.abs(H_ref))))
 
 
 def test_structured_hessian_equals_jax_hessian(trot8):
-    """NLP.stacked_hessian (30 per-time tangents of the gradient, mapped to a) against
-    jax.hessian of w·stacked, at other weights and rider masses and under vmap."""
+    """NLP.stacked_hessian (10 per-time tangents of the gradient along the angles, the
+    rates' curvature through the squared link rates, mapped to a) against jax.hessian of
+    w·[r; h; g] in the walk form, at other weights and rider masses and under vmap."""
     nlp = trot8.nlp
     assert nlp.stacked_hessian is not None
-    assert sitting_trot().nlp.stacked_hessian is None           # n = 10 < 30: jax.hessian
+    assert sitting_trot().nlp.stacked_hessian is None           # n = 10 <= 13: jax.hessian
     rng = np.random.default_rng(7)
     a = jnp.asarray(rng.normal(size=50) * 0.1)
     p = trot8.params.replace(weights=jnp.asarray(rng.uniform(0.1, 3.0, size=12)),
                              model=trot8.params.model.replace(mass=trot8.params.model.mass * 1.1))
     w = jnp.asarray(rng.normal(size=nlp.stack(a, p).shape[0]))
-    ref = jax.jit(lambda x, p, w: jax.hessian(lambda y: w @ nlp.stack(y, p))(x))
+    walk = dataclasses.replace(nlp, stacked=None, stacked_jacobian=None, stacked_hessian=None)
+    ref = jax.jit(lambda x, p, w: jax.hessian(lambda y: w @ walk.stack(y, p))(x))
     H = jax.jit(nlp.hessian)(a, p, w)
     H_ref = ref(a, p, w)
     assert H.dtype == jnp.float64 and H.shape == (50, 50)
