@@ -163,8 +163,10 @@ def link_kinematics_compact(model: RiderModel, base: BaseState, q, qd, qdd,
     rx, ry = col(model.joint_placement[:, 0]), col(model.joint_placement[:, 1])
     dx = cp * rx - sp * ry                          # joint j's origin from its parent's
     dy = sp * rx + cp * ry
-    ww = w * w if omega_sq is None else omega_sq
-    w2 = _lead(_PARENT_OF_JOINT, ww) if omega_sq is not None else wp * wp
+    if omega_sq is None:
+        ww, w2 = w * w, wp * wp                     # own and parent's squared rates
+    else:
+        ww, w2 = omega_sq, _lead(_PARENT_OF_JOINT, omega_sq)
     ox, oy = _lead(_m.ANCESTRY, dx), _lead(_m.ANCESTRY, dy)
     ovx = base.velocity[0][None] + _lead(_m.ANCESTRY, -wp * dy)
     ovy = base.velocity[1][None] + _lead(_m.ANCESTRY, wp * dx)
