@@ -212,6 +212,20 @@ def test_nonconvex_hs071(method):
     assert bool(sol.active_linear[4]) and int(np.sum(sol.active_linear)) == 1
 
 
+@pytest.mark.parametrize("hessian", ["gauss_newton", "constraints", "exact"])
+def test_augmented_lagrangian_model_hessians_reach_hs071s_optimum(hessian):
+    """The AL's non-default inner models ("constraints", "exact": NLP.hessian with the
+    residual rows weighted by zero or by 2 r / J0) reach the same KKT point as the
+    default secant model."""
+    x_ref, (lam, mu, nu) = _hs071_reference()
+    opt = dataclasses.replace(_tight("augmented_lagrangian"), hessian=hessian)
+    sol = solve(HS071, x0=jnp.array([1.0, 5.0, 5.0, 1.0]), options=opt)
+    _check_kkt(sol)
+    np.testing.assert_allclose(sol.params, x_ref, atol=1e-8)
+    np.testing.assert_allclose(sol.multipliers_eq, [lam], atol=1e-6)
+    np.testing.assert_allclose(sol.multipliers_ineq, [mu], atol=1e-6)
+
+
 @METHODS
 def test_unconstrained_rosenbrock(method):
     sol = solve(ROSENBROCK, x0=jnp.array([-1.2, 1.0]), options=_tight(method))

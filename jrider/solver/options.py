@@ -83,7 +83,7 @@ class SolverOptions:
                    is not implemented; at n <= 100 the dense step is cheap.)
     hessian:       model Hessian of the inner step: "gauss_newton" (2 JRᵀJR only),
                    "constraints" (+ the PHR-multiplier-weighted constraint Hessians, by
-                   ``jax.hessian`` of lam.h + mu.g: the curvature that decides a
+                   :meth:`NLP.hessian` of lam.h + mu.g: the curvature that decides a
                    constraint-dominated optimum) or "exact" (+ the residuals' second
                    order too: Newton on the AL), or "secant" (GN + a structured
                    Dennis-Gay-Welsch secant approximation of both second-order parts,

@@ -197,22 +197,11 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
 
         def S(x, F):
             r, h, g = F[:sz.m], F[sz.m:sz.m + sz.ne], F[sz.m + sz.ne:]
-            w = [al.lam + al.rho_e * h, jnp.maximum(0.0, al.mu + al.rho_i * g)]
-            if exact:
-                w = jnp.concatenate([2.0 * al.inv_J0 * r] + w)
-                fn = F_compact
-            else:
-                w = jnp.concatenate(w)
-                fn = C_fn
-            w = jax.lax.stop_gradient(w)
-            return jax.hessian(lambda a: jnp.dot(w, fn(a)))(x)
+            w_r = 2.0 * al.inv_J0 * r if exact else jnp.zeros_like(r)
+            w = jnp.concatenate([w_r, al.lam + al.rho_e * h,
+                                 jnp.maximum(0.0, al.mu + al.rho_i * g)])
+            return nlp.hessian(x, p, jax.lax.stop_gradient(w))
         return S
-
-    # second derivatives from the compact form: a much shorter compile (NLP docstring)
-    F_compact = lambda a: nlp.stack_compact(a, p)
-
-    def C_fn(a):
-        return F_compact(a)[sz.m:]
 
     tol_floor = min(opt.tol_stationarity, opt.tol_complementarity)
     eps0 = opt.inner_tol_init if (sz.ne + sz.ni) else tol_floor

@@ -59,7 +59,7 @@ def kkt_polish(nlp, sol: Solution, params, opt: SolverOptions) -> Solution:
         """Hessian of the scaled Lagrangian: the Gauss-Newton part plus the stacked
         function's second order weighted by [2 r / J0; nu] (affine rows have none)."""
         w = jax.lax.stop_gradient(jnp.concatenate([2.0 * r / J0, nu[:ne + ni]]))
-        return 2.0 * (Jr.T @ Jr) / J0 + jax.hessian(lambda a: w @ nlp.stack_compact(a, params))(x)
+        return 2.0 * (Jr.T @ Jr) / J0 + nlp.hessian(x, params, w)
 
     # equalities always, inequalities as the augmented Lagrangian left them
     m = jnp.concatenate([jnp.ones((ne,), bool), sol.active_ineq,
