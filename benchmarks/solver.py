@@ -10,9 +10,13 @@ Times are warm wall-clock medians over the repeats; JAX compile times (jrider's 
 the peers' jitted objective/gradient/Jacobians/Hessians) are reported separately. The
 local-optimality check starts SLSQP from jrider's solution: jrider's point passes if
 SLSQP finds no feasible point (violation <= 1e-6) lower by more than 1e-6 relative.
-Ratios are peer time / jrider time (> 1: jrider faster), jrider's being the default
-method ("auto": the interior point, plus the augmented Lagrangian where it gave no
-verdict, neither CONVERGED nor INFEASIBLE); both methods are also timed alone.
+Ratios are peer time / jrider time (> 1: jrider faster), jrider's being ``jrider.solve``
+as a user calls it: concrete arrays, the default method ("auto": the interior point, plus
+the augmented Lagrangian where it gave no verdict, neither CONVERGED nor INFEASIBLE); its
+compile is its first call less its warm median. Both methods are also timed alone with
+the whole solve under ``jax.jit`` (one program holding the end-of-loop polish, which the
+concrete-array call compiles only for a solve that needs it): a jitted or vmapped
+caller's compile.
 """
 from __future__ import annotations
 
@@ -56,6 +60,25 @@ def time_jrider(problem, *, repeats: int, options=None):
     return jax.device_get(sol), compile_s, times
 
 
+def time_solve(problem, *, repeats: int):
+    """jrider.solve as a user calls it, on concrete arrays with the default options:
+    (Solution, first call s, [warm seconds]). The first call traces, compiles and runs
+    what that call needs (the interior point's loop; its end-of-loop polish and the
+    augmented Lagrangian only for a solve that needs them), so its time less the warm
+    median is the compile a user waits for. Run before anything else in the process
+    compiles the same programs (the traced variants of time_jrider are other programs)."""
+    x0 = jnp.zeros(problem.n_params)
+    t = time.perf_counter()
+    sol = jax.block_until_ready(jrider.solve(problem, x0=x0))
+    first = time.perf_counter() - t
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        sol = jax.block_until_ready(jrider.solve(problem, x0=x0))
+        times.append(time.perf_counter() - t)
+    return jax.device_get(sol), first, times
+
+
 def time_peer(name, fns, p, x0, *, repeats: int):
     """(PeerResult of the last run, [seconds])."""
     run = _peers.PEERS[name]
@@ -73,25 +96,30 @@ def local_check(fns, p, a, J):
     return (not lower), r
 
 
-def bench(n_pieces: int, *, repeats: int, peers, log=print) -> dict:
+def bench(n_pieces: int, *, repeats: int, peers, methods=("interior", "augmented_lagrangian"),
+          log=print) -> dict:
     problem = jrider.sitting_trot(n_pieces=n_pieces)
     n = problem.n_params
     log(f"\n== sitting trot, n_pieces = {n_pieces}: {n} parameters ==")
-    # each method compiled and timed alone; the default ("auto") is the interior point,
-    # plus the augmented Lagrangian where the interior point gave no verdict: its row is
-    # composed from the two (time and compile summed when it falls back), which is what
-    # jrider.solve on concrete arrays runs
+    # the reference row: jrider.solve on concrete arrays, default options ("auto": the
+    # interior point, plus the augmented Lagrangian where it gave no verdict), timed
+    # first so that nothing it compiles is compiled yet
+    sol, first_s, t_solve = time_solve(problem, repeats=repeats)
+    auto_s = statistics.median(t_solve)
+    auto_c = first_s - auto_s
+    log(f"  jrider solve(): first call {first_s:.1f} s (compile {auto_c:.1f} s), warm {auto_s:.3f} s, "
+        f"J={float(sol.objective):.8g}, viol={float(sol.max_violation):.2e}, {sol.status_name}")
+    # each method alone, the whole solve traced under jax.jit (the end-of-loop polish,
+    # and for "auto" the fallback, inside one program: what a jitted or vmapped caller
+    # compiles)
     per = {}
-    for method in ("interior", "augmented_lagrangian"):
+    for method in methods:
         sol_m, c_m, t_m = time_jrider(problem, repeats=repeats, options=SolverOptions(method=method))
         per[method] = (sol_m, c_m, statistics.median(t_m))
         log(f"  jrider {method}: compile {c_m:.1f} s, warm {per[method][2]:.3f} s, "
             f"J={float(sol_m.objective):.8g}, viol={float(sol_m.max_violation):.2e}, {sol_m.status_name}")
-    ip, al = per["interior"], per["augmented_lagrangian"]
-    fell_back = not bool(decided(ip[0].status))
-    sol = al[0] if fell_back else ip[0]
-    auto_s = ip[2] + (al[2] if fell_back else 0.0)
-    auto_c = ip[1] + (al[1] if fell_back else 0.0)
+    # (known only where the interior point was timed alone)
+    fell_back = "interior" in per and not bool(decided(per["interior"][0].status))
 
     def row(label, s_m, t_m, c_m, status):
         return dict(solver=label, seconds=t_m, compile_seconds=c_m,
@@ -99,12 +127,14 @@ def bench(n_pieces: int, *, repeats: int, peers, log=print) -> dict:
                     iterations=f"{int(s_m.outer_iterations)}/{int(s_m.inner_iterations)}",
                     status=status, success=bool(s_m.status == 0))
 
-    rows = [row("jrider (auto)", sol, auto_s, auto_c,
-                sol.status_name + (f" (after interior {ip[0].status_name})" if fell_back else ""))]
-    for method, label in (("interior", "jrider interior"), ("augmented_lagrangian", "jrider AL")):
+    rows = [row("jrider solve()", sol, auto_s, auto_c,
+                sol.status_name + (f" (after interior {per['interior'][0].status_name})"
+                                   if fell_back else ""))]
+    for method, label in (("interior", "jrider interior (jit)"), ("augmented_lagrangian", "jrider AL (jit)")):
+        if method not in per:
+            continue
         s_m, c_m, t_m = per[method]
         rows.append(row(label, s_m, t_m, c_m, s_m.status_name))
-    log(f"  jrider (auto): warm {auto_s:.3f} s, compile {auto_c:.1f} s, {rows[0]['status']}")
     fns = _peers.jax_functions(problem.nlp, problem.params,
                                hessians=any(p in ("trust-constr", "ipopt") for p in peers))
     log(f"  peers' JAX functions compiled in {fns.compile_seconds:.1f} s (exact Hessian of the "
@@ -155,6 +185,10 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--pieces", type=int, nargs="+", default=[4, 8, 12])
     ap.add_argument("--peers", nargs="+", default=["slsqp", "trust-constr", "ipopt"], choices=list(_peers.PEERS))
+    ap.add_argument("--methods", nargs="*", default=["interior", "augmented_lagrangian"],
+                    choices=["interior", "augmented_lagrangian"],
+                    help="jrider's methods also timed alone under jax.jit (the augmented "
+                         "Lagrangian alone takes minutes at 90 parameters)")
     ap.add_argument("--repeats", type=int, default=None)
     ap.add_argument("--quick", action="store_true", help="one warm repeat")
     ap.add_argument("--json", default=None, help="write the results here")
@@ -162,7 +196,8 @@ def main(argv=None) -> int:
     repeats = args.repeats or (1 if args.quick else 3)
     print(f"jax {jax.__version__} on {jax.devices()[0].platform} ({len(jax.devices())} device(s)), "
           f"{os.cpu_count()} CPU cores; repeats = {repeats}")
-    results = [bench(k, repeats=repeats, peers=args.peers) for k in args.pieces]
+    results = [bench(k, repeats=repeats, peers=args.peers, methods=tuple(args.methods))
+               for k in args.pieces]
     print("\n" + table(results))
     if args.json:
         with open(args.json, "w") as fh:

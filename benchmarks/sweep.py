@@ -119,12 +119,18 @@ def bench(n_pieces, sizes, *, serial, peers, chunks, repeats, meshes, ipopt_hess
                               both_infeasible=bool(Vj > FEAS_TOL and r.max_violation > FEAS_TOL),
                               less_violation=bool(Vj <= r.max_violation)))
         pr[name] = dict(mean_seconds=mean, per_second=1.0 / mean, n=len(good),
+                        seconds=[None if r is None else r.seconds for r in rs],
+                        iterations=[None if r is None else r.iterations for r in rs],
+                        statuses=[None if r is None else r.status for r in rs],
                         n_peer_feasible=int(sum(r.max_violation <= FEAS_TOL for r in good)),
                         agreement=agree, n_ok=int(sum(a["ok"] for a in agree)),
                         n_both_infeasible=int(sum(a["both_infeasible"] for a in agree)),
                         n_less_violation=int(sum(a["both_infeasible"] and a["less_violation"] for a in agree)))
         rel = [a["rel"] for a in agree]
-        log(f"  {name}: {len(good)} serial solves, {mean:.3f} s each -> {1 / mean:.2f} solutions/s (extrapolated); "
+        secs = [r.seconds for r in good]
+        log(f"  {name}: {len(good)} serial solves, {mean:.3f} s each (median {np.median(secs):.3f}, "
+            f"max {np.max(secs):.3f}; iterations median {np.median([r.iterations for r in good]):.0f}, "
+            f"max {np.max([r.iterations for r in good])}) -> {1 / mean:.2f} solutions/s (extrapolated); "
             f"{pr[name]['n_peer_feasible']} feasible; jrider - peer rel. objective: median "
             f"{np.median(rel):+.2e}, min {np.min(rel):+.2e}, max {np.max(rel):+.2e}; "
             f"jrider feasible and <= peer: {pr[name]['n_ok']}/{len(agree)}; both infeasible: "
