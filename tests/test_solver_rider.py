@@ -184,6 +184,10 @@ def test_thesis_default_is_infeasible_no_worse_than_slsqp():
     else:
         assert int(sol.status) == Status.INFEASIBLE, sol.status_name
         assert float(sol.max_violation) <= viol_slsqp, (float(sol.max_violation), viol_slsqp)
+        # the verdict needs a stationary point of the violation: the second restoration
+        # try reaches it by Newton steps once its Gauss-Newton start is done (twelfth
+        # session: 47 iterations in all; 154-183 with Gauss-Newton throughout)
+        assert int(sol.inner_iterations) < 100, int(sol.inner_iterations)
 
 
 def test_restoration_from_the_start_rescues_a_stalled_weighting(trot8):

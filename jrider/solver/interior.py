@@ -35,8 +35,8 @@ certificate 15 of 16 converge, in fewer iterations).
 Feasibility restoration (IPOPT's phase, in the augmented Lagrangian's form). When the
 line search finds no acceptable step, the iterate enters the filter and the loop switches
 to minimising the violation alone, v = |h|^2/2 + |g+|^2/2, by the augmented Lagrangian's
-Levenberg-Marquardt steps (the affine limits kept by its QP; exact curvature of v, or
-Gauss-Newton on the second try below). It
+Levenberg-Marquardt steps (the affine limits kept by its QP; exact curvature of v, but
+Gauss-Newton for the first _RESTO_GN steps of the second try below). It
 returns to the barrier problem as soon as a point, with slacks s = max(-c, mu/100),
 z = mu/s and y = 0, lowers theta to 1/100 of where the phase began and is acceptable to the
 filter. If it stops above ``infeasible_violation`` (1e-3, the augmented Lagrangian's
@@ -144,6 +144,7 @@ _MU0 = 0.1        # first barrier parameter (IPOPT's)
 _PUSH = 1e-2      # slacks start at least this far inside, relative (IPOPT's bound_push)
 _RESTORED = 1e-2  # the restoration returns once theta is below this times its start
 _RESTO_CRAWL = 100  # steps of a first restoration try before it starts again from the start
+_RESTO_GN = 20    # Gauss-Newton steps of the second restoration try before exact curvature
 _POLISH_FROM = 1e-4  # an undecided end this close to feasible is polished (kkt_polish)
 _OBJECTIVE_SCALE = 2.0  # f~ = 2 |r|^2 / J0: the barrier's weight against the objective (module doc)
 
@@ -489,8 +490,9 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
 
     def restore(st: IPState, F, JF, finite, S):
         """One step of the feasibility restoration: the augmented Lagrangian's
-        Levenberg-Marquardt step (:func:`jrider.solver.inner.propose`, Newton on the first
-        try and Gauss-Newton on the second) on the violation alone, v = |h|^2/2 +
+        Levenberg-Marquardt step (:func:`jrider.solver.inner.propose`: Newton on the first
+        try; on the second, Gauss-Newton for _RESTO_GN steps, then Newton) on the
+        violation alone, v = |h|^2/2 +
         |g+|^2/2 (no objective, no multipliers, unit penalties), the affine limits kept by
         its QP; its damping grown until v falls. The phase returns
         to the barrier problem when the point, with slacks s = max(-c, mu/100), has
@@ -508,8 +510,17 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
         # ends at the same local minimum of v (0.027) for every weighting of the n_p = 8
         # trot, Gauss-Newton at v = 0: with Newton in both tries, 5 of the first 300 of
         # 1024 log-uniform weightings were declared INFEASIBLE (the seventh session's
-        # augmented Lagrangian converged all 1024); with this, none.
-        curvature = lambda x, F: S          # zero on the second try (see body)
+        # augmented Lagrangian converged all 1024); with this, none. But Gauss-Newton
+        # converges only linearly to a stationary point of v > 0, and a verdict needs
+        # one: on the thesis default (n_p = 4) the second try took 136 steps to stop.
+        # So it takes Newton's steps after its first _RESTO_GN, away from a = 0 (twelfth
+        # session): 29 steps there, 154 -> 47 iterations in all, the same verdict and
+        # violation on 64 of 64 log-uniform weightings (9 856 -> 3 008 iterations); at
+        # n_p = 8, 1024 of 1024 weightings end as before, and with every restoration
+        # forced into the second try after one step (_RESTO_CRAWL = 1), 254 of 256 end
+        # as before and none is INFEASIBLE (one MAX_ITERATIONS instead of STALLED, one
+        # converged 2 % lower).
+        curvature = lambda x, F: S          # zero for Gauss-Newton steps (see body)
         prop = lambda tau: propose(x, F, JF, tau, no_al, A=A_np, m=m, ne=ne,
                                    qp_max_iter=opt.qp_max_iter, qp_tol=opt.qp_tol,
                                    ni=ni, kinks_in_qp=True, ineq_pairs=nlp.inequality_pairs,
@@ -604,8 +615,10 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
         # violation: one call site for both phases (each call site compiles on its own)
         w = jnp.where(st.resto, second_order_weights(F, no_al, m, ne),
                       jnp.concatenate([2.0 * st.inv_J0 * F[:m], st.y, st.z[:ni]]))
-        # (the restoration's second try is Gauss-Newton: no second-order part to compute)
-        S = jax.lax.cond(st.resto & (st.resto_try == 1), lambda: jnp.zeros((n, n), dt),
+        # (the second restoration try's first _RESTO_GN steps are Gauss-Newton: no
+        # second-order part to compute)
+        S = jax.lax.cond(st.resto & (st.resto_try == 1) & (st.it - st.resto_it0 < _RESTO_GN),
+                         lambda: jnp.zeros((n, n), dt),
                          lambda: nlp.hessian(st.x, p, jax.lax.stop_gradient(w)))
         return jax.lax.cond(st.resto, lambda: restore(st, F, JF, finite, S),
                             lambda: optimise(st, F, JF, finite, S))
