@@ -457,7 +457,9 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
         d_da = tuple(jnp.einsum("...kt,tkn->...tn", d, dz) for d in d_dz)
         (res, tl), post_jvp = jax.linearize(lambda *o: _post(*o, p), *out)
         J_res, J_tl = jax.vmap(post_jvp, in_axes=-1, out_axes=-1)(*d_da)
-        h, J_h = jax.jacfwd(lambda x: (equality_live(x, p),) * 2, has_aux=True)(a)[::-1]
+        # the equalities by reverse mode too: n_eq (14) cotangents instead of n tangents
+        h, eq_vjp = jax.vjp(lambda x: equality_live(x, p), a)
+        J_h = jax.vmap(lambda c: eq_vjp(c)[0])(jnp.eye(h.shape[0], dtype=h.dtype))
         return jnp.concatenate([res, h, tl]), jnp.concatenate([J_res, J_h, J_tl])
 
     n_res, n_eq, n_eq_all = 13 * nq, int(live.size), int(vals.shape[1])
