@@ -269,15 +269,23 @@ def animate(problem, a, path, *, fps: float = 30.0, dpi: int = 80, follow: bool 
     rider = RiderArtists(ax)
     title = ax.set_title("", fontsize=10)
 
-    def draw(k):
+    def pose(k):
         rider.set(_frame_points(pts, k), dx=float(x_shift[k]), dy=-y0,
                   highlight=[JOINT_NAMES[j] for j in np.flatnonzero(over[k])])
         title.set_text(f"{problem.name.replace('_', ' ')}   t = {t[k]:.3f} s"
                        + ("   (red: torque over its limit)" if over[k].any() else ""))
+
+    def draw(k):
+        pose(k)
         if progress is not None:
             progress(k, n)
         return rider.artists + [title]
 
+    # lay the figure out once, on the longest title, and keep that layout for every
+    # frame: constrained layout re-solved per frame was most of the writing time
+    pose(int(np.argmax(over.any(axis=1))) if over.any() else 0)
+    fig.canvas.draw()
+    fig.set_layout_engine("none")
     anim = _anim.FuncAnimation(fig, draw, frames=n, blit=False)
     if path.lower().endswith(".mp4"):
         writer = _anim.FFMpegWriter(fps=fps)
