@@ -569,7 +569,7 @@ def run(args, settings, command: str) -> int:
         problem = build_problem(args, settings)
         build_s = time.perf_counter() - t0
         progress(f"{problem.n_params} parameters; compiling and solving (the first solve "
-                 "compiles the solver: about 1 minute on 2 CPU cores, less when "
+                 "compiles the solver: 10-60 s on 2 CPU cores, less when "
                  + ("the compilation cache has it)" if settings.get("cache") else
                     "cached, but --no-cache is set)"))
         sol, timings = solve(problem, args, progress)
