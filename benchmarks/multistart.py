@@ -1,0 +1,151 @@
+"""Multi-start benchmark: ``jrider.multistart`` (n starts in one sharded call) against the
+same n starts solved one by one with CasADi + IPOPT (exact Hessian via JAX) and SciPy
+SLSQP, on the sitting trot.
+
+    python benchmarks/multistart.py                       # n_pieces 8 12, 16 starts
+    python benchmarks/multistart.py --pieces 12 --starts 32 --peers ipopt --json out.json
+
+The trot has several local optima (DESIGN.md, solver notes), so which one a solve from
+a = 0 reaches depends on the method's path; a multistart is how the lowest one is found.
+The starts are ``jrider.sweep.feasible_starts`` (start 0 is a = 0), the same for every
+solver. jrider's time is the whole multistart call, warm (median of ``--repeats``; its
+compile is reported apart); a peer's is the sum of its solves (its JAX functions are
+compiled before the clock starts). Each solver's best is its lowest objective among its
+feasible members (violation <= 1e-6, scaled as the NLP scales its constraints), its
+distinct optima are clustered as ``multistart`` clusters its own (objectives within 1e-6
+relative, parameters within 1e-3). "from a = 0" is start 0 alone.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import jax
+import numpy as np
+
+import jrider
+from jrider.sweep import batch_mesh, multistart, use_cpu_devices
+from jrider.sweep.multistart import cluster_optima
+
+import _peers
+
+FEAS_TOL = 1e-6
+
+
+def summary(name, J, V, success, seconds, iterations, params, compile_s=None):
+    """One solver's row: best feasible objective, its member, from-zero objective, etc."""
+    J, V = np.asarray(J, float), np.asarray(V, float)
+    feas = np.isfinite(J) & np.isfinite(V) & (V <= FEAS_TOL)
+    best = int(np.flatnonzero(feas)[np.argmin(J[feas])]) if feas.any() else -1
+    optima = cluster_optima(J, params, feas, np.asarray(success, bool), V)
+    return dict(solver=name, seconds=float(seconds), compile_seconds=compile_s,
+                feasible=int(feas.sum()), starts=int(J.size), distinct_optima=len(optima),
+                best_objective=float(J[best]) if best >= 0 else float("nan"), best_member=best,
+                zero_objective=float(J[0]), zero_violation=float(V[0]),
+                least_violation=float(np.nanmin(V)) if np.isfinite(V).any() else float("nan"),
+                iterations=[int(i) for i in iterations], objectives=[float(j) for j in J],
+                violations=[float(v) for v in V])
+
+
+def bench(n_pieces, *, starts, seed, spread, peers, repeats, mesh, log=print) -> dict:
+    problem = jrider.sitting_trot(n_pieces=n_pieces)
+    log(f"\n== sitting trot, n_pieces = {n_pieces}: {problem.n_params} parameters; {starts} starts "
+        f"(seed {seed}, spread {spread}) on {mesh.devices.size} device(s) ==")
+    run = lambda: multistart(problem, n=starts, seed=seed, spread=spread, mesh=mesh)
+    t0 = time.perf_counter()
+    ms = run()
+    first = time.perf_counter() - t0
+    warm = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        ms = run()
+        warm.append(time.perf_counter() - t0)
+    sol = ms.solutions
+    its = np.asarray(sol.inner_iterations)
+    jr = summary("jrider multistart", np.asarray(sol.objective), np.asarray(sol.max_violation),
+                 np.asarray(sol.converged), statistics.median(warm), its, np.asarray(sol.params),
+                 compile_s=first - statistics.median(warm))
+    jr["statuses"] = list(ms.status)
+    log(f"  jrider: first call {first:.1f} s, warm {jr['seconds']:.2f} s (median of {repeats}); "
+        f"best J {jr['best_objective']:.8g} (member {jr['best_member']}), from a = 0 "
+        f"{jr['zero_objective']:.8g}; {jr['feasible']}/{starts} feasible, "
+        f"{jr['distinct_optima']} distinct optima, {int(its.sum())} iterations")
+    rows = [jr]
+    fns = _peers.jax_functions(problem.nlp, hessians="ipopt" in peers)
+    for name in peers:
+        res = []
+        for k, x0 in enumerate(ms.starts):
+            try:
+                res.append(_peers.PEERS[name](fns, problem.params, np.asarray(x0)))
+            except Exception as e:                               # a peer failing is a result
+                log(f"  {name} start {k}: FAILED ({type(e).__name__}: {e})")
+                res.append(None)
+        ok = [r for r in res if r is not None]
+        pick = lambda f, d: [f(r) if r is not None else d for r in res]
+        row = summary(name, pick(lambda r: r.objective, np.nan), pick(lambda r: r.max_violation, np.nan),
+                      pick(lambda r: r.success, False), sum(r.seconds for r in ok),
+                      pick(lambda r: r.iterations, -1),
+                      np.stack(pick(lambda r: r.params, np.full(problem.n_params, np.nan))))
+        row["statuses"] = pick(lambda r: r.status[:48], "error")
+        row["seconds_each"] = pick(lambda r: r.seconds, float("nan"))
+        rows.append(row)
+        log(f"  {name}: {row['seconds']:.2f} s in all (median {np.nanmedian(row['seconds_each']):.2f} s a "
+            f"start); best J {row['best_objective']:.8g} (start {row['best_member']}), from a = 0 "
+            f"{row['zero_objective']:.8g}; {row['feasible']}/{starts} feasible, "
+            f"{row['distinct_optima']} distinct optima")
+    return dict(n_pieces=n_pieces, n_params=problem.n_params, starts=starts, seed=seed,
+                spread=spread, devices=int(mesh.devices.size), rows=rows)
+
+
+def table(results) -> str:
+    head = (f"{'n':>4} {'solver':<18} {'starts':>6} {'time s':>8} {'compile s':>9} {'best J':>12} "
+            f"{'J from 0':>12} {'feasible':>8} {'min viol':>8} {'optima':>6} {'t/t_jrider':>10}")
+    lines = [head, "-" * len(head)]
+    for res in results:
+        t_jr = res["rows"][0]["seconds"]
+        for r in res["rows"]:
+            c = "" if r["compile_seconds"] is None else f"{r['compile_seconds']:.1f}"
+            lines.append(f"{res['n_params']:>4} {r['solver']:<18} {r['starts']:>6} {r['seconds']:>8.2f} "
+                         f"{c:>9} {r['best_objective']:>12.8g} {r['zero_objective']:>12.8g} "
+                         f"{r['feasible']:>4}/{r['starts']:<3} {r['least_violation']:>8.1e} {r['distinct_optima']:>6} "
+                         f"{r['seconds'] / t_jr:>10.2f}")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--pieces", type=int, nargs="+", default=[8, 12])
+    ap.add_argument("--starts", type=int, default=16)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--spread", type=float, default=0.5)
+    ap.add_argument("--peers", nargs="*", default=["ipopt"], choices=sorted(_peers.PEERS))
+    ap.add_argument("--repeats", type=int, default=1, help="warm repeats of the multistart call")
+    ap.add_argument("--cpu-devices", type=int, default=None, metavar="N",
+                    help="split the CPU into N JAX devices (default: one per core)")
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args(argv)
+    if args.starts < 1 or args.repeats < 1:
+        ap.error(f"--starts and --repeats must be >= 1, got {args.starts} and {args.repeats}")
+    n_dev = args.cpu_devices or os.cpu_count() or 1
+    if n_dev < 1:
+        ap.error(f"--cpu-devices must be >= 1, got {n_dev}")
+    use_cpu_devices(n_dev)                       # before JAX's first computation
+    mesh = batch_mesh(jax.devices("cpu"))
+    print(f"jax {jax.__version__} on {mesh.devices.size} CPU device(s), {os.cpu_count()} CPU cores")
+    results = [bench(k, starts=args.starts, seed=args.seed, spread=args.spread, peers=args.peers,
+                     repeats=args.repeats, mesh=mesh) for k in args.pieces]
+    print("\n" + table(results))
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(results, fh, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
