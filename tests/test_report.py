@@ -70,6 +70,14 @@ def test_animation_gif(stop, tmp_path):
     path = plotting.animate(stop, A_SEED_STOP, tmp_path / "a.gif", fps=5)
     data = (tmp_path / "a.gif").read_bytes()
     assert path.endswith("a.gif") and data[:6] in (b"GIF89a", b"GIF87a")
+    # one frame per 1/5 s over [t0, tf], each a different pose on the same static axes
+    from PIL import Image, ImageSequence
+    frames = [np.asarray(f.convert("RGB"), dtype=float)
+              for f in ImageSequence.Iterator(Image.open(tmp_path / "a.gif"))]
+    n = int(np.floor((stop.tf - stop.t0) * 5 + 1e-9)) + 1
+    assert len(frames) == n and frames[0].shape == (480, 400, 3)
+    moved = np.abs(frames[0] - frames[-1]).max(axis=-1) > 16
+    assert 0.001 < moved.mean() < 0.2          # the rider moved; the axes did not
 
 
 def test_trajectory_csv_37_frames(stop, tmp_path):

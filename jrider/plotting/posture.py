@@ -286,10 +286,33 @@ def animate(problem, a, path, *, fps: float = 30.0, dpi: int = 80, follow: bool 
     pose(int(np.argmax(over.any(axis=1))) if over.any() else 0)
     fig.canvas.draw()
     fig.set_layout_engine("none")
-    anim = _anim.FuncAnimation(fig, draw, frames=n, blit=False)
     if path.lower().endswith(".mp4"):
-        writer = _anim.FFMpegWriter(fps=fps)
+        anim = _anim.FuncAnimation(fig, draw, frames=n, blit=False)
+        anim.save(path, writer=_anim.FFMpegWriter(fps=fps), dpi=dpi)
     else:
-        writer = _anim.PillowWriter(fps=fps)
-    anim.save(path, writer=writer, dpi=dpi)
+        _save_gif(fig, rider.artists + [title], draw, n, path, fps=fps, dpi=dpi)
     return path
+
+
+def _save_gif(fig, moving, draw, n: int, path: str, *, fps: float, dpi: int) -> None:
+    """Write n frames (``draw(k)`` poses frame k) as a GIF, drawing the static part of the
+    figure (axes, ticks, grid: most of a frame's rendering) once and, for each frame, only
+    the ``moving`` artists over it (blitting). The frames are the RGBA images matplotlib's
+    PillowWriter saves, with its timing and looping; the moving artists are drawn above
+    the static ones (the saddle patch above the grid lines)."""
+    from PIL import Image
+
+    fig.set_dpi(dpi)
+    canvas = fig.canvas
+    for a in moving:
+        a.set_animated(True)
+    canvas.draw()                                   # the static part only
+    background = canvas.copy_from_bbox(fig.bbox)
+    frames = []
+    for k in range(n):
+        canvas.restore_region(background)
+        draw(k)
+        for a in moving:
+            fig.draw_artist(a)
+        frames.append(Image.fromarray(np.asarray(canvas.buffer_rgba()).copy()))
+    frames[0].save(path, save_all=True, append_images=frames[1:], duration=int(1000 / fps), loop=0)
