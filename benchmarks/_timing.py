@@ -17,3 +17,14 @@ def timed(fn, repeats):
         jax.block_until_ready(fn())
         ts.append(time.perf_counter() - t0)
     return first, statistics.median(ts)
+
+
+def print_and_save(results, table, path=None) -> int:
+    """Print ``table(results)`` after a blank line and, if ``path``, write ``results`` there as
+    JSON: the end of every benchmark script. Returns 0, the scripts' exit status."""
+    import json
+    print("\n" + table(results))
+    if path:
+        with open(path, "w") as fh:
+            json.dump(results, fh, indent=2)
+    return 0

@@ -18,7 +18,6 @@ relative, parameters within 1e-3). "from a = 0" is start 0 alone.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import sys
@@ -34,6 +33,7 @@ from jrider.sweep import batch_mesh, multistart, use_cpu_devices
 from jrider.sweep.multistart import cluster_optima
 
 import _peers
+from _timing import print_and_save
 
 FEAS_TOL = 1e-6
 
@@ -140,11 +140,7 @@ def main(argv=None) -> int:
     print(f"jax {jax.__version__} on {mesh.devices.size} CPU device(s), {os.cpu_count()} CPU cores")
     results = [bench(k, starts=args.starts, seed=args.seed, spread=args.spread, peers=args.peers,
                      repeats=args.repeats, mesh=mesh) for k in args.pieces]
-    print("\n" + table(results))
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(results, fh, indent=2)
-    return 0
+    return print_and_save(results, table, args.json)
 
 
 if __name__ == "__main__":

@@ -21,7 +21,6 @@ caller's compile.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import sys
@@ -39,6 +38,7 @@ from jrider.solver import SolverOptions
 from jrider.solver.result import decided
 
 import _peers
+from _timing import print_and_save
 
 FEAS_TOL = 1e-6
 
@@ -198,11 +198,7 @@ def main(argv=None) -> int:
           f"{os.cpu_count()} CPU cores; repeats = {repeats}")
     results = [bench(k, repeats=repeats, peers=args.peers, methods=tuple(args.methods))
                for k in args.pieces]
-    print("\n" + table(results))
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(results, fh, indent=2)
-    return 0
+    return print_and_save(results, table, args.json)
 
 
 if __name__ == "__main__":

@@ -28,7 +28,6 @@ objective relative to each peer's, and whether jrider's member is feasible (viol
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import sys
@@ -42,6 +41,7 @@ import jrider
 from jrider.sweep import batch_mesh, log_uniform_weights, sweep, use_cpu_devices
 
 import _peers
+from _timing import print_and_save
 
 FEAS_TOL = 1e-6
 REL_TOL = 1e-6
@@ -201,11 +201,7 @@ def main(argv=None) -> int:
     results = [bench(k, sizes, serial=serial, peers=args.peers, chunks=args.chunk or [None], repeats=repeats,
                      meshes=meshes, ipopt_hessian=args.ipopt_hessian, schedules=tuple(args.schedule))
                for k in args.pieces]
-    print("\n" + table(results))
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(results, fh, indent=2)
-    return 0
+    return print_and_save(results, table, args.json)
 
 
 if __name__ == "__main__":
