@@ -29,6 +29,7 @@ import jax
 import numpy as np
 
 import jrider
+from jrider.solver import SolverOptions
 from jrider.sweep import batch_mesh, multistart, use_cpu_devices
 from jrider.sweep.multistart import cluster_optima
 
@@ -53,11 +54,13 @@ def summary(name, J, V, success, seconds, iterations, params, compile_s=None):
                 violations=[float(v) for v in V])
 
 
-def bench(n_pieces, *, starts, seed, spread, peers, repeats, mesh, log=print) -> dict:
+def bench(n_pieces, *, starts, seed, spread, peers, repeats, mesh, dual_step="primal", log=print) -> dict:
     problem = jrider.sitting_trot(n_pieces=n_pieces)
     log(f"\n== sitting trot, n_pieces = {n_pieces}: {problem.n_params} parameters; {starts} starts "
-        f"(seed {seed}, spread {spread}) on {mesh.devices.size} device(s) ==")
-    run = lambda: multistart(problem, n=starts, seed=seed, spread=spread, mesh=mesh)
+        f"(seed {seed}, spread {spread}) on {mesh.devices.size} device(s); interior_dual_step "
+        f"{dual_step} ==")
+    opt = SolverOptions(interior_dual_step=dual_step)
+    run = lambda: multistart(problem, n=starts, seed=seed, spread=spread, mesh=mesh, options=opt)
     t0 = time.perf_counter()
     ms = run()
     first = time.perf_counter() - t0
@@ -100,7 +103,7 @@ def bench(n_pieces, *, starts, seed, spread, peers, repeats, mesh, log=print) ->
             f"{row['zero_objective']:.8g}; {row['feasible']}/{starts} feasible, "
             f"{row['distinct_optima']} distinct optima")
     return dict(n_pieces=n_pieces, n_params=problem.n_params, starts=starts, seed=seed,
-                spread=spread, devices=int(mesh.devices.size), rows=rows)
+                spread=spread, devices=int(mesh.devices.size), dual_step=dual_step, rows=rows)
 
 
 def table(results) -> str:
@@ -128,6 +131,8 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=1, help="warm repeats of the multistart call")
     ap.add_argument("--cpu-devices", type=int, default=None, metavar="N",
                     help="split the CPU into N JAX devices (default: one per core)")
+    ap.add_argument("--dual-step", choices=("primal", "full"), default="primal",
+                    help="jrider's SolverOptions.interior_dual_step (default: solve's default)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     if args.starts < 1 or args.repeats < 1:
@@ -139,7 +144,7 @@ def main(argv=None) -> int:
     mesh = batch_mesh(jax.devices("cpu"))
     print(f"jax {jax.__version__} on {mesh.devices.size} CPU device(s), {os.cpu_count()} CPU cores")
     results = [bench(k, starts=args.starts, seed=args.seed, spread=args.spread, peers=args.peers,
-                     repeats=args.repeats, mesh=mesh) for k in args.pieces]
+                     repeats=args.repeats, mesh=mesh, dual_step=args.dual_step) for k in args.pieces]
     return print_and_save(results, table, args.json)
 
 

@@ -206,3 +206,26 @@ def test_restoration_from_the_start_rescues_a_stalled_weighting(trot8):
     assert float(sol.max_violation) <= 1e-8
     x, J, viol = _slsqp(nlp, sol.params, maxiter=200)
     assert not (viol <= 1e-6 and J < float(sol.objective) * (1 - 1e-6)), (J, viol, float(sol.objective))
+
+
+def test_full_dual_step_converges_where_the_primal_step_gave_a_false_verdict(trot8):
+    # Random start 10 of 16 (feasible_starts, seed 0, spread 0.5), n_p = 8: with the
+    # equality multipliers moved by the primal step length (the default) the interior point
+    # ends INFEASIBLE after 417 iterations (thirteenth session), though feasible points
+    # exist; with the whole Newton step for y (IPOPT's alpha_for_y=full) it converges in
+    # about 50 and passes the strict first-order tests.
+    from jrider.sweep.multistart import feasible_starts
+    problem, _ = trot8
+    nlp = problem.nlp
+    X0 = feasible_starts(nlp.linear_A, np.asarray(nlp.linear_b(nlp.params)), 16, seed=0, spread=0.5)
+    opt = SolverOptions(method="interior", interior_dual_step="full")
+    sol = jrider.solve(problem, x0=jax.numpy.asarray(X0[10]), options=opt)
+    assert int(sol.status) == Status.CONVERGED, sol.status_name
+    assert int(sol.inner_iterations) < 150
+    stat, feas, comp = _first_order(nlp, sol)
+    assert stat <= 1e-8 and feas <= 1e-8 and comp <= 1e-8, (stat, feas, comp)
+
+
+def test_interior_dual_step_is_checked():
+    with pytest.raises(ValueError, match="interior_dual_step.*'half'"):
+        SolverOptions(interior_dual_step="half")

@@ -447,7 +447,11 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
         s_n = jnp.where(soc_ok, s_soc, s + alpha * ds)
         z_n = jnp.where(soc_ok, z_soc, z + jnp.minimum(alpha, a_z) * dz)
         z_n = jnp.clip(z_n, mu / (kappa_sigma * s_n), kappa_sigma * mu / s_n)
-        y_n = jnp.where(soc_ok, y_soc, y + alpha * dy)
+        # y is free (no fraction to the boundary): opt.interior_dual_step "full" moves it
+        # by the whole Newton step, IPOPT's alpha_for_y=full (more robust from random
+        # starts, other optima from a = 0: SolverOptions)
+        alpha_y = 1.0 if opt.interior_dual_step == "full" else alpha
+        y_n = jnp.where(soc_ok, y_soc, y + alpha_y * dy)
         new = st._replace(x=x_n, s=s_n, y=y_n, z=z_n, mu=mu, filt=filt, filt_k=filt_k,
                           delta=delta,
                           it=st.it + 1, n_mu=n_mu, stat=stat, feas=feas, comp=comp)

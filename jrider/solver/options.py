@@ -34,6 +34,20 @@ class SolverOptions:
                           methods (the fallback is a ``lax.cond``, a select under vmap: the
                           augmented Lagrangian then runs for every member); called on
                           concrete arrays it runs and compiles the fallback only when needed.
+    interior_dual_step:   how far the interior point's equality multipliers y move along
+                          their Newton direction: "primal" (default; the primal step length,
+                          as IPOPT's alpha_for_y default) or "full" (the whole step, IPOPT's
+                          alpha_for_y=full). Measured, thirteenth session, interior point
+                          alone: from random starts (jrider.sweep.feasible_starts, seed 0)
+                          "full" converged 32/32 at n_p = 8 (primal: 28/32) and 45/48 at
+                          n_p = 12 (43/48) in 30-35 % fewer iterations, with the same best
+                          objective over the starts; from a = 0 it reaches other optima
+                          (the default trot, n_p = 8: J = 1 038 868 against 976 905), hence
+                          not the default. For a multistart, ``multistart(problem,
+                          options=SolverOptions(interior_dual_step="full"))``: 16 starts at
+                          n_p = 8 took 4.55 s against 9.09 s (16/16 feasible against
+                          15/16, same best J); at n_p = 12, 125.9 s against 102.4 s (one
+                          start still fell back to the augmented Lagrangian).
     interior_max_iter:    Newton iterations of the interior-point method, restoration
                           steps included (the 90-parameter trot from a = 0 needs 179).
 
@@ -164,6 +178,7 @@ class SolverOptions:
     active_tol: float = 1e-6
     kkt_newton_steps: int = 5
     interior_max_iter: int = 500
+    interior_dual_step: str = "primal"
     method: str = "auto"
 
     def __post_init__(self):
@@ -172,6 +187,9 @@ class SolverOptions:
                              f"not {self.method!r}")
         if self.interior_max_iter < 1:
             raise ValueError("interior_max_iter must be >= 1")
+        if self.interior_dual_step not in ("primal", "full"):
+            raise ValueError(f"interior_dual_step must be 'primal' or 'full', "
+                             f"not {self.interior_dual_step!r}")
         if self.inner_method != "lm":
             raise ValueError(f"inner_method must be 'lm' (the only one implemented), "
                              f"not {self.inner_method!r}")
