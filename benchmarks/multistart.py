@@ -19,9 +19,7 @@ from __future__ import annotations
 
 import argparse
 import os
-import statistics
 import sys
-import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
@@ -31,10 +29,10 @@ import numpy as np
 import jrider
 from jrider.solver import SolverOptions
 from jrider.sweep import batch_mesh, multistart, use_cpu_devices
-from jrider.sweep.multistart import cluster_optima
+from jrider.sweep.multistart import best_member, cluster_optima
 
 import _peers
-from _timing import print_and_save
+from _timing import print_and_save, timed
 
 FEAS_TOL = 1e-6
 
@@ -42,8 +40,8 @@ FEAS_TOL = 1e-6
 def summary(name, J, V, success, seconds, iterations, params, compile_s=None):
     """One solver's row: best feasible objective, its member, from-zero objective, etc."""
     J, V = np.asarray(J, float), np.asarray(V, float)
-    feas = np.isfinite(J) & np.isfinite(V) & (V <= FEAS_TOL)
-    best = int(np.flatnonzero(feas)[np.argmin(J[feas])]) if feas.any() else -1
+    best, feas = best_member(J, V, feasibility_tol=FEAS_TOL)
+    best = best if feas[best] else -1
     optima = cluster_optima(J, params, feas, np.asarray(success, bool), V)
     return dict(solver=name, seconds=float(seconds), compile_seconds=compile_s,
                 feasible=int(feas.sum()), starts=int(J.size), distinct_optima=len(optima),
@@ -60,27 +58,26 @@ def bench(n_pieces, *, starts, seed, spread, peers, repeats, mesh, dual_step="pr
         f"(seed {seed}, spread {spread}) on {mesh.devices.size} device(s); interior_dual_step "
         f"{dual_step} ==")
     opt = SolverOptions(interior_dual_step=dual_step)
-    run = lambda: multistart(problem, n=starts, seed=seed, spread=spread, mesh=mesh, options=opt)
-    t0 = time.perf_counter()
-    ms = run()
-    first = time.perf_counter() - t0
-    warm = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        ms = run()
-        warm.append(time.perf_counter() - t0)
+    last = []                                  # the last call's result, for its members
+
+    def run():
+        last[:] = [multistart(problem, n=starts, seed=seed, spread=spread, mesh=mesh, options=opt)]
+        return last[0].solutions
+
+    first, warm = timed(run, repeats)
+    ms = last[0]
     sol = ms.solutions
     its = np.asarray(sol.inner_iterations)
     jr = summary("jrider multistart", np.asarray(sol.objective), np.asarray(sol.max_violation),
-                 np.asarray(sol.converged), statistics.median(warm), its, np.asarray(sol.params),
-                 compile_s=first - statistics.median(warm))
+                 np.asarray(sol.converged), warm, its, np.asarray(sol.params),
+                 compile_s=first - warm)
     jr["statuses"] = list(ms.status)
     log(f"  jrider: first call {first:.1f} s, warm {jr['seconds']:.2f} s (median of {repeats}); "
         f"best J {jr['best_objective']:.8g} (member {jr['best_member']}), from a = 0 "
         f"{jr['zero_objective']:.8g}; {jr['feasible']}/{starts} feasible, "
         f"{jr['distinct_optima']} distinct optima, {int(its.sum())} iterations")
     rows = [jr]
-    fns = _peers.jax_functions(problem.nlp, hessians="ipopt" in peers)
+    fns = _peers.jax_functions(problem.nlp, hessians="ipopt" in peers) if peers else None
     for name in peers:
         res = []
         for k, x0 in enumerate(ms.starts):

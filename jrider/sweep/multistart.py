@@ -98,6 +98,18 @@ def cluster_optima(objective, params, feasible, converged, violation, *,
                  for r, m in clusters)
 
 
+def best_member(objective, violation, *, feasibility_tol: float = 1e-6):
+    """(best index, feasible (n,) bool): the feasible member (violation <= feasibility_tol,
+    both finite) with the lowest objective, or, if none is feasible, the least-violation
+    member. The rule :func:`multistart` picks its ``best`` by."""
+    J = np.asarray(objective, dtype=np.float64)
+    V = np.asarray(violation, dtype=np.float64)
+    feas = np.isfinite(V) & (V <= feasibility_tol) & np.isfinite(J)
+    if feas.any():
+        return int(np.flatnonzero(feas)[np.argmin(J[feas])]), feas
+    return int(np.nanargmin(np.where(np.isfinite(V), V, np.inf))), feas
+
+
 def multistart(problem, *, n: int = 64, seed: int = 0, spread: float = 0.5,
                include_zero: bool = True, options: Optional[SolverOptions] = None,
                chunk: Optional[int] = None, feasibility_tol: float = 1e-6,
@@ -129,11 +141,7 @@ def multistart(problem, *, n: int = 64, seed: int = 0, spread: float = 0.5,
     J = np.asarray(sol.objective)
     V = np.asarray(sol.max_violation)
     conv = np.asarray(sol.status) == Status.CONVERGED
-    feas = np.isfinite(V) & (V <= feasibility_tol) & np.isfinite(J)
-    if feas.any():
-        best = int(np.flatnonzero(feas)[np.argmin(J[feas])])
-    else:
-        best = int(np.nanargmin(np.where(np.isfinite(V), V, np.inf)))
+    best, feas = best_member(J, V, feasibility_tol=feasibility_tol)
     optima = cluster_optima(J, sol.params, feas, conv, V, objective_rtol=objective_rtol,
                             params_tol=params_tol)
     return MultistartResult(best=jax.tree_util.tree_map(lambda x: x[best], sol), best_index=best,
