@@ -5,6 +5,7 @@ functions and exact derivatives.
     python benchmarks/solver.py                 # n_pieces 4 8 12 (10, 50, 90 parameters)
     python benchmarks/solver.py --quick         # 1 warm repeat instead of 3
     python benchmarks/solver.py --pieces 4 8 --peers slsqp ipopt --json out.json
+    python benchmarks/solver.py --pieces 8 12 --peers ipopt --methods --coarse
 
 Times are warm wall-clock medians over the repeats; JAX compile times (jrider's solver;
 the peers' jitted objective/gradient/Jacobians/Hessians) are reported separately. The
@@ -16,7 +17,9 @@ the augmented Lagrangian where it gave no verdict, neither CONVERGED nor INFEASI
 compile is its first call less its warm median. Both methods are also timed alone with
 the whole solve under ``jax.jit`` (one program holding the end-of-loop polish, which the
 concrete-array call compiles only for a solve that needs it): a jitted or vmapped
-caller's compile.
+caller's compile. ``--coarse`` adds ``jrider.coarse_start`` followed by ``jrider.solve`` from
+its start (both solves in its time; its compile is the coarse program's, the fine one being
+compiled by then), and each peer from that same start; not at 4 pieces or fewer.
 """
 from __future__ import annotations
 
@@ -38,7 +41,7 @@ from jrider.solver import SolverOptions
 from jrider.solver.result import decided
 
 import _peers
-from _timing import print_and_save
+from _timing import print_and_save, timed
 
 FEAS_TOL = 1e-6
 
@@ -96,8 +99,22 @@ def local_check(fns, p, a, J):
     return (not lower), r
 
 
+def time_coarse(problem, *, repeats: int):
+    """jrider.coarse_start then jrider.solve from its start, as a user calls them:
+    (CoarseStart, Solution, first call s, warm median s)."""
+    out = {}
+
+    def run():
+        out["start"] = jrider.coarse_start(problem)
+        out["sol"] = jrider.solve(problem, x0=out["start"].params)
+        return out["sol"]
+
+    first, warm = timed(run, repeats)
+    return out["start"], jax.device_get(out["sol"]), first, warm
+
+
 def bench(n_pieces: int, *, repeats: int, peers, methods=("interior", "augmented_lagrangian"),
-          log=print) -> dict:
+          coarse: bool = False, log=print) -> dict:
     problem = jrider.sitting_trot(n_pieces=n_pieces)
     n = problem.n_params
     log(f"\n== sitting trot, n_pieces = {n_pieces}: {n} parameters ==")
@@ -130,6 +147,16 @@ def bench(n_pieces: int, *, repeats: int, peers, methods=("interior", "augmented
     rows = [row("jrider solve()", sol, auto_s, auto_c,
                 sol.status_name + (f" (after interior {per['interior'][0].status_name})"
                                    if fell_back else ""))]
+    coarse = coarse and n_pieces > jrider.start.COARSE_PIECES
+    if coarse:
+        # the coarse-to-fine start (jrider.coarse_start): its time holds both solves
+        st, sol_c, first_c, warm_c = time_coarse(problem, repeats=repeats)
+        its_c = f"{int(st.solution.inner_iterations)}+{int(sol_c.inner_iterations)}"
+        log(f"  jrider coarse start: {st.problem.n_params}-parameter solve {st.solution.status_name} "
+            f"then {sol_c.status_name}; first call {first_c:.1f} s (compile {first_c - warm_c:.1f} s), "
+            f"warm {warm_c:.3f} s, J={float(sol_c.objective):.8g}, iterations {its_c}")
+        rows.append(dict(row("jrider coarse start", sol_c, warm_c, first_c - warm_c, sol_c.status_name),
+                         iterations=its_c))
     for method, label in (("interior", "jrider interior (jit)"), ("augmented_lagrangian", "jrider AL (jit)")):
         if method not in per:
             continue
@@ -139,8 +166,8 @@ def bench(n_pieces: int, *, repeats: int, peers, methods=("interior", "augmented
                                hessians=any(p in ("trust-constr", "ipopt") for p in peers))
     log(f"  peers' JAX functions compiled in {fns.compile_seconds:.1f} s (exact Hessian of the "
         f"Lagrangian: {fns.timing['hessian_compile_seconds'] or 0:.1f} s more)")
-    x0 = np.zeros(n)
-    for name in peers:
+    starts = [("", np.zeros(n))] + ([(" (coarse start)", np.asarray(st.params))] if coarse else [])
+    for (tag, x0), name in [(s_, p_) for s_ in starts for p_ in peers]:
         try:
             res, ts = time_peer(name, fns, problem.params, x0, repeats=repeats)
         except Exception as e:                                   # a peer failing is a result
@@ -149,22 +176,26 @@ def bench(n_pieces: int, *, repeats: int, peers, methods=("interior", "augmented
                              objective=float("nan"), violation=float("nan"), iterations="-",
                              status=f"error: {e}", success=False))
             continue
-        rows.append(dict(solver=res.name, seconds=statistics.median(ts), compile_seconds=fns.compile_seconds,
+        rows.append(dict(solver=res.name + tag, seconds=statistics.median(ts), compile_seconds=fns.compile_seconds,
                          objective=res.objective, violation=res.max_violation, iterations=str(res.iterations),
                          status=res.status[:48], success=res.success))
-        log(f"  {res.name}: {rows[-1]['seconds']:.3f} s, J={res.objective:.8g}, viol={res.max_violation:.2e}, "
+        log(f"  {res.name}{tag}: {rows[-1]['seconds']:.3f} s, J={res.objective:.8g}, viol={res.max_violation:.2e}, "
             f"{res.iterations} it, {res.status[:60]}")
-    ok, chk = local_check(fns, problem.params, np.asarray(sol.params), float(sol.objective))
-    log(f"  local-optimality check (SLSQP from jrider's a*): J={chk.objective:.10g} "
-        f"(rel. change {(chk.objective - float(sol.objective)) / float(sol.objective):+.2e}), "
-        f"viol={chk.max_violation:.2e} -> {'PASS' if ok else 'FAIL'}")
-    return dict(n_pieces=n_pieces, n_params=n, rows=rows, local_check=dict(
-        passed=bool(ok), objective=chk.objective, violation=chk.max_violation, iterations=chk.iterations))
+    checks = {}
+    for label, s_ in [("a = 0", sol)] + ([("coarse start", sol_c)] if coarse else []):
+        ok, chk = local_check(fns, problem.params, np.asarray(s_.params), float(s_.objective))
+        log(f"  local-optimality check (SLSQP from jrider's a*, {label}): J={chk.objective:.10g} "
+            f"(rel. change {(chk.objective - float(s_.objective)) / float(s_.objective):+.2e}), "
+            f"viol={chk.max_violation:.2e} -> {'PASS' if ok else 'FAIL'}")
+        checks[label] = dict(passed=bool(ok), objective=chk.objective, violation=chk.max_violation,
+                             iterations=chk.iterations)
+    return dict(n_pieces=n_pieces, n_params=n, rows=rows, local_check=checks["a = 0"],
+                local_check_coarse=checks.get("coarse start"))
 
 
 def table(results) -> str:
     out = []
-    hdr = f"{'n':>4} {'solver':<22} {'warm s':>9} {'compile s':>9} {'objective':>15} {'violation':>9} " \
+    hdr = f"{'n':>4} {'solver':<28} {'warm s':>9} {'compile s':>9} {'objective':>15} {'violation':>9} " \
           f"{'iters':>10} {'t/t_jrider':>10}  status"
     out.append(hdr)
     out.append("-" * len(hdr))
@@ -172,12 +203,15 @@ def table(results) -> str:
         tj = r["rows"][0]["seconds"]
         for row in r["rows"]:
             ratio = row["seconds"] / tj if tj > 0 else float("nan")
-            out.append(f"{r['n_params']:>4} {row['solver']:<22} {row['seconds']:>9.3f} {row['compile_seconds']:>9.1f} "
+            out.append(f"{r['n_params']:>4} {row['solver']:<28} {row['seconds']:>9.3f} {row['compile_seconds']:>9.1f} "
                        f"{row['objective']:>15.8g} {row['violation']:>9.1e} {row['iterations']:>10} {ratio:>10.2f}  "
                        f"{row['status']}")
-        lc = r["local_check"]
-        out.append(f"{'':>4} local check (SLSQP from jrider's a*): {'PASS' if lc['passed'] else 'FAIL'} "
-                   f"(J={lc['objective']:.10g}, viol={lc['violation']:.1e})")
+        for tag, key in (("", "local_check"), (", coarse start", "local_check_coarse")):
+            lc = r.get(key)
+            if lc:
+                out.append(f"{'':>4} local check (SLSQP from jrider's a*{tag}): "
+                           f"{'PASS' if lc['passed'] else 'FAIL'} "
+                           f"(J={lc['objective']:.10g}, viol={lc['violation']:.1e})")
     return "\n".join(out)
 
 
@@ -189,6 +223,8 @@ def main(argv=None) -> int:
                     choices=["interior", "augmented_lagrangian"],
                     help="jrider's methods also timed alone under jax.jit (the augmented "
                          "Lagrangian alone takes minutes at 90 parameters)")
+    ap.add_argument("--coarse", action="store_true",
+                    help="also time jrider.coarse_start + solve, and the peers from that start")
     ap.add_argument("--repeats", type=int, default=None)
     ap.add_argument("--quick", action="store_true", help="one warm repeat")
     ap.add_argument("--json", default=None, help="write the results here")
@@ -196,7 +232,8 @@ def main(argv=None) -> int:
     repeats = args.repeats or (1 if args.quick else 3)
     print(f"jax {jax.__version__} on {jax.devices()[0].platform} ({len(jax.devices())} device(s)), "
           f"{os.cpu_count()} CPU cores; repeats = {repeats}")
-    results = [bench(k, repeats=repeats, peers=args.peers, methods=tuple(args.methods))
+    results = [bench(k, repeats=repeats, peers=args.peers, methods=tuple(args.methods),
+                     coarse=args.coarse)
                for k in args.pieces]
     return print_and_save(results, table, args.json)
 

@@ -13,6 +13,7 @@ from jrider.problem import Problem, ProblemParams, sitting_trot, sudden_stop
 from jrider.solver import KKT, Solution, SolverOptions, Status
 from jrider import sweep                    # callable module: jrider.sweep(problem, ...)
 from jrider.sweep import multistart
+from jrider.start import CoarseStart, coarse_start
 
 
 def solve(problem, *, x0=None, params=None, options=None) -> Solution:
@@ -30,5 +31,5 @@ __all__ = [
     "rider_com_offset", "foot_com_offset", "DynamicsResult", "inverse_dynamics", "rnea",
     "to_urdf", "to_mjcf", "saddle", "PiecewisePolynomial", "boundary_values", "Problem",
     "ProblemParams", "sitting_trot", "sudden_stop", "solve", "Solution", "SolverOptions",
-    "Status", "KKT", "sweep", "multistart", "__version__",
+    "Status", "KKT", "sweep", "multistart", "coarse_start", "CoarseStart", "__version__",
 ]

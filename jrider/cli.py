@@ -29,6 +29,12 @@ CASES = {"trot": "sitting_trot", "stop": "sudden_stop"}
 SADDLES = ("trot", "walk", "canter", "stop")
 GRIDS = ("knots", "frames", "quadrature")
 BOUNDARIES = ("fixed_periodic", "fixed_start", "periodic", "free")
+START_KINDS = ("auto", "zero", "coarse")
+# jrider.start.COARSE_PIECES, restated so that parsing the arguments does not import JAX
+COARSE_PIECES = 4
+# --start auto: the coarse start from this many pieces (fourteenth session, 16 weightings
+# of the trot: lower optima on 16/16 at 12 pieces, on 13/32 at 8; docs/solver.md)
+COARSE_FROM = 12
 DEFAULT_PIECES = {"trot": 8, "stop": 4}
 DEFAULT_BOUNDARY = {"trot": "fixed_periodic", "stop": "fixed_periodic"}
 N_WEIGHTS, N_JOINTS = 12, 10
@@ -109,6 +115,12 @@ def _common(p: argparse.ArgumentParser, case: str):
     g.add_argument("--starts", type=int, default=1, metavar="N",
                    help="solve from N starting points at once and keep the best (needs "
                         "jrider.multistart)")
+    g.add_argument("--start", choices=START_KINDS, default="auto",
+                   help="where the solve starts: zero (a = 0, the boundary posture held), "
+                        f"coarse (the {COARSE_PIECES}-piece problem's solution, projected: "
+                        "jrider.coarse_start), or auto (default: coarse for the trot from "
+                        f"{COARSE_FROM} pieces, where it measured lower optima in fewer "
+                        "iterations, else zero)")
     g.add_argument("--seed", type=int, default=0, help="random seed of --starts (default 0)")
     g.add_argument("--cpu-devices", type=int, default=None, metavar="N",
                    help="with --starts: split the CPU into N JAX devices, one start solving "
@@ -362,6 +374,10 @@ def validate(args) -> dict:
         raise UsageError(f"--max-outer must be >= 1, got {args.max_outer}")
     if args.starts < 1:
         raise UsageError(f"--starts must be >= 1, got {args.starts}")
+    if args.start == "coarse" and args.pieces <= COARSE_PIECES:
+        raise UsageError(f"--start coarse needs --pieces > {COARSE_PIECES}, got {args.pieces}")
+    if args.start == "coarse" and args.starts > 1:
+        raise UsageError("--start coarse is one start; --starts N draws its own starts")
     if not (args.fps > 0 and math.isfinite(args.fps)):
         raise UsageError(f"--fps must be positive, got {args.fps:g}")
     if args.periodic and not args.markers:
@@ -472,17 +488,32 @@ def _best_of(result):
     return jax.tree_util.tree_map(lambda x: x[k], result)
 
 
+def start_kind(args) -> str:
+    """"zero" or "coarse": what --start resolves to for these arguments."""
+    if args.start != "auto":
+        return args.start
+    coarse = args.case == "trot" and args.pieces >= COARSE_FROM and args.starts == 1
+    return "coarse" if coarse else "zero"
+
+
 def solve(problem, args, progress):
     """Solve (or multistart) with timings: first call (compile + solve), compile, warm."""
     import jax
     import jrider
     options = None if args.max_outer is None else jrider.SolverOptions(max_outer=args.max_outer)
     _listen_compile_time()
+    coarse = start_kind(args) == "coarse"
 
     def once():
         if args.starts > 1:
             return _best_of(_multistart()(problem, n=args.starts, seed=args.seed,
                                               **({} if options is None else {"options": options})))
+        if coarse:
+            st = jrider.coarse_start(problem, options=options)
+            progress(f"start: the {st.problem.n_params}-parameter problem, "
+                     f"{st.solution.status_name} at J = {float(st.solution.objective):.6g} "
+                     f"(violation {float(st.solution.max_violation):.2g}), projected")
+            return jrider.solve(problem, x0=st.params, options=options)
         return jrider.solve(problem, options=options)
 
     c0, t0 = _COMPILE["s"], time.perf_counter()
@@ -505,7 +536,7 @@ def _options_record(args, settings) -> dict:
                 weights=settings["weights"], posture_deg=settings["posture_deg"],
                 saddle=None if args.markers else args.saddle, markers=args.markers,
                 periodic=args.periodic, loads=not args.no_loads, max_outer=args.max_outer,
-                starts=args.starts, seed=args.seed,
+                starts=args.starts, seed=args.seed, start=start_kind(args),
                 platform="gpu" if args.gpu else "cpu" if args.cpu else "default",
                 fps=args.fps, animation=not args.no_animation, figures=not args.no_figures)
 

@@ -66,7 +66,9 @@ __all__ = [
     "Boundary",
     "PiecewisePolynomial",
     "AffineMap",
+    "ParamsProjection",
     "boundary_values",
+    "projection",
     "BOUNDARY_KINDS",
     "DEFAULT_RATE",
     "DEFAULT_ACCELERATION",
@@ -611,6 +613,51 @@ class PiecewisePolynomial:
             raise ValueError(f"times must lie in [t0, tf] = [{self.t0}, {self.tf}], got "
                              f"[{times.min()}, {times.max()}]")
         return times
+
+
+class ParamsProjection(NamedTuple):
+    """The affine map a_dst = M a_src + K b.reshape(-1) of :func:`projection`.
+    M (dst.n_params, src.n_params), K (dst.n_params, n_j * 6); numpy."""
+
+    M: np.ndarray
+    K: np.ndarray
+
+    def __call__(self, a, b):
+        """a_dst for a (..., src.n_params) and b (..., n_j, 2, 3): (..., dst.n_params)."""
+        xp = np if isinstance(a, np.ndarray) and isinstance(b, np.ndarray) else jnp
+        b = xp.asarray(b).reshape(*np.shape(b)[:-3], -1)
+        return xp.asarray(a) @ self.M.T + b @ self.K.T
+
+
+def projection(src: PiecewisePolynomial, dst: PiecewisePolynomial) -> ParamsProjection:
+    """The map from src's parameters to dst's whose angles are nearest in L2 on [t0, tf].
+
+    a_dst minimises ∫ |θ_dst(a_dst, b) - θ_src(a_src, b)|² dt for the same boundary
+    values b: a least-squares fit, exact (θ_dst = θ_src everywhere) when src's
+    trajectories are dst's too, e.g. the same degree, continuity and boundary kinds with
+    dst.n_pieces a multiple of src.n_pieces (4 -> 8, 4 -> 12; not 8 -> 12). The integral is
+    computed exactly, by Gauss-Legendre rules on the pieces between the union of both
+    knot sets. Used to start a fine problem from a coarse one's solution
+    (:func:`jrider.start.coarse_start`).
+    """
+    for name in ("t0", "tf", "n_joints"):
+        if getattr(src, name) != getattr(dst, name):
+            raise ValueError(f"projection needs the same {name}: {getattr(src, name)} "
+                             f"against {getattr(dst, name)}")
+    tol = 1e-12 * (dst.tf - dst.t0)
+    knots = np.union1d(src.knots, dst.knots)
+    knots = knots[np.concatenate([[True], np.diff(knots) > tol])]
+    knots[-1] = dst.tf
+    t, w = piecewise_rule(knots, max(src.degree, dst.degree) + 1)   # exact for degree 2 d
+    (Gs, Hs), = src.design_matrices(t, (0,))
+    (Gd, Hd), = dst.design_matrices(t, (0,))
+    sw = np.repeat(np.sqrt(w), dst.n_joints)[:, None]            # rows are time-major
+    rhs = np.concatenate([sw * Gs, sw * (Hs - Hd)], axis=1)
+    X = np.linalg.lstsq(sw * Gd, rhs, rcond=None)[0]
+    M, K = X[:, :src.n_params].copy(), X[:, src.n_params:].copy()
+    M.setflags(write=False)
+    K.setflags(write=False)
+    return ParamsProjection(M, K)
 
 
 # Jitted kernels with the (hashable) spec static: eager calls compile once per spec and

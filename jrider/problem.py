@@ -173,6 +173,7 @@ class Problem:
     torque_constraints: bool
     n_gauss: int
     nlp: NLP
+    grid_rule: Any = dataclasses.field(repr=False)   # the grid as given: a GRIDS name or times
     _fns: dict = dataclasses.field(repr=False)
 
     # -- sizes --------------------------------------------------------------------------
@@ -225,6 +226,20 @@ class Problem:
         check_params(p)
         nlp = dataclasses.replace(self.nlp, params=p)
         return dataclasses.replace(self, params=p, nlp=nlp)
+
+    def with_pieces(self, n_pieces: int) -> "Problem":
+        """The same problem (params, grid rule, constraints, quadrature) with the angles in
+        n_pieces pieces: another structure, compiled on its first solve (and kept, so a
+        second call gives the same structure). With grid="knots" (the default) its limits
+        are imposed at its own knots."""
+        key = ("with_pieces", n_pieces)
+        if key not in self._fns:     # shared by with_params copies: one compile per structure
+            spec = dataclasses.replace(self.spec, n_pieces=n_pieces)
+            self._fns[key] = _build(self.name, spec, self.params, self.grid_rule,
+                                    self.torque_constraints, self.n_gauss)
+        other = self._fns[key]
+        return dataclasses.replace(other, params=self.params,
+                                   nlp=dataclasses.replace(other.nlp, params=self.params))
 
     def initial_guess(self):
         """a = 0: the boundary posture held as still as the boundary rates allow."""
@@ -322,6 +337,10 @@ def _sum_over_times(H_t, D):
 
 
 def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
+    if spec.n_params == 0:
+        raise ValueError(f"n_pieces={spec.n_pieces} leaves no free parameter with degree "
+                         f"{spec.degree}, continuity {spec.continuity} and boundary "
+                         f"{spec.boundary[0].kind!r}: every angle is fixed; use more pieces")
     tq, wq = piecewise_rule(spec.knots, n_gauss)
     tg = _grid_times(grid, spec, n_gauss)
     nq = tq.size
@@ -527,7 +546,8 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
     fns = {k: jax.jit(f) for k, f in (("objective", objective), ("terms", terms),
                                        ("residual", residual), ("inequality_all", inequality_all))}
     return Problem(name=name, spec=spec, params=params, grid=tg, torque_constraints=torque_constraints,
-                   n_gauss=n_gauss, nlp=nlp, _fns=fns)
+                   n_gauss=n_gauss, nlp=nlp, _fns=fns,
+                   grid_rule=grid if isinstance(grid, str) else tg)
 
 
 def _make(name, saddle_default, torque_constraints, *, n_pieces, degree, continuity, boundary,

@@ -143,6 +143,9 @@ BAD = {
     "bad pieces": lambda d: ["trot", "--pieces", "0"],
     "bad continuity": lambda d: ["trot", "--degree", "3", "--continuity", "3"],
     "bad grid": lambda d: ["trot", "--grid", "everywhere"],
+    "coarse start without finer pieces": lambda d: ["trot", "--pieces", "4", "--start", "coarse"],
+    "coarse start with several starts": lambda d: ["trot", "--start", "coarse", "--starts", "4"],
+    "unknown start": lambda d: ["trot", "--start", "random"],
 }
 
 
@@ -193,3 +196,16 @@ def test_help_of_the_module_and_subcommands(capsys):
                     "--markers", "--no-loads", "--gpu", "--cpu", "--starts", "--max-outer",
                     "--quiet", "--out", "--force", "--no-animation"):
             assert opt in text, (case, opt)
+
+
+def test_start_auto_is_coarse_for_the_trot_from_12_pieces():
+    import jrider.start
+    from jrider.cli import COARSE_FROM, COARSE_PIECES, build_parser, start_kind
+    assert COARSE_PIECES == jrider.start.COARSE_PIECES
+    kind = lambda *a: start_kind(build_parser().parse_args(list(a)))
+    assert kind("trot") == "zero"                                  # 8 pieces
+    assert kind("trot", "--pieces", str(COARSE_FROM)) == "coarse"
+    assert kind("stop", "--pieces", str(COARSE_FROM)) == "zero"
+    assert kind("trot", "--pieces", "16", "--starts", "4") == "zero"
+    assert kind("trot", "--start", "coarse") == "coarse"
+    assert kind("trot", "--pieces", "16", "--start", "zero") == "zero"

@@ -8,7 +8,8 @@ import pytest
 from numpy.polynomial import Legendre
 
 import jrider  # noqa: F401  (float64)
-from jrider.parameterisation import (Boundary, PiecewisePolynomial, boundary_values)
+from jrider.parameterisation import (Boundary, PiecewisePolynomial, boundary_values,
+                                     projection)
 from jrider.quadrature import piecewise_rule
 
 # Seed Table A.21 posture (deg), joint order of DESIGN.md; only used as test data here.
@@ -392,3 +393,49 @@ def test_bad_boundary_specs():
         PiecewisePolynomial(n_pieces=4.5)
     with pytest.raises(TypeError):
         PiecewisePolynomial(boundary=3)
+
+
+# -- projection between piece counts (the coarse-to-fine start) ------------------------
+
+def test_projection_onto_nested_pieces_is_exact():
+    # 4 pieces nest in 12 (same degree, continuity, boundary): the same trajectories,
+    # so the projected parameters give the same angles, rates and accelerations
+    src = PiecewisePolynomial(n_pieces=4)
+    dst = dataclasses.replace(src, n_pieces=12)
+    a, b = _random(src, seed=3)
+    a_dst = projection(src, dst)(a, b)
+    t = np.random.default_rng(4).uniform(src.t0, src.tf, 301)
+    for r in range(3):
+        np.testing.assert_allclose(dst.evaluate(a_dst, b, t, r), src.evaluate(a, b, t, r),
+                                   rtol=0, atol=1e-10 * 10.0 ** r)
+
+
+def test_projection_is_the_l2_nearest_trajectory():
+    # 8 pieces do not nest in 12: the error of the fit is L2-orthogonal to every
+    # trajectory change dst allows. Checked with a 10-point Gauss rule on 48 pieces
+    # (48 = lcm(8, 12) * 2), other nodes than the projection's own (exact: degree 6 <= 19)
+    src = PiecewisePolynomial(n_pieces=8, boundary="periodic")
+    dst = dataclasses.replace(src, n_pieces=12)
+    a, b = _random(src, seed=5)
+    a_dst = np.asarray(projection(src, dst)(a, b))
+    t, w = piecewise_rule(np.linspace(src.t0, src.tf, 49), 10)
+    (G, _), = dst.design_matrices(t, (0,))
+    err = np.asarray(dst.evaluate(a_dst, b, t) - src.evaluate(a, b, t)).reshape(-1)
+    inner = G.T @ (np.repeat(w, dst.n_joints) * err)          # <d theta/d a_k, error>
+    assert np.max(np.abs(err)) > 1e-3                           # not a nested pair
+    np.testing.assert_allclose(inner, 0.0, atol=1e-12)
+
+
+def test_projection_maps_batches_and_checks_its_specs():
+    src = PiecewisePolynomial(n_pieces=4)
+    dst = dataclasses.replace(src, n_pieces=8)
+    P = projection(src, dst)
+    pairs = [_random(src, seed=k) for k in range(3)]
+    A = np.stack([np.asarray(a) for a, _ in pairs])
+    Bv = np.stack([np.asarray(b) for _, b in pairs])
+    np.testing.assert_allclose(P(A, Bv), np.stack([P(a, b) for a, b in pairs]), rtol=0, atol=1e-14)
+    same = projection(dst, dst)
+    np.testing.assert_allclose(same.M, np.eye(dst.n_params), atol=1e-12)
+    np.testing.assert_allclose(same.K, 0.0, atol=1e-12)
+    with pytest.raises(ValueError, match="same tf: 1.2 against 1.0"):
+        projection(src, dataclasses.replace(dst, tf=1.0))

@@ -224,3 +224,21 @@ def test_bad_input():
         sitting_trot(angle_limits=lim)
     with pytest.raises(ValueError, match="unknown grid"):
         sitting_trot(grid="seconds")
+
+
+def test_with_pieces_is_the_problem_built_with_those_pieces(trot8):
+    # same params, grid rule (knots: its own), constraints; kept, so one structure
+    p = trot8.with_params(weights=np.linspace(0.5, 2.0, 12))
+    coarse = p.with_pieces(4)
+    ref = sitting_trot(n_pieces=4, weights=np.linspace(0.5, 2.0, 12))
+    a = np.random.default_rng(0).normal(scale=0.2, size=ref.n_params)
+    assert coarse.n_params == 10
+    np.testing.assert_array_equal(coarse.grid, ref.grid)
+    np.testing.assert_allclose(coarse.objective(a), ref.objective(a), rtol=1e-13)
+    np.testing.assert_allclose(coarse.inequality(a), ref.inequality(a), rtol=0, atol=1e-13)
+    np.testing.assert_allclose(coarse.equality(a), ref.equality(a), rtol=0, atol=1e-13)
+    again = trot8.with_pieces(4)
+    assert again.nlp.residual is coarse.nlp.residual                # no second compile
+    np.testing.assert_array_equal(np.asarray(again.params.weights), 1.0)   # its own params
+    frames = sitting_trot(n_pieces=8, grid="frames").with_pieces(4)
+    assert frames.grid.size == 37

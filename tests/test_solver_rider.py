@@ -162,17 +162,57 @@ def test_host_side_polish_is_the_traced_polish(trot8):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
-def test_trot_np12_interior_point_restores_feasibility_and_converges():
+@pytest.fixture(scope="module")
+def trot12():
+    problem = jrider.sitting_trot(n_pieces=12)
+    return problem, jrider.solve(problem, options=SolverOptions(method="interior"))
+
+
+def test_trot_np12_interior_point_restores_feasibility_and_converges(trot12):
     # 90 parameters from a = 0: the filter line search fails twice far from feasibility
     # (theta ~ 10 after 101 iterations, the seventh session's STALLED); each time the
     # restoration phase lowers the violation and hands back to the barrier problem.
     # Checked against the NLP's own derivatives, not the solver's residuals.
-    problem = jrider.sitting_trot(n_pieces=12)
-    sol = jrider.solve(problem, options=SolverOptions(method="interior"))
+    problem, sol = trot12
     assert int(sol.status) == Status.CONVERGED, sol.status_name
     stat, feas, comp = _first_order(problem.nlp, sol)
     assert stat <= 1e-8 and feas <= 1e-8 and comp <= 1e-8, (stat, feas, comp)
     assert int(sol.inner_iterations) > 101        # it did get past the old failure point
+
+
+def test_trot_np12_from_the_coarse_start_converges_lower_in_fewer_iterations(trot12):
+    # jrider.coarse_start: the thesis' 4-piece problem (INFEASIBLE: no point meets every
+    # limit) solved and its least-violation angles projected onto 12 pieces, exactly, as
+    # 4 pieces nest in 12. From there the interior point skips the crawl it makes from
+    # a = 0 (fourteenth session: J 951 240 in 77 iterations against 982 328 in 186)
+    problem, sol0 = trot12
+    opt = SolverOptions(method="interior")
+    start = jrider.coarse_start(problem, options=opt)
+    assert start.problem.n_params == 10 and start.solution.status_name == "INFEASIBLE"
+    t = np.linspace(problem.t0, problem.tf, 97)
+    b = jrider.boundary_values(problem.params.posture, problem.params.rate,
+                               problem.params.acceleration)
+    np.testing.assert_allclose(problem.spec.evaluate(start.params, b, t),
+                               start.problem.spec.evaluate(start.solution.params, b, t),
+                               rtol=0, atol=1e-12)
+    sol = jrider.solve(problem, x0=start.params, options=opt)
+    assert int(sol.status) == Status.CONVERGED, sol.status_name
+    stat, feas, comp = _first_order(problem.nlp, sol)
+    assert stat <= 1e-8 and feas <= 1e-8 and comp <= 1e-8, (stat, feas, comp)
+    assert float(sol.objective) < float(sol0.objective), (float(sol.objective), float(sol0.objective))
+    assert int(sol.inner_iterations) < int(sol0.inner_iterations)
+
+
+def test_coarse_start_checks_its_arguments(trot8):
+    problem, _ = trot8
+    with pytest.raises(ValueError, match="pieces must be between 1 and the problem's 7, got 8"):
+        jrider.coarse_start(problem, pieces=8)
+    with pytest.raises(ValueError, match="n_pieces=3 leaves no free parameter"):
+        jrider.coarse_start(problem, pieces=3)
+    with pytest.raises(TypeError, match="pieces must be an integer"):
+        jrider.coarse_start(problem, pieces=4.5)
+    with pytest.raises(TypeError, match="needs a jrider Problem"):
+        jrider.coarse_start(problem.nlp)
 
 
 def test_thesis_default_is_infeasible_no_worse_than_slsqp():

@@ -1,0 +1,80 @@
+"""Starting points for a solve: the coarse-to-fine start.
+
+    start = coarse_start(problem)                 # solve the 4-piece problem, project it
+    sol = jrider.solve(problem, x0=start.params)
+
+The trot has several local optima, and which one a solve reaches depends on its start
+(DESIGN.md, solver notes). From a = 0 the interior point at 12 pieces crawls for about
+100 short steps before it speeds up, and ends at higher optima than from the projection of
+the thesis' 4-piece solution (a trajectory with one parameter a joint). Measured in the
+fourteenth session (16 log-uniform weightings, ``docs/solver.md``): at 12 pieces the coarse
+start ended lower on 16 of 16 (median -3.4 %) in 77 iterations instead of 195; at 8 pieces
+lower on 6 of 16 (median +1.1 %), in 47 iterations instead of 63. Hence an explicit choice,
+not the default of :func:`jrider.solve`.
+"""
+from __future__ import annotations
+
+import operator
+import warnings
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+
+from jrider.parameterisation import boundary_values, projection
+from jrider.problem import Problem
+from jrider.solver import Solution, SolverOptions
+
+__all__ = ["CoarseStart", "coarse_start", "COARSE_PIECES"]
+
+#: Pieces of the coarse problem by default: the thesis' parameterisation (one parameter
+#: per joint with the default C2 cubics and fixed periodic ends).
+COARSE_PIECES = 4
+
+
+class CoarseStart(NamedTuple):
+    """What :func:`coarse_start` returns.
+
+    params:   (n,) the start for the problem: the coarse solution's angles projected onto
+              the problem's pieces (exactly the same angles when the pieces nest).
+    problem:  the coarse Problem (same params, grid rule, constraints).
+    solution: the coarse problem's Solution. Any status gives a start: the thesis' 4-piece
+              trot is INFEASIBLE, and its least-violation point is the start measured.
+    """
+
+    params: jnp.ndarray
+    problem: Problem
+    solution: Solution
+
+
+def coarse_start(problem: Problem, *, pieces: int = COARSE_PIECES, params=None,
+                 options: SolverOptions | None = None) -> CoarseStart:
+    """Solve ``problem`` with its angles in ``pieces`` pieces from a = 0 and project the
+    result onto the problem's pieces (:func:`jrider.parameterisation.projection`).
+
+    pieces: fewer than the problem's, and with at least one free parameter; exact when the
+    problem's piece count is a multiple of it (4 -> 8, 12). params: the problem's
+    parameters (default ``problem.params``). options: for the coarse solve (default
+    SolverOptions()). The coarse problem is a new structure: its first solve compiles it.
+    """
+    from jrider import solve
+    if not isinstance(problem, Problem):
+        raise TypeError(f"coarse_start needs a jrider Problem, got {type(problem).__name__}")
+    try:
+        pieces = operator.index(pieces)
+    except TypeError:
+        raise TypeError(f"pieces must be an integer, got {pieces!r}") from None
+    n_p = problem.spec.n_pieces
+    if not 1 <= pieces < n_p:
+        raise ValueError(f"pieces must be between 1 and the problem's {n_p - 1}, got {pieces}")
+    coarse = problem.with_pieces(pieces)       # ValueError if it has no free parameter
+    p = problem.params if params is None else params
+    sol = solve(coarse, params=p, options=options)
+    a_c = np.asarray(sol.params, np.float64)
+    if not np.all(np.isfinite(a_c)):
+        warnings.warn(f"the {pieces}-piece solve ended {sol.status_name} with non-finite "
+                      f"parameters; the start is a = 0", RuntimeWarning, stacklevel=2)
+        return CoarseStart(jnp.zeros(problem.n_params), coarse, sol)
+    b = np.asarray(boundary_values(p.posture, p.rate, p.acceleration), np.float64)
+    a_f = projection(coarse.spec, problem.spec)(a_c, b)
+    return CoarseStart(jnp.asarray(a_f), coarse, sol)
