@@ -9,6 +9,7 @@ CasADi + IPOPT (exact Hessian via JAX) on the same jrider functions.
     python benchmarks/sweep.py --schedule refill chunks # both schedules side by side
     python benchmarks/sweep.py --chunk 1 16             # chunk sizes side by side
     python benchmarks/sweep.py --cpu-devices 1 2        # CPU meshes of 1 and 2 devices side by side
+    python benchmarks/sweep.py --starts zero coarse     # a = 0 and the coarse-to-fine start
 
 On the CPU the host is split into as many JAX devices as the largest ``--cpu-devices``
 (default: 1 and one per core, side by side); each mesh takes the first N of them, and by
@@ -47,114 +48,138 @@ FEAS_TOL = 1e-6
 REL_TOL = 1e-6
 
 
-def serial_peer(name, fns, problem, W, log, ipopt_hessian="exact"):
-    """Solve each row of W from a = 0 with a peer: list of PeerResult."""
+def serial_peer(name, fns, problem, W, log, ipopt_hessian="exact", X0=None):
+    """Solve each row of W with a peer, from a = 0 or from the rows of X0: list of PeerResult."""
     out = []
     kw = {"hessian": ipopt_hessian} if name == "ipopt" else {}
     for i, w in enumerate(W):
         p = problem.params.replace(weights=jax.numpy.asarray(w))
+        x0 = np.zeros(problem.n_params) if X0 is None else np.asarray(X0[i])
         try:
-            out.append(_peers.PEERS[name](fns, p, np.zeros(problem.n_params), **kw))
+            out.append(_peers.PEERS[name](fns, p, x0, **kw))
         except Exception as e:
             log(f"    {name} member {i}: FAILED {type(e).__name__}: {e}")
             out.append(None)
     return out
 
 
+def agreement(rs, ref):
+    """Member by member, jrider's reference run ``ref`` against a peer's results ``rs``."""
+    agree = []
+    for i, r in enumerate(rs):
+        if r is None:
+            continue
+        Jj, Vj = ref["objective"][i], ref["violation"][i]
+        agree.append(dict(member=i, jrider=Jj, peer=r.objective, rel=(Jj - r.objective) / abs(r.objective),
+                          peer_violation=r.max_violation, jrider_violation=Vj,
+                          ok=bool(Vj <= FEAS_TOL and Jj <= r.objective * (1 + REL_TOL)),
+                          # both infeasible: the least-violation point is what counts
+                          both_infeasible=bool(Vj > FEAS_TOL and r.max_violation > FEAS_TOL),
+                          less_violation=bool(Vj <= r.max_violation)))
+    return dict(agreement=agree, n_ok=int(sum(a["ok"] for a in agree)),
+                n_both_infeasible=int(sum(a["both_infeasible"] for a in agree)),
+                n_less_violation=int(sum(a["both_infeasible"] and a["less_violation"] for a in agree)))
+
+
 def bench(n_pieces, sizes, *, serial, peers, chunks, repeats, meshes, ipopt_hessian="exact",
-          schedules=("refill",), log=print) -> dict:
+          schedules=("refill",), starts=("zero",), log=print) -> dict:
     problem = jrider.sitting_trot(n_pieces=n_pieces)
     n = problem.n_params
     W = log_uniform_weights(max(max(sizes), serial), low=0.1, high=10.0, seed=0)
     log(f"\n== sitting trot, n_pieces = {n_pieces}: {n} parameters; device meshes: "
         f"{', '.join(f'{m.devices.size} x {m.devices.flat[0].platform}' for m in meshes)} ==")
     jr, seen = [], set()
-    for B, c, sched, mesh in ((B, c, sched, mesh) for B in sizes for c in chunks for sched in schedules
-                              for mesh in meshes):
+    refs, x0s = {}, {}
+    for start, B, c, sched, mesh in ((st, B, c, sched, mesh) for st in starts for B in sizes
+                                     for c in chunks for sched in schedules for mesh in meshes):
         c = None if c is None else min(B, c)
         # one slot: every schedule is the same serial run; chunks above B are B
-        run_key = (B, c, sched if c != 1 else None, mesh.devices.size)
+        run_key = (start, B, c, sched if c != 1 else None, mesh.devices.size)
         if run_key in seen:
             continue
         seen.add(run_key)
-        run = lambda: sweep(problem, weights=W[:B], chunk=c, mesh=mesh, schedule=sched)
+        # x0="coarse": the 4-piece sweep first; both stages' times count
+        run = lambda: sweep(problem, weights=W[:B], chunk=c, mesh=mesh, schedule=sched,
+                            x0=None if start == "zero" else start)
+        both = lambda r: (r.solve_seconds + (r.coarse.solve_seconds if r.coarse else 0.0),
+                          r.compile_seconds + (r.coarse.compile_seconds if r.coarse else 0.0))
         res = run()
-        ts = [res.solve_seconds]
+        ts = [both(res)[0]]
         for _ in range(repeats - 1):
-            ts.append(run().solve_seconds)
+            ts.append(both(run())[0])
         t = statistics.median(ts)
         feas = res.feasible(FEAS_TOL)
-        jr.append(dict(B=B, chunk=res.chunk, schedule=sched, devices=int(res.n_devices), seconds=t,
+        its_coarse = 0 if res.coarse is None else int(np.sum(res.coarse.solution.inner_iterations))
+        jr.append(dict(start=start, B=B, chunk=res.chunk, schedule=sched, devices=int(res.n_devices), seconds=t,
                        per_second=B / t, iterations=int(np.sum(res.solution.inner_iterations)),
-                       compile_seconds=res.compile_seconds, n_feasible=int(feas.sum()),
+                       coarse_iterations=its_coarse,
+                       compile_seconds=both(res)[1], n_feasible=int(feas.sum()),
                        statuses={s: res.status.count(s) for s in set(res.status)},
                        objective=res.objective.tolist(),
                        violation=np.asarray(res.solution.max_violation).tolist()))
-        log(f"  jrider B={B:5d} ({res.n_devices} device(s), chunk {res.chunk}, {sched}): {t:.2f} s warm, "
-            f"{B / t:.2f} solutions/s, {jr[-1]['iterations']} iterations in all, "
-            f"compile {res.compile_seconds:.1f} s, {int(feas.sum())}/{B} feasible, {jr[-1]['statuses']}")
-    # reference members for the agreement check: the largest jrider run covers them
-    ref = jr[-1] if jr[-1]["B"] >= serial else None
-    if ref is None:
-        res = sweep(problem, weights=W[:serial], mesh=meshes[-1])
-        ref = dict(objective=res.objective.tolist(), violation=np.asarray(res.solution.max_violation).tolist())
+        log(f"  jrider B={B:5d}, start {start} ({res.n_devices} device(s), chunk {res.chunk}, {sched}): "
+            f"{t:.2f} s warm, {B / t:.2f} solutions/s, {jr[-1]['iterations']} iterations in all"
+            + (f" (+{its_coarse} of the coarse stage)" if res.coarse else "")
+            + f", compile {jr[-1]['compile_seconds']:.1f} s, {int(feas.sum())}/{B} feasible, {jr[-1]['statuses']}")
+        if B >= serial:          # reference members for the agreement check: the largest run
+            refs[start], x0s[start] = jr[-1], res.x0[:serial]
+    for start in starts:
+        if start not in refs:
+            res = sweep(problem, weights=W[:serial], mesh=meshes[-1], x0=None if start == "zero" else start)
+            refs[start] = dict(objective=res.objective.tolist(),
+                               violation=np.asarray(res.solution.max_violation).tolist())
+            x0s[start] = res.x0
     fns = _peers.jax_functions(problem.nlp, problem.params,
                                hessians=("trust-constr" in peers or ("ipopt" in peers and ipopt_hessian == "exact")))
     log(f"  peers' JAX functions compiled in {fns.compile_seconds:.1f} s (exact Hessian of the "
         f"Lagrangian: {fns.timing['hessian_compile_seconds'] or 0:.1f} s more)")
     pr = {}
-    for name in peers:
-        rs = serial_peer(name, fns, problem, W[:serial], log, ipopt_hessian)
+    # each peer from a = 0 (its rate is the table's) and, for a coarse run, from the same
+    # starts as jrider's members; jrider's members of every start against both
+    for name, pstart in ((nm, st) for st in starts for nm in peers):
+        key = name if pstart == "zero" else f"{name} ({pstart} start)"
+        rs = serial_peer(name, fns, problem, W[:serial], log, ipopt_hessian,
+                         X0=None if pstart == "zero" else x0s[pstart])
         good = [r for r in rs if r is not None]
         mean = float(np.mean([r.seconds for r in good])) if good else float("nan")
-        agree = []
-        for i, r in enumerate(rs):
-            if r is None:
-                continue
-            Jj, Vj = ref["objective"][i], ref["violation"][i]
-            agree.append(dict(member=i, jrider=Jj, peer=r.objective, rel=(Jj - r.objective) / abs(r.objective),
-                              peer_violation=r.max_violation, jrider_violation=Vj,
-                              ok=bool(Vj <= FEAS_TOL and Jj <= r.objective * (1 + REL_TOL)),
-                              # both infeasible: the least-violation point is what counts
-                              both_infeasible=bool(Vj > FEAS_TOL and r.max_violation > FEAS_TOL),
-                              less_violation=bool(Vj <= r.max_violation)))
-        pr[name] = dict(mean_seconds=mean, per_second=1.0 / mean, n=len(good),
-                        seconds=[None if r is None else r.seconds for r in rs],
-                        iterations=[None if r is None else r.iterations for r in rs],
-                        statuses=[None if r is None else r.status for r in rs],
-                        n_peer_feasible=int(sum(r.max_violation <= FEAS_TOL for r in good)),
-                        agreement=agree, n_ok=int(sum(a["ok"] for a in agree)),
-                        n_both_infeasible=int(sum(a["both_infeasible"] for a in agree)),
-                        n_less_violation=int(sum(a["both_infeasible"] and a["less_violation"] for a in agree)))
-        rel = [a["rel"] for a in agree]
+        pr[key] = dict(start=pstart, mean_seconds=mean, per_second=1.0 / mean, n=len(good),
+                       seconds=[None if r is None else r.seconds for r in rs],
+                       iterations=[None if r is None else r.iterations for r in rs],
+                       statuses=[None if r is None else r.status for r in rs],
+                       n_peer_feasible=int(sum(r.max_violation <= FEAS_TOL for r in good)),
+                       **agreement(rs, refs[pstart]),
+                       against={st: agreement(rs, refs[st]) for st in starts})
+        rel = [a["rel"] for a in pr[key]["agreement"]]
         secs = [r.seconds for r in good]
-        log(f"  {name}: {len(good)} serial solves, {mean:.3f} s each (median {np.median(secs):.3f}, "
+        log(f"  {key}: {len(good)} serial solves, {mean:.3f} s each (median {np.median(secs):.3f}, "
             f"max {np.max(secs):.3f}; iterations median {np.median([r.iterations for r in good]):.0f}, "
             f"max {np.max([r.iterations for r in good])}) -> {1 / mean:.2f} solutions/s (extrapolated); "
-            f"{pr[name]['n_peer_feasible']} feasible; jrider - peer rel. objective: median "
+            f"{pr[key]['n_peer_feasible']} feasible; jrider ({pstart} start) - peer rel. objective: median "
             f"{np.median(rel):+.2e}, min {np.min(rel):+.2e}, max {np.max(rel):+.2e}; "
-            f"jrider feasible and <= peer: {pr[name]['n_ok']}/{len(agree)}; both infeasible: "
-            f"{pr[name]['n_both_infeasible']}, of which jrider's violation is the smaller: "
-            f"{pr[name]['n_less_violation']}")
+            f"jrider feasible and <= peer: " + ", ".join(
+                f"{a['n_ok']}/{len(a['agreement'])} ({st} start)" for st, a in pr[key]["against"].items())
+            + f"; both infeasible: {pr[key]['n_both_infeasible']}, of which jrider's violation is the "
+            f"smaller: {pr[key]['n_less_violation']}")
     return dict(n_pieces=n_pieces, n_params=n, jrider=jr, peers=pr, serial=serial)
 
 
 def table(results) -> str:
     lines = []
     for r in results:
-        names = list(r["peers"])
-        hdr = f"{'n':>3} {'B':>5} {'dev':>3} {'schedule':>8} {'jrider sol/s':>12} {'compile s':>9} {'feasible':>9} " + \
+        names = [nm for nm, p in r["peers"].items() if p.get("start", "zero") == "zero"]
+        hdr = f"{'n':>3} {'B':>5} {'dev':>3} {'schedule':>8} {'start':>6} {'jrider sol/s':>12} {'compile s':>9} {'feasible':>9} " + \
               " ".join(f"{nm + ' sol/s':>14} {'ratio':>7}" for nm in names)
         lines += [hdr, "-" * len(hdr)]
         for j in r["jrider"]:
             cells = " ".join(f"{r['peers'][nm]['per_second']:>14.3f} {j['per_second'] / r['peers'][nm]['per_second']:>7.2f}"
                              for nm in names)
-            lines.append(f"{r['n_params']:>3} {j['B']:>5} {j.get('devices', 1):>3} {j['schedule']:>8} {j['per_second']:>12.3f} {j['compile_seconds']:>9.1f} "
+            lines.append(f"{r['n_params']:>3} {j['B']:>5} {j.get('devices', 1):>3} {j['schedule']:>8} {j.get('start', 'zero'):>6} {j['per_second']:>12.3f} {j['compile_seconds']:>9.1f} "
                          f"{j['n_feasible']:>4}/{j['B']:<4} {cells}")
-        for nm in names:
-            p = r["peers"][nm]
-            lines.append(f"    {nm}: serial on {p['n']} members (extrapolated per solve); jrider feasible and "
-                         f"<= {nm} (+1e-6 rel.) on {p['n_ok']}/{len(p['agreement'])}; both infeasible on "
+        for nm, p in r["peers"].items():
+            vs = ", ".join(f"{a['n_ok']}/{len(a['agreement'])} from its {st} start"
+                           for st, a in p.get("against", {p.get("start", "zero"): p}).items())
+            lines.append(f"    {nm}: serial on {p['n']} members ({p['mean_seconds']:.3f} s a solve); jrider "
+                         f"feasible and <= {nm} (+1e-6 rel.) on {vs}; both infeasible on "
                          f"{p['n_both_infeasible']} (jrider's violation smaller on {p['n_less_violation']})")
         lines.append("")
     return "\n".join(lines)
@@ -177,6 +202,10 @@ def main(argv=None) -> int:
                     help="jrider's sweep schedule(s), run side by side")
     ap.add_argument("--cpu-devices", type=int, nargs="+", default=None, metavar="N",
                     help="CPU meshes of N devices each, side by side (default: 1 and one per core)")
+    ap.add_argument("--starts", nargs="+", default=["zero"], choices=("zero", "coarse"),
+                    help="jrider's starts, side by side: zero (a = 0) and/or coarse (sweep(..., "
+                         "x0='coarse'): the 4-piece sweep first, both stages timed); the peers "
+                         "solve from a = 0 and from the coarse starts too")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     cpu_meshes = sorted(set(args.cpu_devices or [1, os.cpu_count() or 1]))
@@ -199,7 +228,8 @@ def main(argv=None) -> int:
     print(f"jax {jax.__version__}; batch meshes over {', '.join(str(m.devices.size) for m in meshes)} x "
           f"{devs[0].device_kind} ({devs[0].platform}); {os.cpu_count()} CPU cores")
     results = [bench(k, sizes, serial=serial, peers=args.peers, chunks=args.chunk or [None], repeats=repeats,
-                     meshes=meshes, ipopt_hessian=args.ipopt_hessian, schedules=tuple(args.schedule))
+                     meshes=meshes, ipopt_hessian=args.ipopt_hessian, schedules=tuple(args.schedule),
+                     starts=tuple(args.starts))
                for k in args.pieces]
     return print_and_save(results, table, args.json)
 

@@ -25,7 +25,7 @@ from jrider.parameterisation import boundary_values, projection
 from jrider.problem import Problem
 from jrider.solver import Solution, SolverOptions
 
-__all__ = ["CoarseStart", "coarse_start", "COARSE_PIECES"]
+__all__ = ["CoarseStart", "coarse_start", "projected", "COARSE_PIECES"]
 
 #: Pieces of the coarse problem by default: the thesis' parameterisation (one parameter
 #: per joint with the default C2 cubics and fixed periodic ends).
@@ -70,11 +70,21 @@ def coarse_start(problem: Problem, *, pieces: int = COARSE_PIECES, params=None,
     coarse = problem.with_pieces(pieces)       # ValueError if it has no free parameter
     p = problem.params if params is None else params
     sol = solve(coarse, params=p, options=options)
-    a_c = np.asarray(sol.params, np.float64)
-    if not np.all(np.isfinite(a_c)):
-        warnings.warn(f"the {pieces}-piece solve ended {sol.status_name} with non-finite "
-                      f"parameters; the start is a = 0", RuntimeWarning, stacklevel=2)
-        return CoarseStart(jnp.zeros(problem.n_params), coarse, sol)
-    b = np.asarray(boundary_values(p.posture, p.rate, p.acceleration), np.float64)
-    a_f = projection(coarse.spec, problem.spec)(a_c, b)
-    return CoarseStart(jnp.asarray(a_f), coarse, sol)
+    return CoarseStart(jnp.asarray(projected(coarse, sol.params, p, problem)), coarse, sol)
+
+
+def projected(coarse: Problem, a, params, problem: Problem) -> np.ndarray:
+    """Parameters a (..., coarse.n_params) of ``coarse`` projected onto ``problem``'s
+    pieces, for the boundary values of ``params`` (ProblemParams; leaves may carry the
+    same batch axes): (..., problem.n_params), numpy. A member whose a is not finite (a
+    NON_FINITE solve) starts from a = 0, with a RuntimeWarning naming it."""
+    a = np.asarray(a, np.float64)
+    b = np.asarray(boundary_values(params.posture, params.rate, params.acceleration), np.float64)
+    out = np.asarray(projection(coarse.spec, problem.spec)(a, b), np.float64)
+    bad = ~np.all(np.isfinite(out), axis=-1)
+    if np.any(bad):
+        where = "" if out.ndim == 1 else f" of members {np.flatnonzero(bad).tolist()}"
+        warnings.warn(f"the {coarse.spec.n_pieces}-piece solution{where} is not finite: "
+                      f"a = 0 instead", RuntimeWarning, stacklevel=2)
+        out = np.where(bad[..., None], 0.0, out)
+    return out

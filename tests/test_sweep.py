@@ -432,3 +432,28 @@ def test_fallback_members_get_their_cost_terms():
         np.testing.assert_allclose(r.terms[i], problem.cost_terms(r.solution.params[i], p),
                                    rtol=1e-10)
         np.testing.assert_allclose(np.sum(r.terms[i]), r.solution.objective[i], rtol=1e-8)
+
+
+def test_sweep_from_coarse_starts_projects_each_members_coarse_solution():
+    # x0="coarse": a sweep of the same members on the 4-piece problem, each member's
+    # solution projected with its own boundary values (postures vary here); 4 pieces
+    # nest in 8, so each start has that member's coarse angles exactly
+    problem = jrider.sitting_trot(n_pieces=8)
+    postures = np.deg2rad(np.array(data.POSTURE_DEG)) + np.array([[0.0] * 10, [0.02] * 10])
+    r = sweep(problem, postures=postures, x0="coarse")
+    assert r.coarse is not None and r.coarse.solution.params.shape == (2, 10)
+    assert r.coarse.status == ("INFEASIBLE", "INFEASIBLE")       # the thesis' 4 pieces
+    assert r.x0.shape == (2, 50) and all(s == "CONVERGED" for s in r.status), r.status
+    t = np.linspace(problem.t0, problem.tf, 41)
+    coarse = problem.with_pieces(4)
+    for i in range(2):
+        b = jrider.boundary_values(postures[i], problem.params.rate, problem.params.acceleration)
+        np.testing.assert_allclose(problem.spec.evaluate(r.x0[i], b, t),
+                                   coarse.spec.evaluate(r.coarse.solution.params[i], b, t),
+                                   rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="more than 4 pieces, this one has 4"):
+        sweep(jrider.sitting_trot(n_pieces=4), weights=np.ones((2, 12)), x0="coarse")
+    with pytest.raises(ValueError, match="x0 must be an array of starts or 'coarse', not 'zero'"):
+        sweep(problem, weights=np.ones((2, 12)), x0="zero")
+    with pytest.raises(TypeError, match="needs a jrider Problem"):
+        sweep(problem.nlp, weights=np.ones((2, 12)), x0="coarse")

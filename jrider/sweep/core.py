@@ -46,7 +46,9 @@ class SweepResult(NamedTuple):
                      [(N m)^2 s], int M^2 dt [(N m)^2 s], int |F|^2 dt [N^2 s]; or None.
     chunk:           members per compiled call; n_devices: devices of the mesh.
     compile_seconds: compilation time of this call (0 if cached); solve_seconds: the
-                     rest (device time of all chunks, transfers included).
+                     rest (device time of all chunks, transfers included). With
+                     x0="coarse" both are the problem's own stage's; coarse: the coarse
+                     stage's SweepResult (else None).
     """
 
     solution: Solution
@@ -60,6 +62,7 @@ class SweepResult(NamedTuple):
     n_devices: int
     compile_seconds: float
     solve_seconds: float
+    coarse: Optional["SweepResult"] = None
 
     @property
     def size(self) -> int:
@@ -514,7 +517,9 @@ def sweep(problem, *, weights=None, postures=None, models=None, saddles=None, x0
     structure) or a RiderModel with batched leaves; saddles: likewise SaddleMotion;
     overrides: {ProblemParams field: (B, ...)} for any other field (e.g. torque_limits
     (B, 10) N m, angle_limits (B, 10, 2) rad). Fields not given are the problem's.
-    x0: (n,) or (B, n) starts (default a = 0). chunk: members solved at once (default
+    x0: (n,) or (B, n) starts (default a = 0), or "coarse": each member's
+    :func:`jrider.coarse_start`, from a sweep of the same members on the 4-piece problem
+    first (its result in ``.coarse``; a Problem with more than 4 pieces only). chunk: members solved at once (default
     :func:`default_chunk`: one per device on CPUs, min(B, 256) on accelerators), rounded
     up to a multiple of the device count. schedule: "refill"
     (default): ``chunk`` slots advance one round (an outer iteration and its KKT-Newton
@@ -534,6 +539,12 @@ def sweep(problem, *, weights=None, postures=None, models=None, saddles=None, x0
     the first stage; "augmented_lagrangian" runs only the second.
     """
     prob, nlp, base = _resolve(problem)
+    first = None
+    if isinstance(x0, str):
+        first, x0 = _coarse_stage(prob, x0, dict(
+            weights=weights, postures=postures, models=models, saddles=saddles, chunk=chunk,
+            options=options, progress=progress, overrides=overrides, mesh=mesh,
+            schedule=schedule))
     batched, x0, B = prepare_batch(problem, weights=weights, postures=postures, models=models,
                                    saddles=saddles, overrides=overrides, x0=x0)
     sol, terms, raw, chunk, nd, c_s, s_s = run_batch(problem, batched, x0, chunk=chunk,
@@ -542,7 +553,22 @@ def sweep(problem, *, weights=None, postures=None, models=None, saddles=None, x0
     used = base.replace(**{k: (v if k in ("model", "saddle") else np.asarray(v)) for k, v in batched.items()})
     return SweepResult(solution=sol, status=status_names(sol.status), params=used,
                        varied=tuple(batched), x0=x0, terms=terms, raw_terms=raw, chunk=chunk,
-                       n_devices=nd, compile_seconds=c_s, solve_seconds=s_s)
+                       n_devices=nd, compile_seconds=c_s, solve_seconds=s_s, coarse=first)
+
+
+def _coarse_stage(prob, kind, kwargs):
+    """(the coarse sweep's SweepResult, (B, n) starts) for sweep(..., x0="coarse")."""
+    from jrider.start import COARSE_PIECES, projected
+    if kind != "coarse":
+        raise ValueError(f"x0 must be an array of starts or 'coarse', not {kind!r}")
+    if prob is None:
+        raise TypeError("x0='coarse' needs a jrider Problem, not a bare NLP")
+    if prob.spec.n_pieces <= COARSE_PIECES:
+        raise ValueError(f"x0='coarse' needs a problem with more than {COARSE_PIECES} "
+                         f"pieces, this one has {prob.spec.n_pieces}")
+    coarse = prob.with_pieces(COARSE_PIECES)
+    first = sweep(coarse, **kwargs)
+    return first, projected(coarse, first.solution.params, first.params, prob)
 
 
 def member_angles(problem: Problem, result: SweepResult, times) -> np.ndarray:
