@@ -7,10 +7,11 @@ The trot has several local optima, and which one a solve reaches depends on its 
 (DESIGN.md, solver notes). From a = 0 the interior point at 12 pieces crawls for about
 100 short steps before it speeds up, and ends at higher optima than from the projection of
 the thesis' 4-piece solution (a trajectory with one parameter a joint). Measured in the
-fourteenth session (16 log-uniform weightings, ``docs/solver.md``): at 12 pieces the coarse
+fourteenth session (log-uniform weightings, ``docs/solver.md``): at 12 pieces the coarse
 start ended lower on 16 of 16 (median -3.4 %) in 77 iterations instead of 195; at 8 pieces
-lower on 6 of 16 (median +1.1 %), in 47 iterations instead of 63. Hence an explicit choice,
-not the default of :func:`jrider.solve`.
+lower on 13 of 32 (median +1.1 %, mean -4.5 %) in 47 iterations instead of 60. Hence an
+explicit choice, not the default of :func:`jrider.solve` (``jrider trot`` uses it from 12
+pieces).
 """
 from __future__ import annotations
 
