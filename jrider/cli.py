@@ -488,12 +488,18 @@ def _best_of(result):
     return jax.tree_util.tree_map(lambda x: x[k], result)
 
 
+def resolve_start(start: str, case: str, pieces: int, starts: int = 1) -> str:
+    """"zero" or "coarse": what --start ("auto", "zero", "coarse") means for a case ("trot"
+    or "stop"), a piece count and a number of --starts (auto: coarse for one start of the
+    trot from COARSE_FROM pieces)."""
+    if start != "auto":
+        return start
+    return "coarse" if case == "trot" and pieces >= COARSE_FROM and starts == 1 else "zero"
+
+
 def start_kind(args) -> str:
     """"zero" or "coarse": what --start resolves to for these arguments."""
-    if args.start != "auto":
-        return args.start
-    coarse = args.case == "trot" and args.pieces >= COARSE_FROM and args.starts == 1
-    return "coarse" if coarse else "zero"
+    return resolve_start(args.start, args.case, args.pieces, args.starts)
 
 
 def solve(problem, args, progress):

@@ -360,6 +360,9 @@ def test_cli_refuses_to_overwrite_and_rejects_bad_designs(tmp_path, capsys):
     assert "B x 12" in capsys.readouterr().err
     assert main(["--out", str(tmp_path / "r3")]) == 2                       # neither file nor --n
     assert not (tmp_path / "r3").exists()
+    assert main(["--n", "2", "--pieces", "4", "--start", "coarse", "--out", str(tmp_path / "r4")]) == 2
+    assert "--start coarse needs --pieces > 4, got 4" in capsys.readouterr().err
+    assert not (tmp_path / "r4").exists()
 
 
 @slow
@@ -373,6 +376,7 @@ def test_cli_sweep_trot(tmp_path):
         assert (out / f).exists(), f
     s = json.loads((out / "summary.json").read_text())
     assert s["members"] == 4 and sum(s["status_counts"].values()) == 4
+    assert s["start"] == "zero"                          # --start auto at 4 pieces
     assert s["n_devices"] == os.cpu_count()            # the default: one member per core
     z = np.load(out / "sweep.npz")
     assert z["params"].shape == (4, 10) and z["raw_terms"].shape == (4, 12)

@@ -55,6 +55,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
     p.add_argument("--no-figures", action="store_true")
     p.add_argument("--max-outer", type=int, default=None, help="solver: outer iterations")
+    p.add_argument("--start", choices=("auto", "zero", "coarse"), default="auto",
+                   help="members' starts: zero (a = 0), coarse (each member's 4-piece solution "
+                        "projected: sweep(..., x0='coarse')), or auto (default: coarse for the "
+                        "trot from 12 pieces, else zero; as jrider trot --start)")
     p.add_argument("--cpu-devices", type=int, default=None, metavar="N",
                    help="split the CPU into N JAX devices, one member solving on each at once "
                         "(default: one per core; 1: one member at a time)")
@@ -93,7 +97,7 @@ def run(args) -> int:
     from jrider.problem import normalised_weights
     from jrider.solver import SolverOptions
     from jrider.sweep import sweep
-    from jrider.cli import UsageError, use_cache, use_cpu_devices
+    from jrider.cli import COARSE_PIECES, UsageError, resolve_start, use_cache, use_cpu_devices
     try:
         use_cpu_devices(args)           # before JAX's first computation
     except UsageError as e:
@@ -103,6 +107,9 @@ def run(args) -> int:
     try:
         if args.pieces < 1:
             raise ValueError("--pieces must be >= 1")
+        start = resolve_start(args.start, args.problem, args.pieces)
+        if start == "coarse" and args.pieces <= COARSE_PIECES:
+            raise ValueError(f"--start coarse needs --pieces > {COARSE_PIECES}, got {args.pieces}")
         base = normalised_weights() if args.base == "normalised" else np.ones(12)
         W = _weights(args, base)
     except (ValueError, OSError) as e:
@@ -116,14 +123,17 @@ def run(args) -> int:
     make = jrider.sitting_trot if args.problem == "trot" else jrider.sudden_stop
     problem = make(n_pieces=args.pieces, weights=base)
     opts = SolverOptions() if args.max_outer is None else SolverOptions(max_outer=args.max_outer)
-    _log(f"jrider sweep: {W.shape[0]} weightings of the {problem.name}, {problem.n_params} parameters")
+    _log(f"jrider sweep: {W.shape[0]} weightings of the {problem.name}, {problem.n_params} parameters"
+         + (f", each started from its {COARSE_PIECES}-piece solution (a sweep of those first)"
+            if start == "coarse" else ""))
     t0 = time.perf_counter()
 
     def progress(done, total, seconds):
         _log(f"  {done}/{total} members  ({seconds:.2f} s since the last report, {time.perf_counter() - t0:.1f} s total)")
 
     try:
-        res = sweep(problem, weights=W, chunk=args.chunk, options=opts, progress=progress)
+        res = sweep(problem, weights=W, chunk=args.chunk, options=opts, progress=progress,
+                    x0="coarse" if start == "coarse" else None)
     except ValueError as e:
         _log(f"jrider sweep: {e}")
         return 2
@@ -133,7 +143,7 @@ def run(args) -> int:
     with open(os.path.join(out, "summary.json"), "w") as fh:
         json.dump(summary, fh, indent=2)
     _log(f"jrider sweep: {summary['status_counts']}; {summary['n_feasible']} feasible; "
-         f"compile {res.compile_seconds:.1f} s, solve {res.solve_seconds:.1f} s; wrote {out}/")
+         f"compile {summary['compile_seconds']:.1f} s, solve {summary['solve_seconds']:.1f} s; wrote {out}/")
     return 0
 
 
@@ -182,12 +192,16 @@ def write_results(problem, res, out: str, *, base, figures: bool = True, feasibi
     for s in res.status:
         counts[s] = counts.get(s, 0) + 1
     J = np.asarray(sol.objective)
+    # with coarse starts the 4-piece stage is part of the sweep's time
+    c_s = res.compile_seconds + (res.coarse.compile_seconds if res.coarse else 0.0)
+    s_s = res.solve_seconds + (res.coarse.solve_seconds if res.coarse else 0.0)
     summary = {
         "problem": problem.name, "n_params": int(problem.n_params), "members": int(res.size),
         "status_counts": counts, "n_feasible": int(feas.sum()), "feasibility_tol": feasibility_tol,
         "n_pareto": int(front.sum()), "chunk": int(res.chunk), "n_devices": int(res.n_devices),
-        "compile_seconds": float(res.compile_seconds), "solve_seconds": float(res.solve_seconds),
-        "solutions_per_second": float(res.size / res.solve_seconds) if res.solve_seconds > 0 else None,
+        "start": "zero" if res.coarse is None else "coarse",
+        "compile_seconds": float(c_s), "solve_seconds": float(s_s),
+        "solutions_per_second": float(res.size / s_s) if s_s > 0 else None,
         "objective_min": float(np.min(J)), "objective_median": float(np.median(J)), "objective_max": float(np.max(J)),
         "max_violation_max": float(np.max(sol.max_violation)),
         "effort": "sum_i base_i int T_i^2 dt [(N m)^2 s], base weights below",
