@@ -17,8 +17,10 @@ from jrider.start import CoarseStart, coarse_start
 
 
 def solve(problem, *, x0=None, params=None, options=None) -> Solution:
-    """Solve a :class:`Problem` (or a bare :class:`NLP`) with jrider's augmented-Lagrangian
-    solver; see :func:`jrider.solver.solve`. Check ``sol.status`` / ``sol.converged``."""
+    """Solve a :class:`Problem` (or a bare :class:`NLP`) with jrider's solver (the interior
+    point, with the augmented Lagrangian as its fallback); see :func:`jrider.solver.solve`.
+    x0 defaults to a = 0 (:func:`coarse_start` gives another start). Check ``sol.status`` /
+    ``sol.converged``."""
     from jrider import solver as _solver
     nlp = problem.nlp if isinstance(problem, Problem) else problem
     if params is None and isinstance(problem, Problem):

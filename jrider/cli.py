@@ -120,7 +120,8 @@ def _common(p: argparse.ArgumentParser, case: str):
                         f"coarse (the {COARSE_PIECES}-piece problem's solution, projected: "
                         "jrider.coarse_start), or auto (default: coarse for the trot from "
                         f"{COARSE_FROM} pieces, where it measured lower optima in fewer "
-                        "iterations, else zero)")
+                        "iterations, else zero). With --starts N, coarse makes it one of "
+                        "the N starts")
     g.add_argument("--seed", type=int, default=0, help="random seed of --starts (default 0)")
     g.add_argument("--cpu-devices", type=int, default=None, metavar="N",
                    help="with --starts: split the CPU into N JAX devices, one start solving "
@@ -376,8 +377,6 @@ def validate(args) -> dict:
         raise UsageError(f"--starts must be >= 1, got {args.starts}")
     if args.start == "coarse" and args.pieces <= COARSE_PIECES:
         raise UsageError(f"--start coarse needs --pieces > {COARSE_PIECES}, got {args.pieces}")
-    if args.start == "coarse" and args.starts > 1:
-        raise UsageError("--start coarse is one start; --starts N draws its own starts")
     if not (args.fps > 0 and math.isfinite(args.fps)):
         raise UsageError(f"--fps must be positive, got {args.fps:g}")
     if args.periodic and not args.markers:
@@ -488,18 +487,17 @@ def _best_of(result):
     return jax.tree_util.tree_map(lambda x: x[k], result)
 
 
-def resolve_start(start: str, case: str, pieces: int, starts: int = 1) -> str:
+def resolve_start(start: str, case: str, pieces: int) -> str:
     """"zero" or "coarse": what --start ("auto", "zero", "coarse") means for a case ("trot"
-    or "stop"), a piece count and a number of --starts (auto: coarse for one start of the
-    trot from COARSE_FROM pieces)."""
+    or "stop") and a piece count (auto: coarse for the trot from COARSE_FROM pieces)."""
     if start != "auto":
         return start
-    return "coarse" if case == "trot" and pieces >= COARSE_FROM and starts == 1 else "zero"
+    return "coarse" if case == "trot" and pieces >= COARSE_FROM else "zero"
 
 
 def start_kind(args) -> str:
     """"zero" or "coarse": what --start resolves to for these arguments."""
-    return resolve_start(args.start, args.case, args.pieces, args.starts)
+    return resolve_start(args.start, args.case, args.pieces)
 
 
 def solve(problem, args, progress):
@@ -511,9 +509,11 @@ def solve(problem, args, progress):
     coarse = start_kind(args) == "coarse"
 
     def once():
-        if args.starts > 1:
-            return _best_of(_multistart()(problem, n=args.starts, seed=args.seed,
-                                              **({} if options is None else {"options": options})))
+        if args.starts > 1:          # with a coarse start: a = 0, the coarse start, random ones
+            kw = {} if options is None else {"options": options}
+            if coarse:
+                kw["include_coarse"] = True
+            return _best_of(_multistart()(problem, n=args.starts, seed=args.seed, **kw))
         if coarse:
             st = jrider.coarse_start(problem, options=options)
             progress(f"start: the {st.problem.n_params}-parameter problem, "

@@ -57,6 +57,8 @@ def coarse_start(problem: Problem, *, pieces: int = COARSE_PIECES, params=None,
     problem's piece count is a multiple of it (4 -> 8, 12). params: the problem's
     parameters (default ``problem.params``). options: for the coarse solve (default
     SolverOptions()). The coarse problem is a new structure: its first solve compiles it.
+    On concrete arrays only (not under jit or vmap); for a batch, ``sweep(problem, ...,
+    x0="coarse")`` does the same member by member.
     """
     from jrider import solve
     if not isinstance(problem, Problem):

@@ -144,7 +144,6 @@ BAD = {
     "bad continuity": lambda d: ["trot", "--degree", "3", "--continuity", "3"],
     "bad grid": lambda d: ["trot", "--grid", "everywhere"],
     "coarse start without finer pieces": lambda d: ["trot", "--pieces", "4", "--start", "coarse"],
-    "coarse start with several starts": lambda d: ["trot", "--start", "coarse", "--starts", "4"],
     "unknown start": lambda d: ["trot", "--start", "random"],
 }
 
@@ -206,6 +205,6 @@ def test_start_auto_is_coarse_for_the_trot_from_12_pieces():
     assert kind("trot") == "zero"                                  # 8 pieces
     assert kind("trot", "--pieces", str(COARSE_FROM)) == "coarse"
     assert kind("stop", "--pieces", str(COARSE_FROM)) == "zero"
-    assert kind("trot", "--pieces", "16", "--starts", "4") == "zero"
+    assert kind("trot", "--pieces", "16", "--starts", "4") == "coarse"   # one of the 4 starts
     assert kind("trot", "--start", "coarse") == "coarse"
     assert kind("trot", "--pieces", "16", "--start", "zero") == "zero"

@@ -322,12 +322,17 @@ def test_multistart_trot_np8():
     problem = jrider.sitting_trot(n_pieces=8)
     t = time.perf_counter()
     single = jrider.solve(problem)
-    res = multistart(problem, n=16, seed=0)
+    res = multistart(problem, n=16, seed=0, include_coarse=True)
+    # start 0 is a = 0, start 1 the coarse start, the rest random
+    np.testing.assert_array_equal(res.starts[0], 0.0)
+    np.testing.assert_allclose(res.starts[1], jrider.coarse_start(problem).params, rtol=0, atol=1e-14)
     print(f"multistart n=16 on the trot n_p=8: {time.perf_counter() - t:.1f} s; "
           f"single J={float(single.objective):.6g} ({single.status_name}), best J={float(res.best.objective):.6g}, "
           f"optima {[(round(o.objective), o.count) for o in res.optima]}")
     assert res.best_feasible
     assert res.best.objective <= single.objective * (1 + 1e-9)
+    assert res.status[1] == "CONVERGED", res.status[1]
+    assert res.best.objective <= res.solutions.objective[1] * (1 + 1e-9)
     # the trot has several local optima (12 distinct ones among these 16 starts, fifth
     # session): the multistart must report more than one
     assert len(res.optima) >= 2
@@ -461,3 +466,20 @@ def test_sweep_from_coarse_starts_projects_each_members_coarse_solution():
         sweep(problem, weights=np.ones((2, 12)), x0="zero")
     with pytest.raises(TypeError, match="needs a jrider Problem"):
         sweep(problem.nlp, weights=np.ones((2, 12)), x0="coarse")
+
+
+def test_multistart_with_the_coarse_start_is_no_worse_than_it():
+    # include_coarse: start 1 is jrider.coarse_start's, so the best member is at most the
+    # coarse-start solve's objective (and at most a = 0's, start 0)
+    problem = jrider.sitting_trot(n_pieces=8)
+    res = multistart(problem, n=2, include_coarse=True)      # a = 0 and the coarse start
+    start = jrider.coarse_start(problem)
+    np.testing.assert_array_equal(res.starts[0], 0.0)
+    np.testing.assert_allclose(res.starts[1], start.params, rtol=0, atol=1e-14)
+    assert res.status[1] == "CONVERGED", res.status
+    assert res.best_feasible
+    assert res.best.objective <= min(res.solutions.objective[:2]) * (1 + 1e-12)
+    with pytest.raises(ValueError, match="include_coarse with include_zero needs n >= 2, got 1"):
+        multistart(problem, n=1, include_coarse=True)
+    with pytest.raises(TypeError, match="include_coarse needs a jrider Problem"):
+        multistart(problem.nlp, n=2, include_coarse=True)

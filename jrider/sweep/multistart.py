@@ -6,6 +6,7 @@ solve from n starts in one vmapped, sharded call and keep the distinct optima.
 """
 from __future__ import annotations
 
+import time
 from typing import NamedTuple, Optional
 
 import jax
@@ -111,7 +112,8 @@ def best_member(objective, violation, *, feasibility_tol: float = 1e-6):
 
 
 def multistart(problem, *, n: int = 64, seed: int = 0, spread: float = 0.5,
-               include_zero: bool = True, options: Optional[SolverOptions] = None,
+               include_zero: bool = True, include_coarse: bool = False,
+               options: Optional[SolverOptions] = None,
                chunk: Optional[int] = None, feasibility_tol: float = 1e-6,
                objective_rtol: float = 1e-6, params_tol: float = 1e-3, mesh=None,
                progress=None) -> MultistartResult:
@@ -120,13 +122,20 @@ def multistart(problem, *, n: int = 64, seed: int = 0, spread: float = 0.5,
     starts (``chunk`` as in :func:`jrider.sweep.sweep`: by default one slot per device on
     CPUs, min(n, 256) at once on accelerators), then return the best feasible member and the distinct local
     optima (:func:`cluster_optima`). A member is feasible when its max violation (scaled,
-    as the NLP scales its constraints) is <= ``feasibility_tol``."""
+    as the NLP scales its constraints) is <= ``feasibility_tol``. include_coarse: the
+    next start after a = 0 is :func:`jrider.coarse_start`'s (a Problem with more than 4
+    pieces; its solve, and its compile the first time, count in ``solve_seconds``), so that
+    the best member is never worse than the coarse-start solve."""
     n = int(n)
     if n < 1:
         raise ValueError(f"n must be >= 1, got {n}")
     if not spread >= 0:
         raise ValueError(f"spread must be >= 0, got {spread}")
-    _, nlp, base = _resolve(problem)
+    prob, nlp, base = _resolve(problem)
+    if include_coarse and prob is None:
+        raise TypeError("include_coarse needs a jrider Problem, not a bare NLP")
+    if include_coarse and n < 1 + bool(include_zero):
+        raise ValueError(f"include_coarse with include_zero needs n >= 2, got {n}")
     if nlp.linear_A is not None:
         b = np.asarray(jax.device_get(nlp.linear_b(base)))
         X0 = feasible_starts(np.asarray(nlp.linear_A), b, n, seed=seed, spread=spread,
@@ -136,8 +145,15 @@ def multistart(problem, *, n: int = 64, seed: int = 0, spread: float = 0.5,
         X0 = rng.normal(scale=spread, size=(n, nlp.n_params))
         if include_zero:
             X0[0] = 0.0
+    t_coarse = 0.0
+    if include_coarse:
+        from jrider.start import coarse_start
+        t0 = time.perf_counter()
+        X0[int(bool(include_zero))] = np.asarray(coarse_start(prob, options=options).params)
+        t_coarse = time.perf_counter() - t0
     sol, _, _, _, _, c_s, s_s = run_batch(problem, {}, X0, chunk=chunk,
                                           options=options, mesh=mesh, progress=progress)
+    s_s += t_coarse
     J = np.asarray(sol.objective)
     V = np.asarray(sol.max_violation)
     conv = np.asarray(sol.status) == Status.CONVERGED
