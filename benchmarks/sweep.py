@@ -101,19 +101,17 @@ def bench(n_pieces, sizes, *, serial, peers, chunks, repeats, meshes, ipopt_hess
         # x0="coarse": the 4-piece sweep first; both stages' times count
         run = lambda: sweep(problem, weights=W[:B], chunk=c, mesh=mesh, schedule=sched,
                             x0=None if start == "zero" else start)
-        both = lambda r: (r.solve_seconds + (r.coarse.solve_seconds if r.coarse else 0.0),
-                          r.compile_seconds + (r.coarse.compile_seconds if r.coarse else 0.0))
         res = run()
-        ts = [both(res)[0]]
+        ts = [res.total_solve_seconds]
         for _ in range(repeats - 1):
-            ts.append(both(run())[0])
+            ts.append(run().total_solve_seconds)
         t = statistics.median(ts)
         feas = res.feasible(FEAS_TOL)
         its_coarse = 0 if res.coarse is None else int(np.sum(res.coarse.solution.inner_iterations))
         jr.append(dict(start=start, B=B, chunk=res.chunk, schedule=sched, devices=int(res.n_devices), seconds=t,
                        per_second=B / t, iterations=int(np.sum(res.solution.inner_iterations)),
                        coarse_iterations=its_coarse,
-                       compile_seconds=both(res)[1], n_feasible=int(feas.sum()),
+                       compile_seconds=res.total_compile_seconds, n_feasible=int(feas.sum()),
                        statuses={s: res.status.count(s) for s in set(res.status)},
                        objective=res.objective.tolist(),
                        violation=np.asarray(res.solution.max_violation).tolist()))

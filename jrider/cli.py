@@ -375,8 +375,10 @@ def validate(args) -> dict:
         raise UsageError(f"--max-outer must be >= 1, got {args.max_outer}")
     if args.starts < 1:
         raise UsageError(f"--starts must be >= 1, got {args.starts}")
-    if args.start == "coarse" and args.pieces <= COARSE_PIECES:
-        raise UsageError(f"--start coarse needs --pieces > {COARSE_PIECES}, got {args.pieces}")
+    try:
+        start_kind(args)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
     if not (args.fps > 0 and math.isfinite(args.fps)):
         raise UsageError(f"--fps must be positive, got {args.fps:g}")
     if args.periodic and not args.markers:
@@ -489,7 +491,10 @@ def _best_of(result):
 
 def resolve_start(start: str, case: str, pieces: int) -> str:
     """"zero" or "coarse": what --start ("auto", "zero", "coarse") means for a case ("trot"
-    or "stop") and a piece count (auto: coarse for the trot from COARSE_FROM pieces)."""
+    or "stop") and a piece count (auto: coarse for the trot from COARSE_FROM pieces).
+    ValueError for coarse with too few pieces (both commands' check)."""
+    if start == "coarse" and pieces <= COARSE_PIECES:
+        raise ValueError(f"--start coarse needs --pieces > {COARSE_PIECES}, got {pieces}")
     if start != "auto":
         return start
     return "coarse" if case == "trot" and pieces >= COARSE_FROM else "zero"

@@ -224,8 +224,11 @@ class Problem:
         p = self.params.replace(**{k: (v if k in ("model", "saddle") else jnp.asarray(v, jnp.float64))
                                    for k, v in changes.items()})
         check_params(p)
-        nlp = dataclasses.replace(self.nlp, params=p)
-        return dataclasses.replace(self, params=p, nlp=nlp)
+        return self._at(p)
+
+    def _at(self, p: "ProblemParams") -> "Problem":
+        """This structure with params p (not checked)."""
+        return dataclasses.replace(self, params=p, nlp=dataclasses.replace(self.nlp, params=p))
 
     def with_pieces(self, n_pieces: int) -> "Problem":
         """The same problem (params, grid rule, constraints, quadrature) with the angles in
@@ -237,9 +240,7 @@ class Problem:
             spec = dataclasses.replace(self.spec, n_pieces=n_pieces)
             self._fns[key] = _build(self.name, spec, self.params, self.grid_rule,
                                     self.torque_constraints, self.n_gauss)
-        other = self._fns[key]
-        return dataclasses.replace(other, params=self.params,
-                                   nlp=dataclasses.replace(other.nlp, params=self.params))
+        return self._fns[key]._at(self.params)
 
     def initial_guess(self):
         """a = 0: the boundary posture held as still as the boundary rates allow."""

@@ -108,8 +108,6 @@ def run(args) -> int:
         if args.pieces < 1:
             raise ValueError("--pieces must be >= 1")
         start = resolve_start(args.start, args.problem, args.pieces)
-        if start == "coarse" and args.pieces <= COARSE_PIECES:
-            raise ValueError(f"--start coarse needs --pieces > {COARSE_PIECES}, got {args.pieces}")
         base = normalised_weights() if args.base == "normalised" else np.ones(12)
         W = _weights(args, base)
     except (ValueError, OSError) as e:
@@ -193,8 +191,7 @@ def write_results(problem, res, out: str, *, base, figures: bool = True, feasibi
         counts[s] = counts.get(s, 0) + 1
     J = np.asarray(sol.objective)
     # with coarse starts the 4-piece stage is part of the sweep's time
-    c_s = res.compile_seconds + (res.coarse.compile_seconds if res.coarse else 0.0)
-    s_s = res.solve_seconds + (res.coarse.solve_seconds if res.coarse else 0.0)
+    c_s, s_s = res.total_compile_seconds, res.total_solve_seconds
     summary = {
         "problem": problem.name, "n_params": int(problem.n_params), "members": int(res.size),
         "status_counts": counts, "n_feasible": int(feas.sum()), "feasibility_tol": feasibility_tol,

@@ -69,6 +69,16 @@ class SweepResult(NamedTuple):
         return int(self.x0.shape[0])
 
     @property
+    def total_compile_seconds(self) -> float:
+        """compile_seconds with the coarse stage's (x0="coarse"), if any."""
+        return self.compile_seconds + (self.coarse.compile_seconds if self.coarse else 0.0)
+
+    @property
+    def total_solve_seconds(self) -> float:
+        """solve_seconds with the coarse stage's (x0="coarse"), if any."""
+        return self.solve_seconds + (self.coarse.solve_seconds if self.coarse else 0.0)
+
+    @property
     def objective(self) -> np.ndarray:
         return np.asarray(self.solution.objective)
 
