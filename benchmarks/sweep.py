@@ -6,23 +6,25 @@ CasADi + IPOPT (exact Hessian via JAX) on the same jrider functions.
     python benchmarks/sweep.py --quick                  # B = 1 16, 4 serial members
     python benchmarks/sweep.py --sizes 1 16 --pieces 4 --serial 8 --json out.json
     python benchmarks/sweep.py --gpu                    # the batch on the GPU devices JAX sees
-    python benchmarks/sweep.py --schedule refill chunks # both schedules side by side
+    python benchmarks/sweep.py --schedule queue refill  # schedules side by side
     python benchmarks/sweep.py --chunk 1 16             # chunk sizes side by side
     python benchmarks/sweep.py --cpu-devices 1 2        # CPU meshes of 1 and 2 devices side by side
     python benchmarks/sweep.py --starts zero coarse     # a = 0 and the coarse-to-fine start
 
 On the CPU the host is split into as many JAX devices as the largest ``--cpu-devices``
-(default: 1 and one per core, side by side); each mesh takes the first N of them, and by
-default solves N members at once, one per device.
+(default: 1 and one per core, side by side); each mesh takes the first N of them. The
+default schedule there ("auto" without ``--chunk``) is the queue: one worker thread per
+core, each solving the next member on the first device (the mesh's size does not matter
+to it); with ``--chunk`` or ``--schedule refill`` a mesh solves its chunk at once, sharded.
 
 Weightings: log-uniform factors in [0.1, 10] on unit weights (seed 0); member k is the same
 weighting at every B. The serial peers solve only the first ``--serial`` members (default
 16), each from a = 0 like jrider's; their solutions per second are *extrapolated* from the
 mean time per solve (a serial peer's time is linear in B). jrider's time at each B is the
 warm wall-clock of the whole batch (compile excluded, reported separately: one
-compilation per chunk size), for each ``--schedule`` (``jrider.sweep.sweep``: "refill",
-finished members leave their slots after every round; "chunks", each chunk runs until its
-slowest member is done). Agreement: member by member on the serial subset, jrider's
+compilation per chunk size), for each ``--schedule`` (``jrider.sweep.sweep``: "queue",
+worker threads each taking the next member; "refill", finished members leave their slots
+after every round; "chunks", each chunk runs until its slowest member is done). Agreement: member by member on the serial subset, jrider's
 objective relative to each peer's, and whether jrider's member is feasible (violation
 <= 1e-6) and no higher than the peer's + 1e-6 relative.
 """
@@ -39,7 +41,7 @@ import jax
 import numpy as np
 
 import jrider
-from jrider.sweep import batch_mesh, log_uniform_weights, sweep, use_cpu_devices
+from jrider.sweep import SCHEDULES, batch_mesh, log_uniform_weights, sweep, use_cpu_devices
 
 import _peers
 from _timing import print_and_save
@@ -82,7 +84,7 @@ def agreement(rs, ref):
 
 
 def bench(n_pieces, sizes, *, serial, peers, chunks, repeats, meshes, ipopt_hessian="exact",
-          schedules=("refill",), starts=("zero",), log=print) -> dict:
+          schedules=("auto",), starts=("zero",), log=print) -> dict:
     problem = jrider.sitting_trot(n_pieces=n_pieces)
     n = problem.n_params
     W = log_uniform_weights(max(max(sizes), serial), low=0.1, high=10.0, seed=0)
@@ -108,14 +110,14 @@ def bench(n_pieces, sizes, *, serial, peers, chunks, repeats, meshes, ipopt_hess
         t = statistics.median(ts)
         feas = res.feasible(FEAS_TOL)
         its_coarse = 0 if res.coarse is None else int(np.sum(res.coarse.solution.inner_iterations))
-        jr.append(dict(start=start, B=B, chunk=res.chunk, schedule=sched, devices=int(res.n_devices), seconds=t,
+        jr.append(dict(start=start, B=B, chunk=res.chunk, schedule=res.schedule, devices=int(res.n_devices), seconds=t,
                        per_second=B / t, iterations=int(np.sum(res.solution.inner_iterations)),
                        coarse_iterations=its_coarse,
                        compile_seconds=res.total_compile_seconds, n_feasible=int(feas.sum()),
                        statuses={s: res.status.count(s) for s in set(res.status)},
                        objective=res.objective.tolist(),
                        violation=np.asarray(res.solution.max_violation).tolist()))
-        log(f"  jrider B={B:5d}, start {start} ({res.n_devices} device(s), chunk {res.chunk}, {sched}): "
+        log(f"  jrider B={B:5d}, start {start} ({res.n_devices} device(s), chunk {res.chunk}, {res.schedule}): "
             f"{t:.2f} s warm, {B / t:.2f} solutions/s, {jr[-1]['iterations']} iterations in all"
             + (f" (+{its_coarse} of the coarse stage)" if res.coarse else "")
             + f", compile {jr[-1]['compile_seconds']:.1f} s, {int(feas.sum())}/{B} feasible, {jr[-1]['statuses']}")
@@ -196,8 +198,9 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="B = 1 16, 4 serial members, 1 repeat")
     ap.add_argument("--ipopt-hessian", choices=("exact", "limited-memory"), default="exact",
                     help="IPOPT's Hessian: exact (JAX; compiles for minutes) or limited-memory BFGS")
-    ap.add_argument("--schedule", nargs="+", default=["refill"], choices=("refill", "chunks"),
-                    help="jrider's sweep schedule(s), run side by side")
+    ap.add_argument("--schedule", nargs="+", default=["auto"], choices=SCHEDULES,
+                    help="jrider's sweep schedule(s), run side by side (auto: the queue on CPUs "
+                         "without --chunk, refill otherwise)")
     ap.add_argument("--cpu-devices", type=int, nargs="+", default=None, metavar="N",
                     help="CPU meshes of N devices each, side by side (default: 1 and one per core)")
     ap.add_argument("--starts", nargs="+", default=["zero"], choices=("zero", "coarse"),

@@ -329,12 +329,57 @@ def _gradient_tangents(fn, z, seeds):
     return jax.vmap(lambda v: jax.jvp(grad, (z,), (v,))[1])(jnp.asarray(seeds))
 
 
-def _sum_over_times(H_t, D):
-    """sum_t D_tᵀ H_t D_t (n, n) from per-time blocks H_t (K, K, T) [k, l, t] and maps
-    D (T, K, n): a batched product and one (n, K T) x (K T, n) product (a three-operand
-    einsum ran 1.3x slower)."""
-    E = jnp.einsum("klt,tlm->tkm", H_t, D).reshape(-1, D.shape[-1])
-    return D.reshape(-1, D.shape[-1]).T @ E
+class JointBlocks(NamedTuple):
+    """A design map D (T, R n_j, n) [t, r n_j + j, :] whose row (r, j) is nonzero only in
+    joint j's columns (the joint-major layout of a: parameterisation.joint_slices), as
+    its blocks: basis (T, R, n_j, p) with p the most parameters of any joint (zero
+    padded), and keep (n,) the flat (j p + k) positions of a's entries, in a's order."""
+
+    basis: np.ndarray
+    keep: np.ndarray
+
+
+def _joint_blocks(D, joint_slices) -> JointBlocks:
+    T, Rj, n = D.shape
+    n_j = len(joint_slices)
+    R = Rj // n_j
+    p = max(sl.stop - sl.start for sl in joint_slices)
+    D4 = D.reshape(T, R, n_j, n)
+    basis = np.zeros((T, R, n_j, p))
+    keep = []
+    for j, sl in enumerate(joint_slices):
+        outside = np.delete(D4[:, :, j], np.arange(sl.start, sl.stop), axis=-1)
+        if np.any(outside != 0):
+            raise ValueError(f"joint {j}'s rows reach outside its parameters {sl}")
+        basis[:, :, j, :sl.stop - sl.start] = D4[:, :, j, sl]
+        keep.extend(j * p + np.arange(sl.stop - sl.start))
+    keep = np.asarray(keep)
+    if not np.array_equal(np.concatenate([np.arange(n)[sl] for sl in joint_slices]), np.arange(n)):
+        raise ValueError("joint_slices must tile a in order")
+    return JointBlocks(basis, keep)
+
+
+def _sum_over_times(H_t, D: JointBlocks):
+    """sum_t D_tᵀ H_t D_t (n, n) from per-time blocks H_t (K, K, T) [k, l, t], K = R n_j
+    (row r n_j + j), and a joint-block map D: each angle, rate or acceleration of joint j
+    depends only on joint j's p parameters, so D_t is block diagonal and the products are
+    over (R, p) blocks (the trot's Hessian at n_p = 8: 21 -> 8 Mflop; side by side, one
+    process, median of 300: 2.50 -> 2.31 ms, its Jacobian 2.08 -> 1.84 ms; fifteenth
+    session, 2-core CPU)."""
+    T, R, n_j, p = D.basis.shape
+    B = jnp.asarray(D.basis)
+    H5 = H_t.reshape(R, n_j, R, n_j, T)                              # [r, j, s, i, t]
+    E = jnp.einsum("rjsit,tsil->trjil", H5, B)
+    H = jnp.einsum("trjk,trjil->jkil", B, E).reshape(n_j * p, n_j * p)
+    return H[D.keep][:, D.keep]
+
+
+def _map_to_params(d, D: JointBlocks):
+    """d (..., K, T) [., r n_j + j, t] per-time derivatives in z -> (..., T, n) in a."""
+    T, R, n_j, p = D.basis.shape
+    d5 = d.reshape(d.shape[:-2] + (R, n_j, T))
+    out = jnp.einsum("...rjt,trjk->...tjk", d5, jnp.asarray(D.basis))
+    return out.reshape(out.shape[:-2] + (n_j * p,))[..., D.keep]
 
 
 def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
@@ -450,6 +495,7 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
     T_all = t_all.size
     dz_da = np.stack([m.G.reshape(T_all, 10, -1) for m in maps_all], axis=1)
     dz_da = dz_da.reshape(T_all, 30, spec.n_params)
+    dz_blocks = _joint_blocks(dz_da, spec.joint_slices)
     # The inverse dynamics at one time depends on a only through that time's 30 angles,
     # rates and accelerations and gives 13 outputs there (10 torques, the horse's force
     # and moment): 13 cotangents of reverse mode, each seeded at every time at once,
@@ -473,8 +519,7 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
         rows_o = jax.vmap(lambda c: dyn_vjp(c)[0])(
             tuple(jnp.asarray(c) for c in cot_seeds)).reshape(13, 30, T_all)   # [o, k, t]
         d_dz = (rows_o[:10], rows_o[10:12], rows_o[12])
-        dz = jnp.asarray(dz_da)
-        d_da = tuple(jnp.einsum("...kt,tkn->...tn", d, dz) for d in d_dz)
+        d_da = tuple(_map_to_params(d, dz_blocks) for d in d_dz)
         (res, tl), post_jvp = jax.linearize(lambda *o: _post(*o, p), *out)
         J_res, J_tl = jax.vmap(post_jvp, in_axes=-1, out_axes=-1)(*d_da)
         # the equalities by reverse mode too: n_eq (14) cotangents instead of n tangents
@@ -484,7 +529,7 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
 
     n_res, n_eq, n_eq_all = 13 * nq, int(live.size), int(vals.shape[1])
     T_eq = t_eq.size + 1
-    G_eq = maps_eq0.G.reshape(T_eq, 10, spec.n_params)
+    G_eq = _joint_blocks(maps_eq0.G.reshape(T_eq, 10, spec.n_params), spec.joint_slices)
     seeds_eq = np.broadcast_to(np.eye(10)[:, None, :], (10, T_eq, 10))
 
     def stacked_hessian(a, p, w):
@@ -522,14 +567,14 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
             jnp.concatenate([H_qq, H_qv, H_qa], axis=1),
             jnp.concatenate([jnp.swapaxes(H_qv, 0, 1), H_vv, zero], axis=1),
             jnp.concatenate([jnp.swapaxes(H_qa, 0, 1), zero, zero], axis=1)])   # [k, l, t]
-        H = _sum_over_times(Hz, jnp.asarray(dz_da))
+        H = _sum_over_times(Hz, dz_blocks)
         if n_eq:
             # each equality is xc(t) - xc(t0) (or the foot's): a sum of functions of
             # one time's angles, the same structure, 10 tangents
             w_all = jnp.zeros((n_eq_all,), w.dtype).at[live].set(w_h)
             He = _gradient_tangents(lambda th: jnp.dot(w_all, _equality_of(th, p)),
                                     maps_eq0(a, b), seeds_eq)          # [j, t, l]
-            H = H + _sum_over_times(jnp.moveaxis(He, 1, 2), jnp.asarray(G_eq))
+            H = H + _sum_over_times(jnp.moveaxis(He, 1, 2), G_eq)
         return H
 
     nlp = NLP(

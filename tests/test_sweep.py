@@ -158,7 +158,8 @@ AL_ONLY = SolverOptions(method="augmented_lagrangian")
 
 @pytest.fixture(scope="module")
 def al8():
-    """The refill scheduler's reference: the AL alone, one slot (the CPU default)."""
+    """The reference of the other schedules: the AL alone, by the CPU default ("queue":
+    one unbatched solve per member)."""
     return sweep(NLP_TINY, weights=W8, overrides={"torque_limits": TL8}, options=AL_ONLY)
 
 
@@ -203,6 +204,32 @@ def test_static_chunks_with_padding_equal_unchunked(sweep8, al8):
     assert r.status == sweep8.status
     with pytest.raises(ValueError, match="schedule"):
         sweep(NLP_TINY, weights=W8, schedule="fifo")
+
+
+def test_queue_is_the_cpu_default_and_equals_its_other_widths(sweep8, al8):
+    """schedule="auto" on this process's CPUs without a chunk is the work queue of
+    single-member solves in host threads; any number of workers gives the same numbers
+    (one compiled executable), for both stages, and progress sees each member once."""
+    from jrider.sweep import batch_mesh, default_workers, resolve_schedule
+    mesh = batch_mesh(jax.devices("cpu")[:1])
+    assert resolve_schedule("auto", None, mesh) == "queue"
+    assert resolve_schedule("auto", 4, mesh) == "refill"           # a chunk to batch
+    assert sweep8.schedule == "queue" and sweep8.n_devices == 1
+    assert sweep8.chunk == default_workers() >= 1
+    seen = []
+    r = sweep(NLP_TINY, weights=W8, overrides={"torque_limits": TL8}, schedule="queue", chunk=3,
+              progress=lambda done, total, s: seen.append((done, total)))
+    assert r.chunk == 3 and r.compile_seconds == 0.0           # sweep8's executable
+    # the interior point decides every member here (the infeasible one too): one call each
+    assert sorted(seen) == [(k, B8) for k in range(1, B8 + 1)], seen
+    np.testing.assert_array_equal(r.solution.params, sweep8.solution.params)
+    assert r.status == sweep8.status
+    al = sweep(NLP_TINY, weights=W8, overrides={"torque_limits": TL8}, schedule="queue", chunk=1,
+               options=AL_ONLY)
+    np.testing.assert_array_equal(al.solution.params, al8.solution.params)
+    assert al.status == al8.status and al.status[BAD] == "INFEASIBLE"
+    with pytest.raises(ValueError, match="chunk"):
+        sweep(NLP_TINY, weights=W8, schedule="queue", chunk=0)
 
 
 def test_sharded_equals_unsharded(sharded_proc, sweep8):

@@ -1,5 +1,6 @@
 """Batched sweeps over weightings, postures, riders and saddles, and multi-start solves:
-``vmap`` of the solver's rounds over slots that finished members hand on to the next
+on CPUs a work queue of single-member solves in host threads (``schedule="queue"``), on
+accelerators ``vmap`` of the solver over slots that finished members hand on to the next
 (``schedule="refill"``), sharded over a 1-D device mesh.
 
     res = jrider.sweep.sweep(problem, weights=log_uniform_weights(256, seed=0))
@@ -7,8 +8,8 @@
 
 See docs/sweep.md and :mod:`jrider.sweep.sharding` (several GPUs, several hosts).
 """
-from jrider.sweep.core import (SweepResult, default_chunk, member_angles, prepare_batch,
-                               run_batch, sweep)
+from jrider.sweep.core import (SCHEDULES, SweepResult, default_chunk, default_workers,
+                               member_angles, prepare_batch, resolve_schedule, run_batch, sweep)
 from jrider.sweep.designs import grid_weights, load_design, log_uniform_weights, simplex_weights
 from jrider.sweep.multistart import (LocalOptimum, MultistartResult, cluster_optima,
                                      feasible_starts, multistart)
@@ -17,7 +18,8 @@ from jrider.sweep.sharding import batch_mesh, use_cpu_devices
 __all__ = ["sweep", "SweepResult", "multistart", "MultistartResult", "LocalOptimum",
            "log_uniform_weights", "simplex_weights", "grid_weights", "load_design",
            "feasible_starts", "cluster_optima", "member_angles", "batch_mesh", "use_cpu_devices",
-           "prepare_batch", "run_batch", "default_chunk"]
+           "prepare_batch", "run_batch", "default_chunk", "default_workers", "resolve_schedule",
+           "SCHEDULES"]
 
 
 # ``jrider.sweep`` is both this package and, called, :func:`sweep`: the package can be

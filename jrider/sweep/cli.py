@@ -50,7 +50,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="weights the design factors multiply")
     p.add_argument("--problem", choices=("trot", "stop"), default="trot")
     p.add_argument("--pieces", type=int, default=4, help="pieces per joint angle (4: 10 parameters, 8: 50)")
-    p.add_argument("--chunk", type=int, default=None, help="members solved at once (default: one per device on CPUs, min(B, 256) on GPUs)")
+    p.add_argument("--chunk", type=int, default=None, help="members solved at once (default on CPUs: a queue of one worker thread per core, "
+                        "each solving one member; given on a CPU: vmapped slots of this many; "
+                        "on GPUs min(B, 256))")
     p.add_argument("--out", default="sweep_out", help="output directory")
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
     p.add_argument("--no-figures", action="store_true")
@@ -195,7 +197,7 @@ def write_results(problem, res, out: str, *, base, figures: bool = True, feasibi
     summary = {
         "problem": problem.name, "n_params": int(problem.n_params), "members": int(res.size),
         "status_counts": counts, "n_feasible": int(feas.sum()), "feasibility_tol": feasibility_tol,
-        "n_pareto": int(front.sum()), "chunk": int(res.chunk), "n_devices": int(res.n_devices),
+        "n_pareto": int(front.sum()), "chunk": int(res.chunk), "schedule": res.schedule, "n_devices": int(res.n_devices),
         "start": "zero" if res.coarse is None else "coarse",
         "compile_seconds": float(c_s), "solve_seconds": float(s_s),
         "solutions_per_second": float(res.size / s_s) if s_s > 0 else None,

@@ -1,6 +1,7 @@
-"""Batched solves: ``vmap`` of :func:`jrider.solver.solve` over a batch of problem
-parameters and/or starts, chunked (bounded memory, one compilation per chunk size) and
-sharded over a 1-D device mesh (see :mod:`jrider.sweep.sharding`).
+"""Batched solves of :func:`jrider.solver.solve` over a batch of problem parameters
+and/or starts: on CPUs a queue of single-member solves in host threads; on accelerators
+``vmap`` over chunks (bounded memory, one compilation per chunk size), sharded over a 1-D
+device mesh (see :mod:`jrider.sweep.sharding`).
 
     res = sweep(problem, weights=W)               # W (B, 12)
     res.solution.params  (B, n)    res.status  ('CONVERGED', 'INFEASIBLE', ...)
@@ -9,6 +10,7 @@ sharded over a 1-D device mesh (see :mod:`jrider.sweep.sharding`).
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
 from typing import Any, Callable, Mapping, NamedTuple, Optional
 
@@ -44,11 +46,14 @@ class SweepResult(NamedTuple):
                      None for a bare NLP.
     raw_terms:       (B, 12) the same integrals with unit weights: int T_i^2 dt
                      [(N m)^2 s], int M^2 dt [(N m)^2 s], int |F|^2 dt [N^2 s]; or None.
-    chunk:           members per compiled call; n_devices: devices of the mesh.
+    chunk:           members solved at once: per compiled call, or the worker threads
+                     of schedule "queue"; n_devices: devices used (the mesh's; 1 for
+                     "queue").
     compile_seconds: compilation time of this call (0 if cached); solve_seconds: the
                      rest (device time of all chunks, transfers included). With
                      x0="coarse" both are the problem's own stage's; coarse: the coarse
                      stage's SweepResult (else None).
+    schedule:        the schedule used ("queue", "refill" or "chunks"; "auto" resolved).
     """
 
     solution: Solution
@@ -63,6 +68,7 @@ class SweepResult(NamedTuple):
     compile_seconds: float
     solve_seconds: float
     coarse: Optional["SweepResult"] = None
+    schedule: str = "refill"
 
     @property
     def size(self) -> int:
@@ -300,8 +306,9 @@ def _chunk_indices(B: int, C: int):
         yield np.minimum(np.arange(start, start + C), B - 1), min(C, B - start)
 
 
-def _chunk_function(problem, nlp, options, mesh, keys):
-    """jit(shard_map(vmap(solve))) for one problem structure and set of varied fields."""
+def _member_function(problem, nlp, options):
+    """one(x0 (n,), varied, base) -> (Solution, weighted terms, unit-weight terms) of one
+    member (terms None for a bare NLP)."""
     def one(x0, varied, base):
         p = base.replace(**varied)
         sol = _solver.solve(nlp, x0=x0, params=p, options=options)
@@ -309,7 +316,55 @@ def _chunk_function(problem, nlp, options, mesh, keys):
             return sol, None, None
         return (sol,) + _member_terms(problem, sol.params, p)
 
+    return one
+
+
+def _chunk_function(problem, nlp, options, mesh, keys):
+    """jit(shard_map(vmap(solve))) for one problem structure and set of varied fields."""
+    one = _member_function(problem, nlp, options)
     return _cached("chunks", problem, nlp, options, mesh, keys, lambda: _mapped(mesh, one, 2))
+
+
+def _queue_function(problem, nlp, options, mesh, keys):
+    """jit(solve) of one member, for :func:`_run_queue` (cached like _chunk_function)."""
+    one = _member_function(problem, nlp, options)
+    return _cached("queue", problem, nlp, options, mesh, keys, lambda: jax.jit(one))
+
+
+def _run_queue(prob, nlp, base, batched, x0, workers, options, mesh, progress, count=None):
+    """A work queue: ``workers`` host threads, each taking the next member and solving it
+    with one compiled single-member solve on the mesh's first device, until the batch is
+    done. XLA's CPU runtime runs concurrent calls of one executable side by side (two
+    threads on a 2-core CPU: 1.8x the solutions per second of one, fifteenth session),
+    and no member waits for another, as members in a static chunk or a lockstep device
+    mesh do. Returns (Solution, terms, raw, compile_s, solve_s), host numpy, in member
+    order. count(out) -> 1 if progress reports the member as done (default: all)."""
+    from concurrent.futures import ThreadPoolExecutor, as_completed
+    B = int(x0.shape[0])
+    fn, store = _queue_function(prob, nlp, options, mesh, tuple(batched))
+    dev = mesh.devices.flat[0]
+    put = lambda tree: jax.device_put(tree, dev)
+    base_dev = put(base)
+    member = lambda i: (put(x0[i]), put(jax.tree_util.tree_map(lambda v: np.asarray(v)[i], batched)))
+    exe, compile_s = _compiled(fn, store, member(0) + (base_dev,))
+    outs: list = [None] * B
+    t0 = t_last = time.perf_counter()
+
+    def solve_one(i):
+        return i, jax.device_get(exe(*member(i), base_dev))
+
+    n_done = 0
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        for fut in as_completed([pool.submit(solve_one, i) for i in range(B)]):
+            i, out = fut.result()
+            outs[i] = out
+            n_done += 1 if count is None else count(jax.tree_util.tree_map(lambda v: np.asarray(v)[None], out))
+            if progress is not None:
+                t = time.perf_counter()
+                progress(n_done, B, t - t_last)
+                t_last = t
+    sol, terms, raw = jax.tree_util.tree_map(lambda *xs: np.stack(xs), *outs)
+    return sol, terms, raw, compile_s, time.perf_counter() - t0
 
 
 def _slot_functions(problem, nlp, options, mesh, keys):
@@ -425,33 +480,65 @@ def _compiled(fn, store, args):
     return exe, dt
 
 
+#: the schedules of :func:`sweep` ("auto" resolves to one of the others: resolve_schedule)
+SCHEDULES = ("auto", "queue", "refill", "chunks")
+
+
+def resolve_schedule(schedule: str, chunk: Optional[int], mesh) -> str:
+    """The schedule "auto" stands for: "queue" on the CPUs of this process when ``chunk``
+    is not given, "refill" otherwise (accelerators, several hosts, or a chunk to batch)."""
+    if schedule not in SCHEDULES:
+        raise ValueError(f"schedule must be one of {', '.join(map(repr, SCHEDULES))}, not {schedule!r}")
+    if schedule != "auto":
+        return schedule
+    local_cpus = jax.process_count() == 1 and all(d.platform == "cpu" for d in mesh.devices.flat)
+    return "queue" if local_cpus and chunk is None else "refill"
+
+
+def default_workers() -> int:
+    """Worker threads of the "queue" schedule when ``chunk`` is not given: the CPU cores
+    this process may run on."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:                      # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
 def run_batch(problem, batched, x0, *, chunk=None, options=None, mesh=None,
               progress: Optional[Callable[[int, int, float], None]] = None,
-              schedule: str = "refill"):
+              schedule: str = "auto"):
     """Solve B members (x0 (B, n), batched {field: (B, ...)}) on the mesh, ``chunk`` at a
     time, by ``schedule`` (see :func:`sweep`). Returns (Solution, terms, raw_terms, chunk,
-    n_devices, compile_s, solve_s), host numpy, in member order, padding dropped.
-    progress(done, B, seconds since the last call) is called whenever members finish
-    ("refill": after a round in which some did; "chunks": after each chunk)."""
+    n_devices, compile_s, solve_s, schedule), host numpy, in member order, padding
+    dropped; chunk and n_devices as used ("queue": worker threads, 1 device), schedule
+    as resolved. progress(done, B, seconds since the last call) is called whenever
+    members finish ("queue": each member; "refill": after a round in which some did;
+    "chunks": after each chunk)."""
     prob, nlp, base = _resolve(problem)
     options = SolverOptions() if options is None else options
-    if schedule not in ("refill", "chunks"):
-        raise ValueError(f"schedule must be 'refill' or 'chunks', not {schedule!r}")
     mesh = _sh.batch_mesh() if mesh is None else mesh
-    nd = _sh.n_devices(mesh)
+    schedule = resolve_schedule(schedule, chunk, mesh)
     B = int(x0.shape[0])
-    chunk = _sh.round_chunk(default_chunk(B, mesh) if chunk is None else chunk, nd)
+    if schedule == "queue":
+        if chunk is not None and int(chunk) < 1:
+            raise ValueError(f"chunk (worker threads of the queue) must be >= 1, got {chunk}")
+        chunk = default_workers() if chunk is None else int(chunk)
+        nd = 1
+        first = later = _run_queue
+    else:
+        nd = _sh.n_devices(mesh)
+        chunk = _sh.round_chunk(default_chunk(B, mesh) if chunk is None else chunk, nd)
+        first, later = _run_chunks, (_run_slots if schedule == "refill" else _run_chunks)
     method = options.method
-    run = _run_slots if schedule == "refill" else _run_chunks      # the AL's schedule
     if method == "augmented_lagrangian":
-        sol, terms, raw, c_s, s_s = run(prob, nlp, base, batched, x0, chunk, options, mesh,
-                                        progress)
-        return sol, terms, raw, chunk, nd, c_s, s_s
-    # the interior point on every member (chunks: it has no rounds to refill between),
-    # then, for "auto", the augmented Lagrangian on the members it gave no verdict
+        sol, terms, raw, c_s, s_s = later(prob, nlp, base, batched, x0, chunk, options, mesh,
+                                          progress)
+        return sol, terms, raw, chunk, nd, c_s, s_s, schedule
+    # the interior point on every member (refill: in chunks, it has no rounds to refill
+    # between), then, for "auto", the augmented Lagrangian on the members it gave no verdict
     ip_opt = dataclasses.replace(options, method="interior")
     auto = method == "auto"
-    sol, terms, raw, c_s, s_s = _run_chunks(
+    sol, terms, raw, c_s, s_s = first(
         prob, nlp, base, batched, x0, chunk, ip_opt, mesh, progress,
         count=(lambda out: int(np.sum(decided(out[0].status)))) if auto else None)
     redo = np.flatnonzero(~decided(sol.status)) if auto else np.zeros(0, int)
@@ -461,7 +548,7 @@ def run_batch(problem, batched, x0, *, chunk=None, options=None, mesh=None,
         sub = jax.tree_util.tree_map(lambda v: np.asarray(v)[redo], batched)
         sub_progress = None if progress is None else (
             lambda done, _b, dt: progress(n_ok + done, B, dt))
-        out = run(prob, nlp, base, sub, x0[redo], chunk, al_opt, mesh, sub_progress)
+        out = later(prob, nlp, base, sub, x0[redo], chunk, al_opt, mesh, sub_progress)
 
         def put(full, part):
             full = np.array(full)
@@ -470,7 +557,7 @@ def run_batch(problem, batched, x0, *, chunk=None, options=None, mesh=None,
         # (terms and raw are None without a Problem: no leaves, nothing to put)
         sol, terms, raw = jax.tree_util.tree_map(put, (sol, terms, raw), tuple(out[:3]))
         c_s, s_s = c_s + out[3], s_s + out[4]
-    return sol, terms, raw, chunk, nd, c_s, s_s
+    return sol, terms, raw, chunk, nd, c_s, s_s, schedule
 
 
 def _run_chunks(prob, nlp, base, batched, x0, chunk, options, mesh, progress, count=None):
@@ -519,9 +606,10 @@ def sweep(problem, *, weights=None, postures=None, models=None, saddles=None, x0
           chunk: Optional[int] = None, options: Optional[SolverOptions] = None,
           progress: Optional[Callable[[int, int, float], None]] = None,
           overrides: Optional[Mapping[str, Any]] = None, mesh=None,
-          schedule: str = "refill") -> SweepResult:
-    """Solve ``problem`` for a batch of parameters, all members in one compiled ``vmap``
-    per chunk, sharded over the devices (:mod:`jrider.sweep.sharding`).
+          schedule: str = "auto") -> SweepResult:
+    """Solve ``problem`` for a batch of parameters: on accelerators all members of a chunk
+    in one compiled ``vmap``, sharded over the devices (:mod:`jrider.sweep.sharding`); on
+    CPUs one compiled single-member solve per worker thread (``schedule``).
 
     weights (B, 12); postures (B, 10) rad; models: sequence of B RiderModel (same
     structure) or a RiderModel with batched leaves; saddles: likewise SaddleMotion;
@@ -529,24 +617,33 @@ def sweep(problem, *, weights=None, postures=None, models=None, saddles=None, x0
     (B, 10) N m, angle_limits (B, 10, 2) rad). Fields not given are the problem's.
     x0: (n,) or (B, n) starts (default a = 0), or "coarse": each member's
     :func:`jrider.coarse_start`, from a sweep of the same members on the 4-piece problem
-    first (its result in ``.coarse``; a Problem with more than 4 pieces only). chunk: members solved at once (default
-    :func:`default_chunk`: one per device on CPUs, min(B, 256) on accelerators), rounded
-    up to a multiple of the device count. schedule: "refill"
-    (default): ``chunk`` slots advance one round (an outer iteration and its KKT-Newton
-    try) at a time, and after each round the members that finished leave and the next
-    ones take their slots, so a slow member holds up no one but itself; "chunks": each
-    chunk of members runs to the end of its slowest member (the last chunk padded with
-    copies of the last member, same compiled code). Both give every member the same
-    iterates as a single solve. progress(done, B, seconds since the last call) whenever
-    members finish. mesh: a 1-D ``"batch"`` mesh (default every device). Members are
-    independent: a failed member has its own status.
+    first (its result in ``.coarse``; a Problem with more than 4 pieces only).
+
+    schedule (how the members are laid over the hardware):
+      "auto" (default): "queue" on the CPUs of this process when ``chunk`` is not given,
+        else "refill" (accelerators, several hosts, or a chunk to batch on a CPU).
+      "queue": ``chunk`` worker threads (default: the CPU cores this process may use),
+        each solving the next member with one compiled single-member solve on the mesh's
+        first device; no member waits for another.
+      "refill": ``chunk`` slots (default :func:`default_chunk`: one per device on CPUs,
+        min(B, 256) on accelerators, rounded up to a multiple of the device count),
+        vmapped and sharded over the mesh; they advance one round (an outer iteration
+        and its KKT-Newton try) at a time, and after each round the members that
+        finished leave and the next ones take their slots, so a slow member holds up no
+        one but itself (the augmented Lagrangian's stage; the interior point, which has
+        no rounds, runs in static chunks).
+      "chunks": each chunk of members runs to the end of its slowest member (the last
+        chunk padded with copies of the last member, same compiled code).
+    All give every member the same iterates as a single solve (up to rounding, as any
+    vmap width). progress(done, B, seconds since the last call) whenever members finish.
+    mesh: a 1-D ``"batch"`` mesh (default every device). Members are independent: a
+    failed member has its own status.
 
     With ``options.method`` "auto" (the default) every member is first solved by the
-    interior-point method, in static chunks of ``chunk``; the members it gave no verdict
-    (neither CONVERGED nor INFEASIBLE) are then solved by the augmented Lagrangian from
-    their starts, by ``schedule``. So each member gets what a single :func:`jrider.solve`
-    gives it. "interior" stops after
-    the first stage; "augmented_lagrangian" runs only the second.
+    interior-point method; the members it gave no verdict (neither CONVERGED nor
+    INFEASIBLE) are then solved by the augmented Lagrangian from their starts. So each
+    member gets what a single :func:`jrider.solve` gives it. "interior" stops after the
+    first stage; "augmented_lagrangian" runs only the second.
     """
     prob, nlp, base = _resolve(problem)
     first = None
@@ -557,13 +654,14 @@ def sweep(problem, *, weights=None, postures=None, models=None, saddles=None, x0
             schedule=schedule))
     batched, x0, B = prepare_batch(problem, weights=weights, postures=postures, models=models,
                                    saddles=saddles, overrides=overrides, x0=x0)
-    sol, terms, raw, chunk, nd, c_s, s_s = run_batch(problem, batched, x0, chunk=chunk,
-                                                     options=options, mesh=mesh, progress=progress,
-                                                     schedule=schedule)
+    sol, terms, raw, chunk, nd, c_s, s_s, schedule = run_batch(
+        problem, batched, x0, chunk=chunk, options=options, mesh=mesh, progress=progress,
+        schedule=schedule)
     used = base.replace(**{k: (v if k in ("model", "saddle") else np.asarray(v)) for k, v in batched.items()})
     return SweepResult(solution=sol, status=status_names(sol.status), params=used,
                        varied=tuple(batched), x0=x0, terms=terms, raw_terms=raw, chunk=chunk,
-                       n_devices=nd, compile_seconds=c_s, solve_seconds=s_s, coarse=first)
+                       n_devices=nd, compile_seconds=c_s, solve_seconds=s_s, coarse=first,
+                       schedule=schedule)
 
 
 def _coarse_stage(prob, kind, kwargs):

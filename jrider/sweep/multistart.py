@@ -151,7 +151,7 @@ def multistart(problem, *, n: int = 64, seed: int = 0, spread: float = 0.5,
         t0 = time.perf_counter()
         X0[int(bool(include_zero))] = np.asarray(coarse_start(prob, options=options).params)
         t_coarse = time.perf_counter() - t0
-    sol, _, _, _, _, c_s, s_s = run_batch(problem, {}, X0, chunk=chunk,
+    sol, _, _, _, _, c_s, s_s, _ = run_batch(problem, {}, X0, chunk=chunk,
                                           options=options, mesh=mesh, progress=progress)
     s_s += t_coarse
     J = np.asarray(sol.objective)
