@@ -28,6 +28,7 @@ import numpy as np
 
 from jrider import data
 from jrider import model as _m
+from jrider import dynamics_pairs as _pairs
 from jrider.dynamics import rnea_rows, rnea_rows_compact
 from jrider.kinematics import foot_com_offset, rider_com_offset
 from jrider.model import RiderModel, default_model
@@ -360,25 +361,23 @@ def _joint_blocks(D, joint_slices) -> JointBlocks:
 
 
 def _sum_over_times(H_t, D: JointBlocks):
-    """sum_t D_tᵀ H_t D_t (n, n) from per-time blocks H_t (K, K, T) [k, l, t], K = R n_j
+    """sum_t D_tᵀ H_t D_t (n, n) from per-time blocks H_t (T, K, K) [t, k, l], K = R n_j
     (row r n_j + j), and a joint-block map D: each angle, rate or acceleration of joint j
     depends only on joint j's p parameters, so D_t is block diagonal and the products are
-    over (R, p) blocks (the trot's Hessian at n_p = 8: 21 -> 8 Mflop; side by side, one
-    process, median of 300: 2.50 -> 2.31 ms, its Jacobian 2.08 -> 1.84 ms; fifteenth
-    session, 2-core CPU)."""
+    over (R, p) blocks (the trot's Hessian at n_p = 8: 21 -> 8 Mflop; fifteenth session)."""
     T, R, n_j, p = D.basis.shape
     B = jnp.asarray(D.basis)
-    H5 = H_t.reshape(R, n_j, R, n_j, T)                              # [r, j, s, i, t]
-    E = jnp.einsum("rjsit,tsil->trjil", H5, B)
+    H5 = H_t.reshape(T, R, n_j, R, n_j)                              # [t, r, j, s, i]
+    E = jnp.einsum("trjsi,tsil->trjil", H5, B)
     H = jnp.einsum("trjk,trjil->jkil", B, E).reshape(n_j * p, n_j * p)
     return H[D.keep][:, D.keep]
 
 
 def _map_to_params(d, D: JointBlocks):
-    """d (..., K, T) [., r n_j + j, t] per-time derivatives in z -> (..., T, n) in a."""
+    """d (T, ..., K) [t, ., r n_j + j] per-time derivatives in z -> (..., T, n) in a."""
     T, R, n_j, p = D.basis.shape
-    d5 = d.reshape(d.shape[:-2] + (R, n_j, T))
-    out = jnp.einsum("...rjt,trjk->...tjk", d5, jnp.asarray(D.basis))
+    d5 = d.reshape(d.shape[:-1] + (R, n_j))
+    out = jnp.einsum("t...rj,trjk->...tjk", d5, jnp.asarray(D.basis))
     return out.reshape(out.shape[:-2] + (n_j * p,))[..., D.keep]
 
 
@@ -498,29 +497,23 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
     dz_blocks = _joint_blocks(dz_da, spec.joint_slices)
     # The inverse dynamics at one time depends on a only through that time's 30 angles,
     # rates and accelerations and gives 13 outputs there (10 torques, the horse's force
-    # and moment): 13 cotangents of reverse mode, each seeded at every time at once,
-    # give all the per-time Jacobians, and dz_da maps them to a.
-    _e13 = np.eye(13)[:, :, None] * np.ones((1, 1, T_all))
-    cot_seeds = (_e13[:, :10], _e13[:, 10:12], _e13[:, 12])
-    # tangents along the angles, each seeded at every time (the Hessian's)
-    seeds_angles = np.broadcast_to(np.eye(10)[:, :, None], (10, 10, T_all))
+    # and moment): per-time Jacobians (13, 30) and weighted Hessians (30, 30), which
+    # dz_da maps to a.
 
     def stacked_and_jacobian(a, p):
         b = boundary_values(p.posture, p.rate, p.acceleration)
         th, thd, thdd = (m(a, b) for m in maps_all)
         _, rows = _saddle_rows(p, t_all)
-
-        def dyn(z):
-            out = rnea_rows_compact(p.model, rows, z[0], z[1], z[2])
-            return out.torques, out.horse_force, out.horse_moment
-
-        z = jnp.stack([th.T, thd.T, thdd.T])                  # (3, 10, T)
-        out, dyn_vjp = jax.vjp(dyn, z)
-        rows_o = jax.vmap(lambda c: dyn_vjp(c)[0])(
-            tuple(jnp.asarray(c) for c in cot_seeds)).reshape(13, 30, T_all)   # [o, k, t]
-        d_dz = (rows_o[:10], rows_o[10:12], rows_o[12])
+        q, qd, qdd = th.T, thd.T, thdd.T
+        out = rnea_rows_compact(p.model, rows, q, qd, qdd)
+        # the per-time Jacobians (13 outputs x 30 variables) in closed form, from the
+        # pair form of the dynamics (jrider.dynamics_pairs)
+        rows_o = _pairs.jacobian_rows(_pairs.pair_coefficients(p.model),
+                                      _pairs.pair_state(p.model, rows, q, qd, qdd))
+        d_dz = (rows_o[:, :10], rows_o[:, 10:12], rows_o[:, 12])     # [t, o, k]
         d_da = tuple(_map_to_params(d, dz_blocks) for d in d_dz)
-        (res, tl), post_jvp = jax.linearize(lambda *o: _post(*o, p), *out)
+        (res, tl), post_jvp = jax.linearize(
+            lambda *o: _post(*o, p), out.torques, out.horse_force, out.horse_moment)
         J_res, J_tl = jax.vmap(post_jvp, in_axes=-1, out_axes=-1)(*d_da)
         # the equalities by reverse mode too: n_eq (14) cotangents instead of n tangents
         h, eq_vjp = jax.vjp(lambda x: equality_live(x, p), a)
@@ -535,38 +528,19 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
     def stacked_hessian(a, p, w):
         # w·[r; g] = sum over times of a function of that time's 30 angles, rates and
         # accelerations alone, so its Hessian in those is block diagonal over times, and
-        # dz_da maps the blocks to a. It is linear in the inverse dynamics' outputs, and
-        # those are affine in the accelerations and, given the angles, in the squared
-        # absolute link rates u = w^2 (w = w_base + ANCESTRY qd; a planar chain has no
-        # terms w_i w_k, rnea_rows_compact's omega_sq): as phi(q, u, qdd), only the
-        # angles have curvature. So 10 tangents of its gradient along the angles (each
-        # seeded at every time at once) give the angle rows; the rate block is the
-        # curvature of u alone, ANCESTRYᵀ diag(2 dphi/du) ANCESTRY; the (rates, rates),
-        # (rates, accelerations) and (accelerations, accelerations) pairs have none but
-        # that. (Twice as fast as 20 tangents through qd.)
+        # dz_da maps the blocks to a. It is linear in the inverse dynamics' 13 outputs:
+        # the weights of the outputs at each time are the transpose of _post applied to
+        # (w_r, w_g), and the per-time blocks of the weighted outputs come in closed form
+        # from the pair form of the dynamics (jrider.dynamics_pairs).
         b = boundary_values(p.posture, p.rate, p.acceleration)
         th, thd, thdd = (m(a, b) for m in maps_all)
         _, rows = _saddle_rows(p, t_all)
         w_r, w_h, w_g = w[:n_res], w[n_res:n_res + n_eq], w[n_res + n_eq:]
-        anc = jnp.asarray(_m.ANCESTRY)                                    # (11, 10)
-
-        def phi(q, u, qdd):
-            out = rnea_rows_compact(p.model, rows, q, jnp.zeros_like(q), qdd, omega_sq=u)
-            res, tl = _post(out.torques, out.horse_force, out.horse_moment, p)
-            return jnp.dot(w_r, res) + jnp.dot(w_g, tl)
-
-        omega = rows.rate[None] + anc @ thd.T                             # (11, T)
-        q, qdd = th.T, thdd.T
-        grad_q = lambda q: jax.grad(phi, argnums=(0, 1, 2))(q, omega * omega, qdd)
-        (_, g_u, _), tangents = jax.linearize(grad_q, q)
-        H_qq, H_qu, H_qa = jax.vmap(tangents)(jnp.asarray(seeds_angles))   # [k, ., t]
-        H_qv = jnp.einsum("kmt,mt,mj->kjt", H_qu, 2.0 * omega, anc)       # d u/d qd = 2 w anc
-        H_vv = jnp.einsum("mi,mt,mj->ijt", anc, 2.0 * g_u, anc)
-        zero = jnp.zeros_like(H_qq)
-        Hz = jnp.concatenate([
-            jnp.concatenate([H_qq, H_qv, H_qa], axis=1),
-            jnp.concatenate([jnp.swapaxes(H_qv, 0, 1), H_vv, zero], axis=1),
-            jnp.concatenate([jnp.swapaxes(H_qa, 0, 1), zero, zero], axis=1)])   # [k, l, t]
+        zeros = (jnp.zeros((10, T_all)), jnp.zeros((2, T_all)), jnp.zeros((T_all,)))
+        w_t, w_f, w_m = jax.vjp(lambda *o: _post(*o, p), *zeros)[1]((w_r, w_g))
+        Hz = _pairs.weighted_hessian_blocks(
+            _pairs.pair_coefficients(p.model), _pairs.pair_state(p.model, rows, th.T, thd.T, thdd.T),
+            jnp.concatenate([w_t, w_f, w_m[None]]))                      # [t, k, l]
         H = _sum_over_times(Hz, dz_blocks)
         if n_eq:
             # each equality is xc(t) - xc(t0) (or the foot's): a sum of functions of
@@ -574,19 +548,20 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
             w_all = jnp.zeros((n_eq_all,), w.dtype).at[live].set(w_h)
             He = _gradient_tangents(lambda th: jnp.dot(w_all, _equality_of(th, p)),
                                     maps_eq0(a, b), seeds_eq)          # [j, t, l]
-            H = H + _sum_over_times(jnp.moveaxis(He, 1, 2), G_eq)
+            H = H + _sum_over_times(jnp.moveaxis(He, 1, 0), G_eq)
         return H
 
     nlp = NLP(
         n_params=spec.n_params, residual=residual, equality=equality_live,
         inequality=torque_ineq if torque_constraints else None,
         linear_A=A_lin, linear_b=linear_b, params=params, stacked=stacked,
-        # 13 cotangents against n tangents of jax.jacfwd (eleventh session, 2-core CPU,
-        # one process side by side, median of 100): n = 10: 1.59 vs 1.27 ms; n = 30:
-        # 3.12 vs 3.43 ms; n = 50: 3.79 vs 6.13 ms
+        # the closed-form per-time derivatives (pair form) against the reverse-mode
+        # Jacobian (13 cotangents) and the forward-over-reverse Hessian (10 tangents)
+        # they replace, n = 50, inside one compiled loop, fifteenth session: Jacobian
+        # 1.23 -> 0.60 ms, Hessian 1.48 -> 0.70 ms. At n = 10 plain jax.jacfwd /
+        # jax.hessian are kept: the structured pair ran 0.83 -> 0.65 ms there, but the
+        # thesis solve's time did not move (0.054 s either way)
         stacked_jacobian=stacked_and_jacobian if spec.n_params > 13 else None,
-        # 10 angle tangents against n tangents of jax.hessian's gradient: n = 10: 2.34 vs
-        # 2.29 ms; n = 30: 6.1 vs 19.0 ms; n = 50: 7.2 vs 27.7 ms (same compile times)
         stacked_hessian=stacked_hessian if spec.n_params > 13 else None,
         inequality_pairs=True)       # _torque_limits: [T/lim - 1; -T/lim - 1]
     fns = {k: jax.jit(f) for k, f in (("objective", objective), ("terms", terms),

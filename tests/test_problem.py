@@ -153,13 +153,13 @@ def test_joint_blocks_map_like_the_dense_design(trot8):
     D = np.stack([m.G.reshape(7, 10, -1) for m in spec.design_matrices(t)], axis=1).reshape(7, 30, -1)
     blocks = _joint_blocks(D, spec.joint_slices)
     rng = np.random.default_rng(11)
-    H_t = rng.normal(size=(30, 30, 7))
-    d = rng.normal(size=(4, 30, 7))
-    ref = np.einsum("tkn,klt,tlm->nm", D, H_t, D)
+    H_t = rng.normal(size=(7, 30, 30))
+    d = rng.normal(size=(7, 4, 30))
+    ref = np.einsum("tkn,tkl,tlm->nm", D, H_t, D)
     np.testing.assert_allclose(_sum_over_times(jnp.asarray(H_t), blocks), ref, rtol=1e-12,
                                atol=1e-12 * np.abs(ref).max())
     np.testing.assert_allclose(_map_to_params(jnp.asarray(d), blocks),
-                               np.einsum("okt,tkn->otn", d, D), rtol=1e-12, atol=1e-12)
+                               np.einsum("tok,tkn->otn", d, D), rtol=1e-12, atol=1e-12)
     D_bad = D.copy()
     D_bad[0, 3, 0] = 1.0                     # joint 3's angle on joint 0's parameter
     with pytest.raises(ValueError, match="joint 3"):
