@@ -14,10 +14,10 @@ F_j = S f, T_j = S n - r_j x F_j; the horse supplies the total.
 Two forms of the same algorithm: :func:`rnea_rows` walks the tree link by link (fast to
 run: XLA fuses the walk into a few loops), :func:`rnea_rows_compact` works on whole link
 arrays with static incidence matrices (a third of the operations: its derivatives compile
-about 7x faster; its forward-mode Jacobian runs about 2x slower). Since the eleventh
-session the problems' solver functions use the compact form throughout, with reverse-mode
-Jacobians (13 cotangents a time, as fast as the walk's 30 tangents) and Hessians that
-use its ``omega_sq`` input; the walk serves single evaluations (reports, the checked
+about 7x faster; its forward-mode Jacobian runs about 2x slower). The problems' solver
+functions evaluate the compact form, and take its per-time derivatives in closed form
+from the pair form of the same recursion (:mod:`jrider.dynamics_pairs`, fifteenth
+session); the walk serves single evaluations (reports, the checked
 ``inverse_dynamics``). ``python benchmarks/compile.py`` compares the two.
 """
 from __future__ import annotations

@@ -62,8 +62,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "projected: sweep(..., x0='coarse')), or auto (default: coarse for the "
                         "trot from 12 pieces, else zero; as jrider trot --start)")
     p.add_argument("--cpu-devices", type=int, default=None, metavar="N",
-                   help="split the CPU into N JAX devices, one member solving on each at once "
-                        "(default: one per core; 1: one member at a time)")
+                   help="split the CPU into N JAX devices (default: one per core), for the "
+                        "sharded schedules (--chunk); the CPU default, a queue of one worker "
+                        "thread per core, solves one member per core whatever N is")
     p.add_argument("--no-cache", action="store_true",
                    help="do not keep compiled programs on disk (default: $JRIDER_CACHE_DIR, "
                         "else ~/.cache/jrider/xla)")

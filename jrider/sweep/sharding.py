@@ -6,7 +6,10 @@ vmapped solver on its own slice with ``jax.shard_map``, so the members of one de
 never wait for another device's while-loop iterations. Chunk sizes are rounded up to a
 multiple of the device count.
 
-* one CPU:      a 1-device mesh by default: one member at a time.
+* one CPU:      a 1-device mesh by default; the sweep's default schedule there is not
+  the mesh but a queue of one worker thread per core (``schedule="queue"``, fifteenth
+  session), which keeps every core busy with no device split. The mesh matters for
+  ``schedule="refill"``/``"chunks"`` (a ``chunk`` given on a CPU):
 * every core of the CPU: ``jrider.sweep.use_cpu_devices(os.cpu_count())`` right after
   ``import jrider`` (before JAX's first computation) splits the host into that many JAX
   devices, one member solving on each at once (``jrider sweep`` and ``jrider trot
