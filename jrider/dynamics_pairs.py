@@ -128,17 +128,15 @@ class PairState(NamedTuple):
     G: jnp.ndarray
 
 
-def pair_state(model: RiderModel, base: BaseState, q, qd, qdd, omega_sq=None) -> PairState:
-    """q, qd, qdd (10, T); base in rows layout (fields (2, T) / (T,)); omega_sq (11, T)
-    replaces omega^2 in X if given (as in rnea_rows_compact)."""
+def pair_state(model: RiderModel, base: BaseState, q, qd, qdd) -> PairState:
+    """q, qd, qdd (10, T); base in rows layout (fields (2, T) / (T,))."""
     A = jnp.asarray(_ANC)
     phi = base.angle[None] + A @ (q + model.joint_offset[:, None])
     omega = base.rate[None] + A @ qd
     alpha = base.angular_acceleration[None] + A @ qdd
-    u = omega * omega if omega_sq is None else omega_sq
     e = jax.lax.complex(jnp.cos(phi), jnp.sin(phi))
     G = (base.acceleration[0] - model.gravity[0]) + 1j * (base.acceleration[1] - model.gravity[1])
-    return PairState(e, 1j * alpha - u, omega, G)
+    return PairState(e, 1j * alpha - omega * omega, omega, G)
 
 
 def values(c: PairCoefficients, st: PairState):
@@ -216,11 +214,10 @@ def weighted_hessian_blocks(c: PairCoefficients, st: PairState, w):
     # Aᵀ M A and Aᵀ diag(d) A as one matrix product each, for all blocks and times
     T = V.shape[0]
     full = jnp.stack([V + jnp.swapaxes(V, 1, 2), ImKE, ReKE * two_w[:, None, :]])
-    diags = jnp.stack([d_pp, colI + fPr, (colR - fPi) * two_w, -2.0 * g_u])
-    mapped = (full.reshape(3 * T, -1) @ _A_KRON).reshape(3, T, 10, 10) \
-        - (diags.reshape(4 * T, -1) @ _A_DIAG).reshape(4, T, 10, 10)[:3]
-    H_qq, H_qa, H_qv = mapped[0], mapped[1], mapped[2]
-    H_vv = -(diags[3] @ _A_DIAG).reshape(T, 10, 10)                # Aᵀ diag(2 df/du) A
+    diags = jnp.stack([d_pp, colI + fPr, (colR - fPi) * two_w, 2.0 * g_u])
+    on_diag = (diags.reshape(4 * T, -1) @ _A_DIAG).reshape(4, T, 10, 10)
+    H_qq, H_qa, H_qv = (full.reshape(3 * T, -1) @ _A_KRON).reshape(3, T, 10, 10) - on_diag[:3]
+    H_vv = on_diag[3]                                              # Aᵀ diag(2 df/du) A
     zero = jnp.zeros_like(H_qq)
     return jnp.concatenate([
         jnp.concatenate([H_qq, H_qv, H_qa], axis=2),
