@@ -125,7 +125,7 @@ def _common(p: argparse.ArgumentParser, case: str):
     g.add_argument("--seed", type=int, default=0, help="random seed of --starts (default 0)")
     g.add_argument("--cpu-devices", type=int, default=None, metavar="N",
                    help="with --starts: split the CPU into N JAX devices (default: one per "
-                        "core); the CPU default schedule, a queue of one worker thread per "
+                        "core); the CPU default schedule, one worker (process or thread) per "
                         "core, solves one start per core whatever N is")
     dev = g.add_mutually_exclusive_group()
     dev.add_argument("--gpu", action="store_true", help="run on the GPU (error if none)")

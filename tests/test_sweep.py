@@ -232,6 +232,66 @@ def test_queue_is_the_cpu_default_and_equals_its_other_widths(sweep8, al8):
         sweep(NLP_TINY, weights=W8, schedule="queue", chunk=0)
 
 
+def test_processes_equal_the_queue_and_keep_their_workers(sweep8):
+    """schedule="processes": worker processes pinned to cores, each running the program
+    compiled here (the 10-parameter trot). The same numbers as the queue's threads (one
+    executable), bit for bit; progress sees each member once; the next call reuses the
+    workers, and a dead worker is replaced; a worker's failure comes back with its
+    traceback; "auto" picks processes from PROCESSES_FROM members. A program XLA cannot
+    serialise (the tiny NLP's, on this jaxlib) runs in threads, with a warning."""
+    from jrider.sweep import PROCESSES_FROM, batch_mesh, default_workers, processes, resolve_schedule
+    if not processes.available():
+        pytest.skip("no sched_setaffinity on this platform")
+    mesh = batch_mesh(jax.devices("cpu")[:1])
+    many = "processes" if default_workers() > 1 else "queue"
+    assert resolve_schedule("auto", None, mesh, PROCESSES_FROM) == many
+    assert resolve_schedule("auto", None, mesh, PROCESSES_FROM - 1) == "queue"
+    assert resolve_schedule("auto", 4, mesh, PROCESSES_FROM) == "refill"
+    processes.shutdown()
+    trot = jrider.sitting_trot(n_pieces=4)
+    W3 = log_uniform_weights(3, low=0.1, high=10.0, seed=0)
+    ref = sweep(trot, weights=W3, schedule="queue", chunk=1)
+    seen = []
+    r = sweep(trot, weights=W3, schedule="processes", chunk=2,
+              progress=lambda done, total, s: seen.append((done, total)))
+    assert r.schedule == "processes" and r.chunk == 2 and r.n_devices == 1
+    assert r.compile_seconds > 0.0                     # the workers started and loaded it
+    assert sorted(seen) == [(k, 3) for k in range(1, 4)], seen
+    np.testing.assert_array_equal(r.solution.params, ref.solution.params)
+    np.testing.assert_array_equal(r.objective, ref.objective)
+    np.testing.assert_array_equal(r.terms, ref.terms)
+    assert r.status == ref.status
+    pids = [w.proc.pid for w in processes._POOL.workers]
+    again = sweep(trot, weights=W3[::-1], schedule="processes", chunk=2)
+    np.testing.assert_array_equal(again.objective, ref.objective[::-1])
+    assert [w.proc.pid for w in processes._POOL.workers] == pids
+    assert again.compile_seconds < r.compile_seconds   # nothing to start or load
+    processes._POOL.workers[0].proc.kill()
+    processes._POOL.workers[0].proc.wait()
+    again = sweep(trot, weights=W3, schedule="processes", chunk=2)
+    np.testing.assert_array_equal(again.objective, ref.objective)
+    assert [w.proc.pid for w in processes._POOL.workers] != pids
+    w = processes._POOL.workers[0]
+    w.send(("run", "no such program", 0, ()))
+    with pytest.raises(processes.WorkerError, match="KeyError"):
+        w.receive()
+    processes.shutdown()
+    assert processes._POOL is None
+    with pytest.raises(ValueError, match="chunk"):
+        sweep(NLP_TINY, weights=W8, schedule="processes", chunk=0)
+    import warnings
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        tiny = sweep(NLP_TINY, weights=W8, overrides={"torque_limits": TL8},
+                     schedule="processes", chunk=2)
+    np.testing.assert_array_equal(tiny.solution.params, sweep8.solution.params)
+    if tiny.schedule == "queue":
+        assert any("cannot be loaded by worker processes" in str(c.message) for c in caught)
+    else:
+        assert tiny.schedule == "processes"
+    processes.shutdown()
+
+
 def test_sharded_equals_unsharded(sharded_proc, sweep8):
     out, err = sharded_proc.communicate(timeout=600)
     assert sharded_proc.returncode == 0, err[-3000:]

@@ -1,5 +1,6 @@
 """Batched sweeps over weightings, postures, riders and saddles, and multi-start solves:
-on CPUs a work queue of single-member solves in host threads (``schedule="queue"``), on
+on CPUs a work queue of single-member solves in worker processes pinned to one core each
+(``schedule="processes"``, from 128 members) or in host threads (``"queue"``), on
 accelerators ``vmap`` of the solver over slots that finished members hand on to the next
 (``schedule="refill"``), sharded over a 1-D device mesh.
 
@@ -8,7 +9,7 @@ accelerators ``vmap`` of the solver over slots that finished members hand on to 
 
 See docs/sweep.md and :mod:`jrider.sweep.sharding` (several GPUs, several hosts).
 """
-from jrider.sweep.core import (SCHEDULES, SweepResult, default_chunk, default_workers,
+from jrider.sweep.core import (PROCESSES_FROM, SCHEDULES, SweepResult, default_chunk, default_workers,
                                member_angles, prepare_batch, resolve_schedule, run_batch, sweep)
 from jrider.sweep.designs import grid_weights, load_design, log_uniform_weights, simplex_weights
 from jrider.sweep.multistart import (LocalOptimum, MultistartResult, cluster_optima,
@@ -19,7 +20,7 @@ __all__ = ["sweep", "SweepResult", "multistart", "MultistartResult", "LocalOptim
            "log_uniform_weights", "simplex_weights", "grid_weights", "load_design",
            "feasible_starts", "cluster_optima", "member_angles", "batch_mesh", "use_cpu_devices",
            "prepare_batch", "run_batch", "default_chunk", "default_workers", "resolve_schedule",
-           "SCHEDULES"]
+           "SCHEDULES", "PROCESSES_FROM"]
 
 
 # ``jrider.sweep`` is both this package and, called, :func:`sweep`: the package can be

@@ -50,8 +50,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="weights the design factors multiply")
     p.add_argument("--problem", choices=("trot", "stop"), default="trot")
     p.add_argument("--pieces", type=int, default=4, help="pieces per joint angle (4: 10 parameters, 8: 50)")
-    p.add_argument("--chunk", type=int, default=None, help="members solved at once (default on CPUs: a queue of one worker thread per core, "
-                        "each solving one member; given on a CPU: vmapped slots of this many; "
+    p.add_argument("--chunk", type=int, default=None, help="members solved at once (default on CPUs: one worker per core, each solving "
+                        "the next member: processes pinned to a core from 128 members, "
+                        "threads below; given on a CPU: vmapped slots of this many; "
                         "on GPUs min(B, 256))")
     p.add_argument("--out", default="sweep_out", help="output directory")
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
@@ -63,7 +64,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "trot from 12 pieces, else zero; as jrider trot --start)")
     p.add_argument("--cpu-devices", type=int, default=None, metavar="N",
                    help="split the CPU into N JAX devices (default: one per core), for the "
-                        "sharded schedules (--chunk); the CPU default, a queue of one worker "
+                        "sharded schedules (--chunk); the CPU default, one worker process or "
                         "thread per core, solves one member per core whatever N is")
     p.add_argument("--no-cache", action="store_true",
                    help="do not keep compiled programs on disk (default: $JRIDER_CACHE_DIR, "

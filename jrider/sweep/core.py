@@ -1,5 +1,6 @@
 """Batched solves of :func:`jrider.solver.solve` over a batch of problem parameters
-and/or starts: on CPUs a queue of single-member solves in host threads; on accelerators
+and/or starts: on CPUs a queue of single-member solves in worker processes pinned to a
+core each (:mod:`jrider.sweep.processes`) or in host threads; on accelerators
 ``vmap`` over chunks (bounded memory, one compilation per chunk size), sharded over a 1-D
 device mesh (see :mod:`jrider.sweep.sharding`).
 
@@ -12,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import time
+import warnings
 from typing import Any, Callable, Mapping, NamedTuple, Optional
 
 import jax
@@ -24,6 +26,7 @@ from jrider.nlp import NLP
 from jrider.problem import Problem, ProblemParams, TERM_NAMES, check_params
 from jrider.solver import Solution, SolverOptions, Status
 from jrider.solver.result import decided
+from jrider.sweep import processes as _proc
 from jrider.sweep import sharding as _sh
 
 #: default chunk on accelerators: members solved at once (rounded up to a multiple of
@@ -46,14 +49,16 @@ class SweepResult(NamedTuple):
                      None for a bare NLP.
     raw_terms:       (B, 12) the same integrals with unit weights: int T_i^2 dt
                      [(N m)^2 s], int M^2 dt [(N m)^2 s], int |F|^2 dt [N^2 s]; or None.
-    chunk:           members solved at once: per compiled call, or the worker threads
-                     of schedule "queue"; n_devices: devices used (the mesh's; 1 for
-                     "queue").
-    compile_seconds: compilation time of this call (0 if cached); solve_seconds: the
+    chunk:           members solved at once: per compiled call, or the workers of
+                     schedules "processes" and "queue"; n_devices: devices used (the
+                     mesh's; 1 for those two).
+    compile_seconds: compilation time of this call (0 if cached; "processes": with
+                     starting the workers and loading the program); solve_seconds: the
                      rest (device time of all chunks, transfers included). With
                      x0="coarse" both are the problem's own stage's; coarse: the coarse
                      stage's SweepResult (else None).
-    schedule:        the schedule used ("queue", "refill" or "chunks"; "auto" resolved).
+    schedule:        the schedule used ("processes", "queue", "refill" or "chunks"; "auto"
+                     resolved).
     """
 
     solution: Solution
@@ -331,38 +336,61 @@ def _queue_function(problem, nlp, options, mesh, keys):
     return _cached("queue", problem, nlp, options, mesh, keys, lambda: jax.jit(one))
 
 
-def _run_queue(prob, nlp, base, batched, x0, workers, options, mesh, progress, count=None):
-    """A work queue: ``workers`` host threads, each taking the next member and solving it
-    with one compiled single-member solve on the mesh's first device, until the batch is
-    done. XLA's CPU runtime runs concurrent calls of one executable side by side (two
-    threads on a 2-core CPU: 1.8x the solutions per second of one, fifteenth session),
-    and no member waits for another, as members in a static chunk or a lockstep device
-    mesh do. Returns (Solution, terms, raw, compile_s, solve_s), host numpy, in member
-    order. count(out) -> 1 if progress reports the member as done (default: all)."""
-    from concurrent.futures import ThreadPoolExecutor, as_completed
+def _run_queue(prob, nlp, base, batched, x0, workers, options, mesh, progress, count=None,
+               processes=False):
+    """A work queue: ``workers`` host threads (or, ``processes``, worker processes pinned
+    to one core each: :mod:`jrider.sweep.processes`), each taking the next member and
+    solving it with one compiled single-member solve, until the batch is done. XLA's CPU
+    runtime runs concurrent calls of one executable side by side (two threads on a
+    2-core CPU: 1.8x the solutions per second of one, fifteenth session; two pinned
+    processes: 1.3-1.4x the two threads, sixteenth session), and no member waits for
+    another, as members in a static chunk or a lockstep device mesh do. Returns
+    (Solution, terms, raw, compile_s, solve_s), host numpy, in member order; with
+    processes compile_s includes starting the workers and loading the program into
+    them. count(out) -> 1 if progress reports the member as done (default: all)."""
     B = int(x0.shape[0])
     fn, store = _queue_function(prob, nlp, options, mesh, tuple(batched))
     dev = mesh.devices.flat[0]
     put = lambda tree: jax.device_put(tree, dev)
     base_dev = put(base)
-    member = lambda i: (put(x0[i]), put(jax.tree_util.tree_map(lambda v: np.asarray(v)[i], batched)))
+    host = lambda i: (x0[i], jax.tree_util.tree_map(lambda v: np.asarray(v)[i], batched))
+    member = lambda i: put(host(i))
     exe, compile_s = _compiled(fn, store, member(0) + (base_dev,))
     outs: list = [None] * B
     t0 = t_last = time.perf_counter()
-
-    def solve_one(i):
-        return i, jax.device_get(exe(*member(i), base_dev))
-
     n_done = 0
-    with ThreadPoolExecutor(max_workers=workers) as pool:
-        for fut in as_completed([pool.submit(solve_one, i) for i in range(B)]):
-            i, out = fut.result()
-            outs[i] = out
-            n_done += 1 if count is None else count(jax.tree_util.tree_map(lambda v: np.asarray(v)[None], out))
-            if progress is not None:
-                t = time.perf_counter()
-                progress(n_done, B, t - t_last)
-                t_last = t
+
+    def done(i, out):
+        nonlocal n_done, t_last
+        outs[i] = out
+        n_done += 1 if count is None else count(jax.tree_util.tree_map(lambda v: np.asarray(v)[None], out))
+        if progress is not None:
+            t = time.perf_counter()
+            progress(n_done, B, t - t_last)
+            t_last = t
+
+    if processes:
+        key = ("blob", id(exe))
+        if key not in store:
+            try:
+                store[key] = _proc.serialise(exe)
+            except _proc.NotSerialisable as e:
+                store[key] = e
+        if isinstance(store[key], Exception):
+            raise _proc.NotSerialisable(str(store[key]), compile_s)
+        setup = _proc.run_members(workers, ("jrider", id(exe)), lambda: store[key],
+                                  (jax.device_get(base),), [host(i) for i in range(B)], done)
+        compile_s += setup
+        t0 += setup
+    else:
+        from concurrent.futures import ThreadPoolExecutor, as_completed
+
+        def solve_one(i):
+            return i, jax.device_get(exe(*member(i), base_dev))
+
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            for fut in as_completed([pool.submit(solve_one, i) for i in range(B)]):
+                done(*fut.result())
     sol, terms, raw = jax.tree_util.tree_map(lambda *xs: np.stack(xs), *outs)
     return sol, terms, raw, compile_s, time.perf_counter() - t0
 
@@ -481,18 +509,30 @@ def _compiled(fn, store, args):
 
 
 #: the schedules of :func:`sweep` ("auto" resolves to one of the others: resolve_schedule)
-SCHEDULES = ("auto", "queue", "refill", "chunks")
+SCHEDULES = ("auto", "processes", "queue", "refill", "chunks")
 
 
-def resolve_schedule(schedule: str, chunk: Optional[int], mesh) -> str:
-    """The schedule "auto" stands for: "queue" on the CPUs of this process when ``chunk``
-    is not given, "refill" otherwise (accelerators, several hosts, or a chunk to batch)."""
+#: "auto" runs a CPU sweep of at least this many members in worker processes: starting
+#: them and loading the program into them takes about 7 s once (2-core CPU, sixteenth
+#: session), which the 1.3-1.5x faster members repay over about 150 members at 50
+#: parameters (later calls in the process reuse the workers)
+PROCESSES_FROM = 128
+
+
+def resolve_schedule(schedule: str, chunk: Optional[int], mesh, n_members: Optional[int] = None) -> str:
+    """The schedule "auto" stands for. On the CPUs of this process without ``chunk``:
+    "processes" for ``n_members`` >= PROCESSES_FROM where the platform pins processes
+    to cores (Linux) and this process may use more than one core, else "queue".
+    Otherwise (accelerators, several hosts, or a chunk to batch) "refill"."""
     if schedule not in SCHEDULES:
         raise ValueError(f"schedule must be one of {', '.join(map(repr, SCHEDULES))}, not {schedule!r}")
     if schedule != "auto":
         return schedule
     local_cpus = jax.process_count() == 1 and all(d.platform == "cpu" for d in mesh.devices.flat)
-    return "queue" if local_cpus and chunk is None else "refill"
+    if not local_cpus or chunk is not None:
+        return "refill"
+    many = n_members is not None and n_members >= PROCESSES_FROM
+    return "processes" if many and _proc.available() and default_workers() > 1 else "queue"
 
 
 def default_workers() -> int:
@@ -510,30 +550,35 @@ def run_batch(problem, batched, x0, *, chunk=None, options=None, mesh=None,
     """Solve B members (x0 (B, n), batched {field: (B, ...)}) on the mesh, ``chunk`` at a
     time, by ``schedule`` (see :func:`sweep`). Returns (Solution, terms, raw_terms, chunk,
     n_devices, compile_s, solve_s, schedule), host numpy, in member order, padding
-    dropped; chunk and n_devices as used ("queue": worker threads, 1 device), schedule
-    as resolved. progress(done, B, seconds since the last call) is called whenever
-    members finish ("queue": each member; "refill": after a round in which some did;
+    dropped; chunk and n_devices as used ("processes", "queue": workers, 1 device),
+    schedule as resolved. progress(done, B, seconds since the last call) is called whenever
+    members finish ("processes", "queue": each member; "refill": after a round in which some did;
     "chunks": after each chunk)."""
     prob, nlp, base = _resolve(problem)
     options = SolverOptions() if options is None else options
     mesh = _sh.batch_mesh() if mesh is None else mesh
-    schedule = resolve_schedule(schedule, chunk, mesh)
     B = int(x0.shape[0])
-    if schedule == "queue":
+    schedule = resolve_schedule(schedule, chunk, mesh, B)
+    if schedule in ("queue", "processes"):
         if chunk is not None and int(chunk) < 1:
-            raise ValueError(f"chunk (worker threads of the queue) must be >= 1, got {chunk}")
+            raise ValueError(f"chunk (workers of the {schedule!r} schedule) must be >= 1, got {chunk}")
+        if schedule == "processes" and not _proc.available():
+            raise ValueError("schedule 'processes' needs a platform that pins processes to "
+                             "cores (Linux); use 'queue'")
         chunk = default_workers() if chunk is None else int(chunk)
         nd = 1
-        first = later = _run_queue
+        used = [schedule]
+        first = later = _queue_stage(used)
     else:
         nd = _sh.n_devices(mesh)
         chunk = _sh.round_chunk(default_chunk(B, mesh) if chunk is None else chunk, nd)
         first, later = _run_chunks, (_run_slots if schedule == "refill" else _run_chunks)
+        used = [schedule]
     method = options.method
     if method == "augmented_lagrangian":
         sol, terms, raw, c_s, s_s = later(prob, nlp, base, batched, x0, chunk, options, mesh,
                                           progress)
-        return sol, terms, raw, chunk, nd, c_s, s_s, schedule
+        return sol, terms, raw, chunk, nd, c_s, s_s, used[0]
     # the interior point on every member (refill: in chunks, it has no rounds to refill
     # between), then, for "auto", the augmented Lagrangian on the members it gave no verdict
     ip_opt = dataclasses.replace(options, method="interior")
@@ -557,7 +602,27 @@ def run_batch(problem, batched, x0, *, chunk=None, options=None, mesh=None,
         # (terms and raw are None without a Problem: no leaves, nothing to put)
         sol, terms, raw = jax.tree_util.tree_map(put, (sol, terms, raw), tuple(out[:3]))
         c_s, s_s = c_s + out[3], s_s + out[4]
-    return sol, terms, raw, chunk, nd, c_s, s_s, schedule
+    return sol, terms, raw, chunk, nd, c_s, s_s, used[0]
+
+
+def _queue_stage(used: list):
+    """A stage of run_batch: _run_queue in worker processes (used[0] == "processes") or
+    threads. A program that worker processes cannot load (XLA cannot serialise every
+    CPU program) runs in threads instead, with a warning, and used[0] becomes "queue"
+    for the next stage and the result."""
+    def stage(*args, **kw):
+        if used[0] == "processes":
+            try:
+                return _run_queue(*args, processes=True, **kw)
+            except _proc.NotSerialisable as e:
+                warnings.warn(f"jrider.sweep: the compiled solve cannot be loaded by worker "
+                              f"processes ({e}); solving the members in threads "
+                              f"(schedule 'queue') instead", RuntimeWarning, stacklevel=4)
+                used[0] = "queue"
+                out = _run_queue(*args, **kw)
+                return out[:3] + (out[3] + e.compile_seconds,) + out[4:]
+        return _run_queue(*args, **kw)
+    return stage
 
 
 def _run_chunks(prob, nlp, base, batched, x0, chunk, options, mesh, progress, count=None):
@@ -620,11 +685,18 @@ def sweep(problem, *, weights=None, postures=None, models=None, saddles=None, x0
     first (its result in ``.coarse``; a Problem with more than 4 pieces only).
 
     schedule (how the members are laid over the hardware):
-      "auto" (default): "queue" on the CPUs of this process when ``chunk`` is not given,
-        else "refill" (accelerators, several hosts, or a chunk to batch on a CPU).
-      "queue": ``chunk`` worker threads (default: the CPU cores this process may use),
-        each solving the next member with one compiled single-member solve on the mesh's
-        first device; no member waits for another.
+      "auto" (default): on the CPUs of this process when ``chunk`` is not given,
+        "processes" for PROCESSES_FROM (128) members or more (on Linux, with more than
+        one core to use), "queue" for fewer; else "refill" (accelerators, several
+        hosts, or a chunk to batch on a CPU).
+      "processes": ``chunk`` worker processes (default: the CPU cores this process may
+        use), each pinned to one core and running the single-member solve compiled
+        once here (:mod:`jrider.sweep.processes`), each taking the next member. The
+        fastest on a CPU (2 cores: 1.3-1.5x the queue), the workers cost about 7 s to
+        start and load the program, once per process. They stay alive for later
+        calls, and close at exit.
+      "queue": the same with ``chunk`` worker threads of this process, on the mesh's
+        first device: no start-up cost, but the threads share XLA's thread pool.
       "refill": ``chunk`` slots (default :func:`default_chunk`: one per device on CPUs,
         min(B, 256) on accelerators, rounded up to a multiple of the device count),
         vmapped and sharded over the mesh; they advance one round (an outer iteration

@@ -119,8 +119,8 @@ def multistart(problem, *, n: int = 64, seed: int = 0, spread: float = 0.5,
                progress=None) -> MultistartResult:
     """Solve ``problem`` from n starts drawn inside the angle box (see
     :func:`feasible_starts`; spread in units of the design vector) as a sweep over the
-    starts (``chunk`` as in :func:`jrider.sweep.sweep`: by default a queue of one worker
-    thread per core on CPUs, min(n, 256) at once on accelerators), then return the best feasible member and the distinct local
+    starts (``chunk`` as in :func:`jrider.sweep.sweep`: by default one worker per core
+    on CPUs, processes from 128 starts and threads below, min(n, 256) at once on accelerators), then return the best feasible member and the distinct local
     optima (:func:`cluster_optima`). A member is feasible when its max violation (scaled,
     as the NLP scales its constraints) is <= ``feasibility_tol``. include_coarse: the
     next start after a = 0 is :func:`jrider.coarse_start`'s (a Problem with more than 4

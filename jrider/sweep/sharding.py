@@ -7,8 +7,9 @@ never wait for another device's while-loop iterations. Chunk sizes are rounded u
 multiple of the device count.
 
 * one CPU:      a 1-device mesh by default; the sweep's default schedule there is not
-  the mesh but a queue of one worker thread per core (``schedule="queue"``, fifteenth
-  session), which keeps every core busy with no device split. The mesh matters for
+  the mesh but a queue of one worker per core (``schedule="processes"``, worker
+  processes pinned to a core each, from 128 members, sixteenth session; ``"queue"``,
+  threads, below), which keeps every core busy with no device split. The mesh matters for
   ``schedule="refill"``/``"chunks"`` (a ``chunk`` given on a CPU):
 * every core of the CPU: ``jrider.sweep.use_cpu_devices(os.cpu_count())`` right after
   ``import jrider`` (before JAX's first computation) splits the host into that many JAX
