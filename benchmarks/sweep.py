@@ -13,17 +13,19 @@ CasADi + IPOPT (exact Hessian via JAX) on the same jrider functions.
 
 On the CPU the host is split into as many JAX devices as the largest ``--cpu-devices``
 (default: 1 and one per core, side by side); each mesh takes the first N of them. The
-default schedule there ("auto" without ``--chunk``) is the queue: one worker thread per
-core, each solving the next member on the first device (the mesh's size does not matter
-to it); with ``--chunk`` or ``--schedule refill`` a mesh solves its chunk at once, sharded.
+default schedule there ("auto" without ``--chunk``) is a queue of one worker per core,
+each solving the next member: worker processes pinned to a core each from 128 members,
+threads on the first device below (the mesh's size does not matter to either); with ``--chunk`` or ``--schedule refill`` a mesh solves its chunk at once, sharded.
 
 Weightings: log-uniform factors in [0.1, 10] on unit weights (seed 0); member k is the same
 weighting at every B. The serial peers solve only the first ``--serial`` members (default
 16), each from a = 0 like jrider's; their solutions per second are *extrapolated* from the
 mean time per solve (a serial peer's time is linear in B). jrider's time at each B is the
 warm wall-clock of the whole batch (compile excluded, reported separately: one
-compilation per chunk size), for each ``--schedule`` (``jrider.sweep.sweep``: "queue",
-worker threads each taking the next member; "refill", finished members leave their slots
+compilation per chunk size, and for "processes" the workers' start and load, paid once
+per process, so the first of the repeats), for each ``--schedule`` (``jrider.sweep.sweep``:
+"processes", worker processes pinned to one core each, each taking the next member;
+"queue", the same in worker threads; "refill", finished members leave their slots
 after every round; "chunks", each chunk runs until its slowest member is done). Agreement: member by member on the serial subset, jrider's
 objective relative to each peer's, and whether jrider's member is feasible (violation
 <= 1e-6) and no higher than the peer's + 1e-6 relative.
