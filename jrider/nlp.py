@@ -58,6 +58,13 @@ class NLP:
                 problems: 10 per-time tangents of the inverse dynamics' gradient along
                 the angles, the rates entering only through the squared link rates,
                 and 10 of the equalities').
+    stacked_derivatives: (a, p, weights) -> (F, JF, H): F = [r; h; g], its Jacobian JF,
+                and H = the Hessian of w·F in a + JFᵀ diag(d) JF, where (w, d) =
+                weights(F) (w not differentiated), or None (then ``stack_and_jacobian``,
+                ``hessian`` and the product). The interior point's iteration needs all
+                three at one point, its weights depending on F: give it when they share
+                work (jrider's problems: the pair form's state once, and the Gram part
+                summed over times with the second-order blocks).
     inequality_pairs: True declares that the nonlinear inequalities are two-sided limits,
                 g = [u(a) - c1; -u(a) - c2]: the Jacobian's second half is exactly the
                 negated first half (the solver's QP then does half the work). A wrong
@@ -75,6 +82,7 @@ class NLP:
     stacked_jacobian: Optional[Callable[[Any, Any], Any]] = None
     stacked_compact: Optional[Callable[[Any, Any], Any]] = None
     stacked_hessian: Optional[Callable[[Any, Any, Any], Any]] = None
+    stacked_derivatives: Optional[Callable[[Any, Any, Any], Any]] = None
     inequality_pairs: bool = False
 
     def stack(self, a, p):
@@ -111,6 +119,15 @@ class NLP:
         if self.stacked_hessian is not None:
             return self.stacked_hessian(a, p, w)
         return jax.hessian(lambda x: jnp.dot(w, self.stack_compact(x, p)))(a)
+
+    def derivatives(self, a, p, weights):
+        """(F (M,), JF (M, n), H (n, n)) at a: F = [r; h; g], JF its Jacobian, H the
+        Hessian of w·F plus JFᵀ diag(d) JF, for (w, d) = weights(F), both (M,)."""
+        if self.stacked_derivatives is not None:
+            return self.stacked_derivatives(a, p, weights)
+        F, JF = self.stack_and_jacobian(a, p)
+        w, d = weights(F)
+        return F, JF, self.hessian(a, p, w) + JF.T @ (d[:, None] * JF)
 
     # Convenience evaluations at the default parameters.
     def objective(self, a, params=None):

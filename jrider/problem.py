@@ -500,7 +500,10 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
     # and moment): per-time Jacobians (13, 30) and weighted Hessians (30, 30), which
     # dz_da maps to a.
 
-    def stacked_and_jacobian(a, p):
+    def _first_order(a, p):
+        """[r; h; g], its Jacobian, and what the second order reuses: the pair form's
+        coefficients and state, the per-time Jacobians rows_o (T, 13, 30) [t, o, k],
+        and _post's linear part (outputs -> rows) at this point."""
         b = boundary_values(p.posture, p.rate, p.acceleration)
         th, thd, thdd = (m(a, b) for m in maps_all)
         _, rows = _saddle_rows(p, t_all)
@@ -508,48 +511,82 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
         out = rnea_rows_compact(p.model, rows, q, qd, qdd)
         # the per-time Jacobians (13 outputs x 30 variables) in closed form, from the
         # pair form of the dynamics (jrider.dynamics_pairs)
-        rows_o = _pairs.jacobian_rows(_pairs.pair_coefficients(p.model),
-                                      _pairs.pair_state(p.model, rows, q, qd, qdd))
+        coef = _pairs.pair_coefficients(p.model)
+        state = _pairs.pair_state(p.model, rows, q, qd, qdd)
+        rows_o = _pairs.jacobian_rows(coef, state)
         d_dz = (rows_o[:, :10], rows_o[:, 10:12], rows_o[:, 12])     # [t, o, k]
         d_da = tuple(_map_to_params(d, dz_blocks) for d in d_dz)
-        (res, tl), post_jvp = jax.linearize(
-            lambda *o: _post(*o, p), out.torques, out.horse_force, out.horse_moment)
+        outs = (out.torques, out.horse_force, out.horse_moment)
+        (res, tl), post_jvp = jax.linearize(lambda *o: _post(*o, p), *outs)
         J_res, J_tl = jax.vmap(post_jvp, in_axes=-1, out_axes=-1)(*d_da)
         # the equalities by reverse mode too: n_eq (14) cotangents instead of n tangents
         h, eq_vjp = jax.vjp(lambda x: equality_live(x, p), a)
         J_h = jax.vmap(lambda c: eq_vjp(c)[0])(jnp.eye(h.shape[0], dtype=h.dtype))
-        return jnp.concatenate([res, h, tl]), jnp.concatenate([J_res, J_h, J_tl])
+        F, JF = jnp.concatenate([res, h, tl]), jnp.concatenate([J_res, J_h, J_tl])
+        return F, JF, (coef, state, rows_o, post_jvp, outs)
+
+    def stacked_and_jacobian(a, p):
+        return _first_order(a, p)[:2]
 
     n_res, n_eq, n_eq_all = 13 * nq, int(live.size), int(vals.shape[1])
     T_eq = t_eq.size + 1
     G_eq = _joint_blocks(maps_eq0.G.reshape(T_eq, 10, spec.n_params), spec.joint_slices)
     seeds_eq = np.broadcast_to(np.eye(10)[:, None, :], (10, T_eq, 10))
 
-    def stacked_hessian(a, p, w):
+    def _post_transpose(p):
+        """Rows (r, g) -> the 13 outputs at each time (13, T_all): the transpose of
+        _post's linear part (_post is affine)."""
+        zeros = (jnp.zeros((10, T_all)), jnp.zeros((2, T_all)), jnp.zeros((T_all,)))
+        vjp = jax.vjp(lambda *o: _post(*o, p), *zeros)[1]
+        return lambda rows_r, rows_g: jnp.concatenate(
+            [v.reshape(-1, T_all) for v in vjp((rows_r, rows_g))])
+
+    def _second_order(a, p, w, coef, state, extra=None):
         # w·[r; g] = sum over times of a function of that time's 30 angles, rates and
         # accelerations alone, so its Hessian in those is block diagonal over times, and
         # dz_da maps the blocks to a. It is linear in the inverse dynamics' 13 outputs:
         # the weights of the outputs at each time are the transpose of _post applied to
         # (w_r, w_g), and the per-time blocks of the weighted outputs come in closed form
-        # from the pair form of the dynamics (jrider.dynamics_pairs).
-        b = boundary_values(p.posture, p.rate, p.acceleration)
-        th, thd, thdd = (m(a, b) for m in maps_all)
-        _, rows = _saddle_rows(p, t_all)
+        # from the pair form of the dynamics (jrider.dynamics_pairs). extra: more
+        # per-time blocks (T, 30, 30) to sum with them.
         w_r, w_h, w_g = w[:n_res], w[n_res:n_res + n_eq], w[n_res + n_eq:]
-        zeros = (jnp.zeros((10, T_all)), jnp.zeros((2, T_all)), jnp.zeros((T_all,)))
-        w_t, w_f, w_m = jax.vjp(lambda *o: _post(*o, p), *zeros)[1]((w_r, w_g))
-        Hz = _pairs.weighted_hessian_blocks(
-            _pairs.pair_coefficients(p.model), _pairs.pair_state(p.model, rows, th.T, thd.T, thdd.T),
-            jnp.concatenate([w_t, w_f, w_m[None]]))                      # [t, k, l]
-        H = _sum_over_times(Hz, dz_blocks)
+        Hz = _pairs.weighted_hessian_blocks(coef, state, _post_transpose(p)(w_r, w_g))
+        H = _sum_over_times(Hz if extra is None else Hz + extra, dz_blocks)
         if n_eq:
             # each equality is xc(t) - xc(t0) (or the foot's): a sum of functions of
             # one time's angles, the same structure, 10 tangents
+            b = boundary_values(p.posture, p.rate, p.acceleration)
             w_all = jnp.zeros((n_eq_all,), w.dtype).at[live].set(w_h)
             He = _gradient_tangents(lambda th: jnp.dot(w_all, _equality_of(th, p)),
                                     maps_eq0(a, b), seeds_eq)          # [j, t, l]
             H = H + _sum_over_times(jnp.moveaxis(He, 1, 0), G_eq)
         return H
+
+    def stacked_hessian(a, p, w):
+        b = boundary_values(p.posture, p.rate, p.acceleration)
+        th, thd, thdd = (m(a, b) for m in maps_all)
+        _, rows = _saddle_rows(p, t_all)
+        return _second_order(a, p, w, _pairs.pair_coefficients(p.model),
+                             _pairs.pair_state(p.model, rows, th.T, thd.T, thdd.T))
+
+    def stacked_derivatives(a, p, weights):
+        # F, JF and the Hessian at one point share the pair form's state, and the Gram
+        # part JFᵀ diag(d) JF of the r and g rows is a sum over times like the second
+        # order: each row is one output at one time times a constant c (_post), so its
+        # per-time block is rows_oᵀ diag(e) rows_o with e the transpose of _post applied
+        # to d c (c from _post's linear part on ones), added to the second-order blocks
+        # before one map to a.
+        F, JF, (coef, state, rows_o, post_jvp, outs) = _first_order(a, p)
+        w, d = weights(F)
+        d_r, d_h, d_g = d[:n_res], d[n_res:n_res + n_eq], d[n_res + n_eq:]
+        c_r, c_g = post_jvp(*(jnp.ones_like(o) for o in outs))
+        e = _post_transpose(p)(d_r * c_r, d_g * c_g)                    # (13, T)
+        gram = jnp.einsum("tok,ot,tol->tkl", rows_o, e, rows_o)
+        H = _second_order(a, p, w, coef, state, extra=gram)
+        if n_eq:
+            J_h = JF[n_res:n_res + n_eq]
+            H = H + J_h.T @ (d_h[:, None] * J_h)
+        return F, JF, H
 
     nlp = NLP(
         n_params=spec.n_params, residual=residual, equality=equality_live,
@@ -563,6 +600,7 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
         # thesis solve's time did not move (0.054 s either way)
         stacked_jacobian=stacked_and_jacobian if spec.n_params > 13 else None,
         stacked_hessian=stacked_hessian if spec.n_params > 13 else None,
+        stacked_derivatives=stacked_derivatives if spec.n_params > 13 else None,
         inequality_pairs=True)       # _torque_limits: [T/lim - 1; -T/lim - 1]
     fns = {k: jax.jit(f) for k, f in (("objective", objective), ("terms", terms),
                                        ("residual", residual), ("inequality_all", inequality_all))}

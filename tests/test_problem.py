@@ -144,6 +144,43 @@ def test_structured_hessian_equals_jax_hessian(trot8):
                                atol=1e-11 * float(jnp.max(jnp.abs(H_ref))))
 
 
+def test_structured_derivatives_equal_jax_jacobian_and_hessian(trot8):
+    """NLP.stacked_derivatives (F, JF and the Hessian of w·F + JFᵀ diag(d) JF at one
+    point, the Gram part summed over times with the second order) against the
+    composition of the pieces that the two tests above check against jax.jacfwd and
+    jax.hessian (stacked_jacobian, stacked_hessian) and the dense product, with weights
+    that depend on F as the interior point's do, at other weights and rider masses and
+    under vmap."""
+    nlp = trot8.nlp
+    assert nlp.stacked_derivatives is not None
+    assert sitting_trot().nlp.stacked_derivatives is None       # n = 10: the composition
+    rng = np.random.default_rng(13)
+    a = jnp.asarray(rng.normal(size=50) * 0.1)
+    p = trot8.params.replace(weights=jnp.asarray(rng.uniform(0.1, 3.0, size=12)),
+                             model=trot8.params.model.replace(mass=trot8.params.model.mass * 0.9))
+    M = nlp.stack(a, p).shape[0]
+    w0, d0 = jnp.asarray(rng.normal(size=M)), jnp.asarray(rng.uniform(size=M))
+    weights = lambda F: (w0 + 0.5 * F, d0 * (1.0 + F ** 2))
+    pieces = dataclasses.replace(nlp, stacked_derivatives=None)
+
+    def ref(x, p):
+        F, JF = pieces.stack_and_jacobian(x, p)
+        w, d = weights(F)
+        return F, JF, pieces.hessian(x, p, w) + JF.T @ (d[:, None] * JF)
+
+    F, JF, H = jax.jit(lambda x, p: nlp.derivatives(x, p, weights))(a, p)
+    F_r, JF_r, H_r = jax.jit(ref)(a, p)
+    assert H.dtype == jnp.float64 and H.shape == (50, 50)
+    np.testing.assert_allclose(F, F_r, rtol=1e-12, atol=1e-12 * float(jnp.max(jnp.abs(F_r))))
+    np.testing.assert_allclose(JF, JF_r, rtol=1e-11, atol=1e-11 * float(jnp.max(jnp.abs(JF_r))))
+    np.testing.assert_allclose(H, H_r, rtol=1e-11, atol=1e-11 * float(jnp.max(jnp.abs(H_r))))
+    ps = jax.tree.map(lambda *l: jnp.stack(l), trot8.params, p)
+    H_b = jax.jit(jax.vmap(lambda x, p: nlp.derivatives(x, p, weights)[2], in_axes=(None, 0)))(a, ps)
+    np.testing.assert_allclose(H_b[1], H_r, rtol=1e-11, atol=1e-11 * float(jnp.max(jnp.abs(H_r))))
+    H0_r = jax.jit(ref)(a, trot8.params)[2]
+    np.testing.assert_allclose(H_b[0], H0_r, rtol=1e-11, atol=1e-11 * float(jnp.max(jnp.abs(H0_r))))
+
+
 def test_joint_blocks_map_like_the_dense_design(trot8):
     """The joint-block sums (sum_t D_tᵀ H_t D_t, and d D_t) equal the dense products, and
     a design whose rows reach another joint's parameters is refused."""

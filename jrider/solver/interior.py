@@ -324,9 +324,10 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
 
         return jax.lax.cond(ok0, lambda: (L0, jnp.asarray(0.0, dt), ok0), search)
 
-    def step(st: IPState, F, res, S):
-        """One Newton iteration from st.x, where F, the residuals ``res`` and the
-        Lagrangian Hessian's second-order part S are."""
+    def step(st: IPState, F, res, H):
+        """One Newton iteration from st.x, where F, the residuals ``res`` and H = W +
+        Jgᵀ Sigma_g Jg are (W the Lagrangian's Hessian, Gauss-Newton part included;
+        Sigma_g = z / s of the nonlinear inequalities g)."""
         x, s, y, z, mu = st.x, st.s, st.y, st.z, st.mu
         r, h, c, Jr, Jh, Jc, grad_f, r_d, stat, feas, comp = res
         # barrier decreases (several in one iteration if the error allows)
@@ -336,10 +337,12 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
             mu = jnp.where(dec, jnp.maximum(mu_min, jnp.minimum(0.2 * mu, mu ** 1.5)), mu)
             n_mu = n_mu + dec
         tau = jnp.maximum(0.99, 1.0 - mu)
-        W = 2.0 * st.inv_J0 * (Jr.T @ Jr) + S
-        W = 0.5 * (W + W.T)
+        H = 0.5 * (H + H.T)
         Sigma = z / s
-        K = W + Jc.T @ (Sigma[:, None] * Jc)
+        # W + Jcᵀ Sigma Jc: the g rows' part came with H (from nlp.derivatives), the
+        # affine rows' is added here
+        K = H + A.T @ (Sigma[ni:, None] * A)
+        diag_W = jnp.diag(H) - jnp.sum(Sigma[:ni, None] * Jc[:ni] ** 2, axis=0)
         if ne:
             # K + rho JhᵀJh is positive definite iff K is on the null space of Jh (for rho
             # large enough): the inertia IPOPT asks for, tested by one Cholesky; the
@@ -348,7 +351,7 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
             rho = 1e2 * jnp.maximum(jnp.max(jnp.abs(jnp.diag(K))), 1.0) / jnp.maximum(
                 jnp.max(jnp.diag(JhJh)), 1e-300)
             K = K + rho * JhJh
-        w_scale = jnp.maximum(jnp.max(jnp.abs(jnp.diag(W))), 1.0)
+        w_scale = jnp.maximum(jnp.max(jnp.abs(diag_W)), 1.0)
         L, delta, fac_ok = factor(K, st.delta, w_scale)
         r_p = c + s
         r_c = mu - s * z
@@ -613,21 +616,29 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
         return jax.tree.map(lambda a, o: jnp.where(back, a, o), returned, out)
 
     def body(st: IPState) -> IPState:
-        F, JF = nlp.stack_and_jacobian(st.x, p)
-        finite = jnp.all(jnp.isfinite(F)) & jnp.all(jnp.isfinite(JF))
-        # the second-order part of the Hessian, of the Lagrangian or (restoring) of the
-        # violation: one call site for both phases (each call site compiles on its own)
-        w = jnp.where(st.resto, second_order_weights(F, no_al, m, ne),
-                      jnp.concatenate([2.0 * st.inv_J0 * F[:m], st.y, st.z[:ni]]))
         # (the second restoration try's first _RESTO_GN steps are Gauss-Newton: no
-        # second-order part to compute)
-        S = jax.lax.cond(st.resto & (st.resto_try == 1) & (st.it - st.resto_it0 < _RESTO_GN),
-                         lambda: jnp.zeros((n, n), dt),
-                         lambda: nlp.hessian(st.x, p, jax.lax.stop_gradient(w)))
-        return jax.lax.cond(st.resto, lambda: restore(st, F, JF, finite, S),
-                            lambda: optimise(st, F, JF, finite, S))
+        # second-order part)
+        gauss_newton = st.resto & (st.resto_try == 1) & (st.it - st.resto_it0 < _RESTO_GN)
 
-    def optimise(st: IPState, F, JF, finite, S) -> IPState:
+        def weights(F):
+            """(w, d) of nlp.derivatives: w weights the second order, of the Lagrangian or
+            (restoring) of the violation; d the Gram part JFᵀ diag(d) JF, which the
+            barrier iteration's matrix takes: 2/J0 on the residuals, z/s on the
+            nonlinear inequalities (none for the restoration, which builds its own)."""
+            w = jnp.where(st.resto, second_order_weights(F, no_al, m, ne),
+                          jnp.concatenate([2.0 * st.inv_J0 * F[:m], st.y, st.z[:ni]]))
+            w = jnp.where(gauss_newton, 0.0, w)
+            d = jnp.concatenate([jnp.full((m,), 2.0 * st.inv_J0), jnp.zeros((ne,), dt),
+                                 st.z[:ni] / st.s[:ni]])
+            return jax.lax.stop_gradient(w), jnp.where(st.resto, 0.0, d)
+
+        # one call site for both phases (each call site compiles on its own)
+        F, JF, H = nlp.derivatives(st.x, p, weights)
+        finite = jnp.all(jnp.isfinite(F)) & jnp.all(jnp.isfinite(JF))
+        return jax.lax.cond(st.resto, lambda: restore(st, F, JF, finite, H),
+                            lambda: optimise(st, F, JF, finite, H))
+
+    def optimise(st: IPState, F, JF, finite, H) -> IPState:
         res = residuals(F, JF, st.x, st.s, st.y, st.z, st.inv_J0)
         stat, feas, comp = res[-3:]
         conv = (stat <= tol_s) & (feas <= tol_f) & (comp <= tol_c)
@@ -642,7 +653,7 @@ def _machine(nlp: NLP, p, opt: SolverOptions):
                 here._replace(y=y_ls, z=jnp.maximum(z_ls, 0.0), stat=stat_ls, comp=comp_ls,
                               converged=jnp.asarray(True)), here)
             conv = conv | ok_ls
-        return jax.lax.cond(conv | ~finite, lambda: here, lambda: step(here, F, res, S))
+        return jax.lax.cond(conv | ~finite, lambda: here, lambda: step(here, F, res, H))
 
     def cond(st: IPState):
         return ~st.converged & ~st.failed & (st.it < opt.interior_max_iter)
