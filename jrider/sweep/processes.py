@@ -79,7 +79,9 @@ class _Worker:
             msg = pickle.load(self.proc.stdout)
         except EOFError:
             raise WorkerError(f"the worker process on core {self.core} died (exit code "
-                              f"{self.proc.wait()}); its messages are on stderr") from None
+                              f"{self.proc.wait()}); its messages are on stderr (the "
+                              f"problem's parameters must unpickle in a fresh process; "
+                              f"schedule='queue' solves in threads of this one)") from None
         if msg[0] == "error":
             raise WorkerError(f"the worker process on core {self.core} failed:\n{msg[1]}")
         return msg
