@@ -42,8 +42,9 @@ class NLP:
                 time of every derivative of it, is smaller.
     stacked_jacobian: (a, p) -> ([r; h; g], its Jacobian (m+ne+ni, n)), or None (then
                 ``jax.jacfwd`` of ``stack``). Give it when the structure makes the
-                Jacobian cheaper than n forward-mode tangents (jrider's problems: 13
-                per-time cotangents of the inverse dynamics instead of n tangents).
+                Jacobian cheaper than n forward-mode tangents (jrider's problems: the
+                per-time Jacobians of the inverse dynamics in closed form, from its pair
+                form, jrider.dynamics_pairs, mapped to a joint by joint).
     stacked_compact: the same function as ``stacked``, written to trace to few operations
                 rather than to run fast, or None (then ``stack``). The solver uses it
                 where compile time dominates run time: second derivatives and the few
@@ -55,9 +56,9 @@ class NLP:
     stacked_hessian: (a, p, w) -> (n, n), the Hessian of w·[r; h; g] in a, or None (then
                 ``jax.hessian`` of w·``stack_compact``). Give it when the structure makes
                 second derivatives cheaper than n tangents of a gradient (jrider's
-                problems: 10 per-time tangents of the inverse dynamics' gradient along
-                the angles, the rates entering only through the squared link rates,
-                and 10 of the equalities').
+                problems: the per-time weighted Hessians of the inverse dynamics in
+                closed form, from its pair form, and 10 per-time tangents of the
+                equalities' gradient).
     stacked_derivatives: (a, p, weights) -> (F, JF, H): F = [r; h; g], its Jacobian JF,
                 and H = the Hessian of w·F in a + JFᵀ diag(d) JF, where (w, d) =
                 weights(F) (w not differentiated), or None (then ``stack_and_jacobian``,

@@ -500,14 +500,17 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
     # and moment): per-time Jacobians (13, 30) and weighted Hessians (30, 30), which
     # dz_da maps to a.
 
+    def _joint_state(a, p):
+        """(the saddle's rows, q, qd, qdd (10, T_all)) at t_all: the dynamics' inputs."""
+        b = boundary_values(p.posture, p.rate, p.acceleration)
+        th, thd, thdd = (m(a, b) for m in maps_all)
+        return _saddle_rows(p, t_all)[1], th.T, thd.T, thdd.T
+
     def _first_order(a, p):
         """[r; h; g], its Jacobian, and what the second order reuses: the pair form's
         coefficients and state, the per-time Jacobians rows_o (T, 13, 30) [t, o, k],
         and _post's linear part (outputs -> rows) at this point."""
-        b = boundary_values(p.posture, p.rate, p.acceleration)
-        th, thd, thdd = (m(a, b) for m in maps_all)
-        _, rows = _saddle_rows(p, t_all)
-        q, qd, qdd = th.T, thd.T, thdd.T
+        rows, q, qd, qdd = _joint_state(a, p)
         out = rnea_rows_compact(p.model, rows, q, qd, qdd)
         # the per-time Jacobians (13 outputs x 30 variables) in closed form, from the
         # pair form of the dynamics (jrider.dynamics_pairs)
@@ -563,11 +566,8 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
         return H
 
     def stacked_hessian(a, p, w):
-        b = boundary_values(p.posture, p.rate, p.acceleration)
-        th, thd, thdd = (m(a, b) for m in maps_all)
-        _, rows = _saddle_rows(p, t_all)
         return _second_order(a, p, w, _pairs.pair_coefficients(p.model),
-                             _pairs.pair_state(p.model, rows, th.T, thd.T, thdd.T))
+                             _pairs.pair_state(p.model, *_joint_state(a, p)))
 
     def stacked_derivatives(a, p, weights):
         # F, JF and the Hessian at one point share the pair form's state, and the Gram

@@ -343,7 +343,7 @@ def _run_queue(prob, nlp, base, batched, x0, workers, options, mesh, progress, c
     solving it with one compiled single-member solve, until the batch is done. XLA's CPU
     runtime runs concurrent calls of one executable side by side (two threads on a
     2-core CPU: 1.8x the solutions per second of one, fifteenth session; two pinned
-    processes: 1.3-1.4x the two threads, sixteenth session), and no member waits for
+    processes: 1.4-1.6x the two threads, sixteenth session), and no member waits for
     another, as members in a static chunk or a lockstep device mesh do. Returns
     (Solution, terms, raw, compile_s, solve_s), host numpy, in member order; with
     processes compile_s includes starting the workers and loading the program into
@@ -514,7 +514,7 @@ SCHEDULES = ("auto", "processes", "queue", "refill", "chunks")
 
 #: "auto" runs a CPU sweep of at least this many members in worker processes: starting
 #: them and loading the program into them takes about 7 s once (2-core CPU, sixteenth
-#: session), which the 1.3-1.5x faster members repay over about 150 members at 50
+#: session), which the 1.4-1.6x faster members repay over about 150-170 members at 50
 #: parameters (later calls in the process reuse the workers)
 PROCESSES_FROM = 128
 
@@ -559,6 +559,7 @@ def run_batch(problem, batched, x0, *, chunk=None, options=None, mesh=None,
     mesh = _sh.batch_mesh() if mesh is None else mesh
     B = int(x0.shape[0])
     schedule = resolve_schedule(schedule, chunk, mesh, B)
+    used = [schedule]                # as run: _queue_stage may fall back to "queue"
     if schedule in ("queue", "processes"):
         if chunk is not None and int(chunk) < 1:
             raise ValueError(f"chunk (workers of the {schedule!r} schedule) must be >= 1, got {chunk}")
@@ -567,13 +568,11 @@ def run_batch(problem, batched, x0, *, chunk=None, options=None, mesh=None,
                              "cores (Linux); use 'queue'")
         chunk = default_workers() if chunk is None else int(chunk)
         nd = 1
-        used = [schedule]
         first = later = _queue_stage(used)
     else:
         nd = _sh.n_devices(mesh)
         chunk = _sh.round_chunk(default_chunk(B, mesh) if chunk is None else chunk, nd)
         first, later = _run_chunks, (_run_slots if schedule == "refill" else _run_chunks)
-        used = [schedule]
     method = options.method
     if method == "augmented_lagrangian":
         sol, terms, raw, c_s, s_s = later(prob, nlp, base, batched, x0, chunk, options, mesh,
@@ -692,7 +691,7 @@ def sweep(problem, *, weights=None, postures=None, models=None, saddles=None, x0
       "processes": ``chunk`` worker processes (default: the CPU cores this process may
         use), each pinned to one core and running the single-member solve compiled
         once here (:mod:`jrider.sweep.processes`), each taking the next member. The
-        fastest on a CPU (2 cores: 1.3-1.5x the queue), the workers cost about 7 s to
+        fastest on a CPU (2 cores: 1.4-1.6x the queue), the workers cost about 7 s to
         start and load the program, once per process. They stay alive for later
         calls, and close at exit.
       "queue": the same with ``chunk`` worker threads of this process, on the mesh's

@@ -217,9 +217,9 @@ def worker_main():
     proto_out = os.fdopen(os.dup(1), "wb")
     os.dup2(2, 1)                                   # stray prints go to stderr
     inp = sys.stdin.buffer
+    # (importing this module imported jrider: float64 is on and the pytree types of the
+    # arguments are registered)
     import jax
-    jax.config.update("jax_enable_x64", True)
-    import jrider  # noqa: F401  (registers the pytree types of the arguments)
     import jax.numpy as jnp
     from jax.experimental import serialize_executable as se
     # A loaded program calls LAPACK through function pointers that jax fills in when it
