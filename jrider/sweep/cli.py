@@ -6,7 +6,10 @@
 Writes into --out (refuses to overwrite without --force): sweep.npz (all arrays),
 sweep.csv (one row per member), summary.json, pareto.png (rider effort against horse
 load) and angles.png (median and 10-90 % band of each joint angle over the period, over
-the feasible members). Progress on stderr as members finish. Exit code 0 when the sweep ran
+the feasible members). With --exchange, members are then solved again from another
+member's solution where that is lower under their weights (sweep(..., exchange=...));
+the csv's donor column names it (-1: the member's own solve) and first_objective is the
+objective before. Progress on stderr as members finish. Exit code 0 when the sweep ran
 (members may still be infeasible: see summary.json), 2 on bad input.
 
 The effort of the Pareto figure is sum_i w0_i int T_i^2 dt with w0 the *base* weights
@@ -62,6 +65,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="members' starts: zero (a = 0), coarse (each member's 4-piece solution "
                         "projected: sweep(..., x0='coarse')), or auto (default: coarse for the "
                         "trot from 12 pieces, else zero; as jrider trot --start)")
+    p.add_argument("--exchange", type=int, nargs="?", const=3, default=0, metavar="ROUNDS",
+                   help="after the sweep, solve again each member whose optimum is higher than "
+                        "another member's solution under its weights, from that solution "
+                        "(sweep(..., exchange=ROUNDS); without a value 3 rounds; default off: "
+                        "each member is what a single solve gives)")
     p.add_argument("--cpu-devices", type=int, default=None, metavar="N",
                    help="split the CPU into N JAX devices (default: one per core), for the "
                         "sharded schedules (--chunk); the CPU default, one worker process or "
@@ -111,6 +119,8 @@ def run(args) -> int:
     try:
         if args.pieces < 1:
             raise ValueError("--pieces must be >= 1")
+        if args.exchange < 0:
+            raise ValueError(f"--exchange must be >= 0 rounds, got {args.exchange}")
         start = resolve_start(args.start, args.problem, args.pieces)
         base = normalised_weights() if args.base == "normalised" else np.ones(12)
         W = _weights(args, base)
@@ -135,7 +145,7 @@ def run(args) -> int:
 
     try:
         res = sweep(problem, weights=W, chunk=args.chunk, options=opts, progress=progress,
-                    x0="coarse" if start == "coarse" else None)
+                    x0="coarse" if start == "coarse" else None, exchange=args.exchange)
     except ValueError as e:
         _log(f"jrider sweep: {e}")
         return 2
@@ -144,6 +154,9 @@ def run(args) -> int:
     summary["wall_seconds"] = time.perf_counter() - t0
     with open(os.path.join(out, "summary.json"), "w") as fh:
         json.dump(summary, fh, indent=2)
+    if res.exchange is not None:
+        _log(f"jrider sweep: the exchange lowered {res.exchange.n_improved} members "
+             f"(re-solved per round: {res.exchange.tried.tolist()}, kept: {res.exchange.accepted.tolist()})")
     _log(f"jrider sweep: {summary['status_counts']}; {summary['n_feasible']} feasible; "
          f"compile {summary['compile_seconds']:.1f} s, solve {summary['solve_seconds']:.1f} s; wrote {out}/")
     return 0
@@ -173,21 +186,26 @@ def write_results(problem, res, out: str, *, base, figures: bool = True, feasibi
     feas = res.feasible(feasibility_tol)
     effort, load = effort_and_load(res.raw_terms, base)
     front = pareto_mask(effort, load, feas)
+    ex = res.exchange
+    donors = np.full(res.size, -1) if ex is None else ex.donors
+    first_J = np.asarray(sol.objective) if ex is None else ex.first_objective
     np.savez(os.path.join(out, "sweep.npz"), weights=W, params=sol.params, objective=sol.objective,
              max_violation=sol.max_violation, status=sol.status, status_name=np.asarray(res.status),
              terms=res.terms, raw_terms=res.raw_terms, effort=effort, horse_load=load, pareto=front,
              feasible=feas, outer_iterations=sol.outer_iterations, inner_iterations=sol.inner_iterations,
-             x0=res.x0, base_weights=np.asarray(base), term_names=np.asarray(TERM_NAMES))
+             x0=res.x0, donor=donors, first_objective=first_J,
+             base_weights=np.asarray(base), term_names=np.asarray(TERM_NAMES))
     with open(os.path.join(out, "sweep.csv"), "w", newline="") as fh:
         wr = csv.writer(fh)
         wr.writerow(["member", "status", "feasible", "pareto", "objective", "max_violation", "effort",
-                     "horse_load", "outer_iterations", "inner_iterations"]
+                     "horse_load", "outer_iterations", "inner_iterations", "donor", "first_objective"]
                     + [f"w_{t}" for t in TERM_NAMES] + [f"term_{t}" for t in TERM_NAMES]
                     + [f"a{k}" for k in range(sol.params.shape[1])])
         for i in range(res.size):
             wr.writerow([i, res.status[i], int(feas[i]), int(front[i]), repr(float(sol.objective[i])),
                          repr(float(sol.max_violation[i])), repr(float(effort[i])), repr(float(load[i])),
-                         int(sol.outer_iterations[i]), int(sol.inner_iterations[i])]
+                         int(sol.outer_iterations[i]), int(sol.inner_iterations[i]), int(donors[i]),
+                         repr(float(first_J[i]))]
                         + [repr(float(v)) for v in W[i]] + [repr(float(v)) for v in res.terms[i]]
                         + [repr(float(v)) for v in sol.params[i]])
     counts = {}
@@ -205,6 +223,10 @@ def write_results(problem, res, out: str, *, base, figures: bool = True, feasibi
         "solutions_per_second": float(res.size / s_s) if s_s > 0 else None,
         "objective_min": float(np.min(J)), "objective_median": float(np.median(J)), "objective_max": float(np.max(J)),
         "max_violation_max": float(np.max(sol.max_violation)),
+        "exchange": None if ex is None else {
+            "rounds_run": int(ex.tried.size), "re_solved": ex.tried.tolist(), "kept": ex.accepted.tolist(),
+            "n_improved": ex.n_improved, "iterations": int(ex.iterations.sum()),
+            "compile_seconds": float(ex.compile_seconds), "solve_seconds": float(ex.solve_seconds)},
         "effort": "sum_i base_i int T_i^2 dt [(N m)^2 s], base weights below",
         "horse_load": "int M^2 + |F|^2 dt [(N m)^2 s + N^2 s]",
         "base_weights": [float(v) for v in base],

@@ -26,6 +26,7 @@ from jrider.nlp import NLP
 from jrider.problem import Problem, ProblemParams, TERM_NAMES, check_params
 from jrider.solver import Solution, SolverOptions, Status
 from jrider.solver.result import decided
+from jrider.sweep import exchange as _ex
 from jrider.sweep import processes as _proc
 from jrider.sweep import sharding as _sh
 
@@ -56,9 +57,13 @@ class SweepResult(NamedTuple):
                      starting the workers and loading the program); solve_seconds: the
                      rest (device time of all chunks, transfers included). With
                      x0="coarse" both are the problem's own stage's; coarse: the coarse
-                     stage's SweepResult (else None).
+                     stage's SweepResult (else None). With ``exchange`` both include the
+                     exchange stage's (also in ``exchange``).
     schedule:        the schedule used ("processes", "queue", "refill" or "chunks"; "auto"
                      resolved).
+    exchange:        :class:`jrider.sweep.exchange.ExchangeReport` of ``sweep(...,
+                     exchange=...)`` (else None): which members were solved again from
+                     another member's solution (their starts are then not ``x0``).
     """
 
     solution: Solution
@@ -74,6 +79,7 @@ class SweepResult(NamedTuple):
     solve_seconds: float
     coarse: Optional["SweepResult"] = None
     schedule: str = "refill"
+    exchange: Optional[_ex.ExchangeReport] = None
 
     @property
     def size(self) -> int:
@@ -670,7 +676,7 @@ def sweep(problem, *, weights=None, postures=None, models=None, saddles=None, x0
           chunk: Optional[int] = None, options: Optional[SolverOptions] = None,
           progress: Optional[Callable[[int, int, float], None]] = None,
           overrides: Optional[Mapping[str, Any]] = None, mesh=None,
-          schedule: str = "auto") -> SweepResult:
+          schedule: str = "auto", exchange=False) -> SweepResult:
     """Solve ``problem`` for a batch of parameters: on accelerators all members of a chunk
     in one compiled ``vmap``, sharded over the devices (:mod:`jrider.sweep.sharding`); on
     CPUs one compiled single-member solve per worker thread (``schedule``).
@@ -715,8 +721,20 @@ def sweep(problem, *, weights=None, postures=None, models=None, saddles=None, x0
     INFEASIBLE) are then solved by the augmented Lagrangian from their starts. So each
     member gets what a single :func:`jrider.solve` gives it. "interior" stops after the
     first stage; "augmented_lagrangian" runs only the second.
+
+    exchange: False (default: each member is what a single solve from its start gives),
+    True (:data:`jrider.sweep.exchange.DEFAULT_ROUNDS` rounds) or a number of rounds. For
+    a sweep that varies only the weights (and the starts), a member whose local optimum
+    is higher than another member's solution under its own weights (the same
+    constraints, so that point is feasible for it) is solved again from that solution,
+    with the same schedule, and keeps the result if it CONVERGED lower
+    (:mod:`jrider.sweep.exchange`; ``.exchange`` reports it). A lower optimum that no
+    member found stays unfound.
     """
     prob, nlp, base = _resolve(problem)
+    rounds = _ex.rounds_of(exchange)
+    if rounds:
+        _check_exchange(prob, postures=postures, models=models, saddles=saddles, overrides=overrides)
     first = None
     if isinstance(x0, str):
         first, x0 = _coarse_stage(prob, x0, dict(
@@ -728,11 +746,41 @@ def sweep(problem, *, weights=None, postures=None, models=None, saddles=None, x0
     sol, terms, raw, chunk, nd, c_s, s_s, schedule = run_batch(
         problem, batched, x0, chunk=chunk, options=options, mesh=mesh, progress=progress,
         schedule=schedule)
+    report = None
+    if rounds:
+        def resolve(members, starts):
+            sub = {k: np.asarray(v)[members] for k, v in batched.items()}
+            out = run_batch(problem, sub, starts, chunk=chunk if schedule in ("queue", "processes") else None,
+                            options=options, mesh=mesh, schedule=schedule)
+            return out[0], out[1], out[2], out[5], out[6]
+
+        sol, terms, raw, report = _ex.exchange(
+            batched.get("weights", np.asarray(base.weights)), sol, terms, raw, rounds=rounds,
+            resolve=resolve, usable=_usable, status_names=status_names)
+        c_s, s_s = c_s + report.compile_seconds, s_s + report.solve_seconds
     used = base.replace(**{k: (v if k in ("model", "saddle") else np.asarray(v)) for k, v in batched.items()})
     return SweepResult(solution=sol, status=status_names(sol.status), params=used,
                        varied=tuple(batched), x0=x0, terms=terms, raw_terms=raw, chunk=chunk,
                        n_devices=nd, compile_seconds=c_s, solve_seconds=s_s, coarse=first,
-                       schedule=schedule)
+                       schedule=schedule, exchange=report)
+
+
+def _check_exchange(prob, **others):
+    """sweep(exchange=...) needs a Problem (its cost terms) and members that differ in
+    their weights alone (so that they share every constraint)."""
+    if prob is None:
+        raise TypeError("exchange needs a jrider Problem (its cost terms), not a bare NLP")
+    given = [k for k, v in others.items() if v is not None and not (k == "overrides" and not v)]
+    if given:
+        raise ValueError(f"exchange needs members that differ only in their weights (and "
+                         f"starts), so that they share the constraints; this sweep also "
+                         f"varies {', '.join(given)}")
+
+
+def _usable(sol, tol: float = 1e-6) -> np.ndarray:
+    """(B,) bool: CONVERGED and feasible (max violation <= tol): fit to donate and to keep."""
+    v = np.asarray(sol.max_violation)
+    return (np.asarray(sol.status) == Status.CONVERGED) & np.isfinite(v) & (v <= tol)
 
 
 def _coarse_stage(prob, kind, kwargs):

@@ -1,0 +1,117 @@
+"""Tests of the sweep's exchange stage (jrider.sweep.exchange): donors against a loop,
+the trot's members lowered only where another member's solution is lower under their
+weights, re-solves equal to a sweep from the donor's solution, and bad input refused
+before any solve."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import jrider
+from jrider import data
+from jrider.sweep import log_uniform_weights, sweep
+from jrider.sweep.exchange import DEFAULT_ROUNDS, best_donors, rounds_of
+
+
+def test_best_donors_equal_a_loop_over_pairs():
+    rng = np.random.default_rng(3)
+    B = 7
+    W = rng.uniform(0.1, 10.0, size=(B, 12))
+    raw = rng.uniform(1.0, 100.0, size=(B, 12))
+    own = np.einsum("jk,jk->j", W, raw) * rng.uniform(0.7, 1.3, size=B)   # not all optimal
+    usable = np.array([True, False, True, True, False, True, True])
+    donor, predicted, better = best_donors(W, raw, own, usable)
+    for j in range(B):
+        costs = {k: float(W[j] @ raw[k]) for k in range(B) if usable[k]}
+        k = min(costs, key=costs.get)
+        assert donor[j] == k and usable[donor[j]]
+        np.testing.assert_allclose(predicted[j], costs[k], rtol=1e-14)
+        assert better[j] == (costs[k] < own[j] * (1 - 1e-6))
+    assert better.any() and not better.all()
+    # nobody usable: nobody gets a donor
+    d, p, b = best_donors(W, raw, own, np.zeros(B, bool))
+    assert (d == -1).all() and np.isinf(p).all() and not b.any()
+    # one weighting for all members broadcasts
+    d1, _, _ = best_donors(W[0], raw, own, usable)
+    assert (d1 == d1[0]).all()
+
+
+def test_rounds_of():
+    assert rounds_of(False) == 0 and rounds_of(True) == DEFAULT_ROUNDS and rounds_of(2) == 2
+    for bad in (-1, "yes", 1.5):
+        with pytest.raises(ValueError, match="exchange must be True, False or a number of rounds"):
+            rounds_of(bad)
+
+
+@pytest.fixture(scope="module")
+def trot8():
+    return jrider.sitting_trot(n_pieces=8)
+
+
+def test_exchange_lowers_members_only_from_other_members_solutions(trot8):
+    W = log_uniform_weights(8, low=0.1, high=10.0, seed=0)
+    plain = sweep(trot8, weights=W)
+    res = sweep(trot8, weights=W, exchange=True)
+    assert plain.exchange is None
+    ex = res.exchange
+    # the first pass is the plain sweep
+    np.testing.assert_allclose(ex.first_objective, plain.objective, rtol=1e-12)
+    assert ex.first_status == plain.status
+    moved = ex.donors >= 0
+    assert moved.any(), ex                      # seed 0: member 0 reaches a higher optimum
+    assert ex.tried[0] >= moved.sum() and ex.accepted.sum() == moved.sum()
+    assert (res.objective <= plain.objective).all()
+    assert (res.objective[moved] < plain.objective[moved] * (1 - 1e-6)).all()
+    assert all(res.status[i] == "CONVERGED" for i in np.flatnonzero(moved))
+    assert res.feasible().all()
+    np.testing.assert_array_equal(res.solution.params[~moved], plain.solution.params[~moved])
+    assert (ex.iterations[~moved] >= 0).all() and (ex.iterations[moved] > 0).all()
+    # a donor's solution is lower under the member's weights than the member's own optimum
+    for j in np.flatnonzero(moved):
+        k = ex.donors[j]
+        assert W[j] @ plain.raw_terms[k] < plain.objective[j]
+    # each moved member is what a solve from its donor's solution gives
+    j = int(np.flatnonzero(moved)[0])
+    again = sweep(trot8, weights=W[j:j + 1], x0=plain.solution.params[ex.donors[j]])
+    np.testing.assert_allclose(res.objective[j], again.objective[0], rtol=1e-10)
+    # the cost terms follow the kept solutions
+    np.testing.assert_allclose(res.terms.sum(axis=1), res.objective, rtol=1e-10)
+    np.testing.assert_allclose((W * res.raw_terms).sum(axis=1), res.objective, rtol=1e-10)
+    # the exchange stage's time is counted in the sweep's
+    assert res.solve_seconds > ex.solve_seconds > 0
+
+
+def test_exchange_refuses_what_it_cannot_compare_before_solving(trot8):
+    W = np.ones((2, 12))
+    postures = np.tile(np.deg2rad(data.POSTURE_DEG), (2, 1))
+    with pytest.raises(ValueError, match="differ only in their weights .* varies postures"):
+        sweep(trot8, weights=W, postures=postures, exchange=True)
+    with pytest.raises(ValueError, match="varies overrides"):
+        sweep(trot8, weights=W, overrides={"torque_limits": np.full((2, 10), 300.0)}, exchange=1)
+    with pytest.raises(TypeError, match="exchange needs a jrider Problem"):
+        sweep(trot8.nlp, weights=W, exchange=True)
+    with pytest.raises(ValueError, match="number of rounds >= 0, got -2"):
+        sweep(trot8, weights=W, exchange=-2)
+
+
+def test_cli_exchange_writes_donors_and_refuses_negative_rounds(tmp_path, capsys):
+    import csv
+    import json
+    from jrider.sweep.cli import main
+    assert main(["--n", "2", "--exchange", "-1", "--out", str(tmp_path / "bad")]) == 2
+    assert "--exchange must be >= 0 rounds, got -1" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()
+    out = tmp_path / "run"
+    # the weights of the library test above: member 0 is lowered
+    assert main(["--n", "8", "--low", "0.1", "--high", "10", "--pieces", "8", "--exchange",
+                 "--no-figures", "--no-cache", "--out", str(out)]) == 0
+    assert "the exchange lowered" in capsys.readouterr().err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["exchange"]["n_improved"] >= 1 and s["exchange"]["rounds_run"] >= 1
+    z = np.load(out / "sweep.npz")
+    assert (z["objective"] <= z["first_objective"]).all()
+    assert ((z["donor"] >= 0) == (z["objective"] < z["first_objective"])).all()
+    with open(out / "sweep.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [int(r["donor"]) for r in rows] == z["donor"].tolist()
+    assert s["exchange"]["n_improved"] == int(np.sum(z["donor"] >= 0))
