@@ -26,7 +26,8 @@ def test_best_donors_equal_a_loop_over_pairs():
         k = min(costs, key=costs.get)
         assert donor[j] == k and usable[donor[j]]
         np.testing.assert_allclose(predicted[j], costs[k], rtol=1e-14)
-        assert better[j] == (costs[k] < own[j] * (1 - 1e-6))
+        # a member without a usable solution of its own takes the best donor in any case
+        assert better[j] == (not usable[j] or costs[k] < own[j] * (1 - 1e-6))
     assert better.any() and not better.all()
     # nobody usable: nobody gets a donor
     d, p, b = best_donors(W, raw, own, np.zeros(B, bool))
@@ -115,3 +116,50 @@ def test_cli_exchange_writes_donors_and_refuses_negative_rounds(tmp_path, capsys
         rows = list(csv.DictReader(fh))
     assert [int(r["donor"]) for r in rows] == z["donor"].tolist()
     assert s["exchange"]["n_improved"] == int(np.sum(z["donor"] >= 0))
+
+
+def test_exchange_rescues_members_without_a_feasible_solution_and_retries_no_pair():
+    # a stand-in solver: members 0 and 2 start unusable (an INFEASIBLE verdict, a
+    # violation); a re-solve lands near the donor's point, except member 2's, which stays
+    # unusable. Round 2 finds only pairs (member, donor) solved already: it solves none
+    from typing import NamedTuple
+    from jrider.sweep.exchange import exchange
+
+    class Sol(NamedTuple):                   # a pytree, as the solver's Solution
+        params: np.ndarray
+        objective: np.ndarray
+        status: np.ndarray
+        max_violation: np.ndarray
+        inner_iterations: np.ndarray
+
+    W = np.array([[1.0, 2.0], [1.0, 1.0], [3.0, 1.0]])
+    raw = np.array([[5.0, 5.0], [1.0, 1.0], [9.0, 9.0]])
+
+    def sol_of(params, J, status, viol, its):
+        return Sol(params=np.asarray(params, float), objective=np.asarray(J, float),
+                               status=np.asarray(status), max_violation=np.asarray(viol, float),
+                               inner_iterations=np.asarray(its))
+
+    sol = sol_of([[0.0], [1.0], [2.0]], (W * raw).sum(1), [2, 0, 0], [0.5, 0.0, 0.1], [10, 10, 10])
+    calls = []
+
+    def resolve(members, starts):
+        calls.append((members.tolist(), starts[:, 0].tolist()))
+        new_raw = raw[[1] * members.size] * 1.01      # near member 1's point, a little higher
+        J = (W[members] * new_raw).sum(1)
+        ok = members != 2
+        return (sol_of(starts, J, np.where(ok, 0, 2), np.where(ok, 0.0, 0.3), [4] * members.size),
+                W[members] * new_raw, new_raw, 0.5, 1.0)
+
+    def usable(s):
+        return (np.asarray(s.status) == 0) & (np.asarray(s.max_violation) <= 1e-6)
+
+    out, terms, raw_out, rep = exchange(W, sol, W * raw, raw.copy(), rounds=3, resolve=resolve,
+                                        usable=usable, status_names=lambda c: tuple(map(int, c)))
+    assert calls == [([0, 2], [1.0, 1.0])]
+    assert rep.donors.tolist() == [1, -1, -1] and rep.tried.tolist() == [2] and rep.accepted.tolist() == [1]
+    np.testing.assert_allclose(out.objective, [3.03, 2.0, (W[2] * raw[2]).sum()])
+    assert out.status.tolist() == [0, 0, 0] and out.max_violation[2] == 0.1   # member 2 kept its own
+    np.testing.assert_array_equal(rep.first_max_violation, [0.5, 0.0, 0.1])
+    assert rep.iterations.tolist() == [4, 0, 4] and rep.solve_seconds == 1.0
+    np.testing.assert_allclose(raw_out[0], raw[1] * 1.01)

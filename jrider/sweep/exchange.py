@@ -7,8 +7,10 @@ of every other member's problem, and its objective there, w_j . c(a_k), costs on
 multiply-add of two (B, 12) arrays. A member whose own local optimum is higher than some
 other member's solution under its weights has not reached the best optimum the sweep
 found; it is solved again from that solution (the donor), and keeps the new result only
-if it CONVERGED, is feasible and is lower. Rounds repeat while some member can still
-improve.
+if it CONVERGED, is feasible and is lower. A member that is not converged and feasible
+itself (e.g. an INFEASIBLE verdict, which another member's feasible point disproves, as
+the constraints are the same) is solved again from the best donor in any case. Rounds
+repeat while some member can still improve.
 
 Which local optimum a path from a = 0 reaches changes with the weighting in no monotone
 way (issue 7's notes); on the 8-piece trot with 64 log-uniform weightings, 26 members
@@ -36,6 +38,7 @@ class ExchangeReport(NamedTuple):
                       member kept; -1 where it kept its first solution.
     first_objective:  (B,) the objectives before the exchange.
     first_status:     (B,) status names before the exchange.
+    first_max_violation: (B,) the constraint violations before the exchange.
     first_iterations: (B,) Newton iterations of the first solve.
     tried, accepted:  (rounds run,) members re-solved in each round, and those that kept
                       the re-solve.
@@ -46,6 +49,7 @@ class ExchangeReport(NamedTuple):
     donors: np.ndarray
     first_objective: np.ndarray
     first_status: tuple
+    first_max_violation: np.ndarray
     first_iterations: np.ndarray
     tried: np.ndarray
     accepted: np.ndarray
@@ -71,9 +75,10 @@ def best_donors(weights, raw_terms, objective, usable, *, rtol: float = EXCHANGE
     """For each member j, the usable member k whose solution is lowest under j's weights.
 
     weights (B, 12) or (12,); raw_terms (B, 12) unweighted integrals; objective (B,) each
-    member's own; usable (B,) bool (donors must be converged and feasible). Returns
-    (donor (B,) int, predicted (B,) w_j . raw_k, better (B,) bool: predicted below the
-    member's own objective by more than rtol relative)."""
+    member's own; usable (B,) bool (converged and feasible: fit to donate, and to be
+    kept). Returns (donor (B,) int, predicted (B,) w_j . raw_k, better (B,) bool: a donor
+    exists, and the member is not usable itself or the donor's point is below its own
+    objective by more than rtol relative)."""
     raw = np.asarray(raw_terms, np.float64)
     B = raw.shape[0]
     W = np.broadcast_to(np.asarray(weights, np.float64), raw.shape)
@@ -85,7 +90,7 @@ def best_donors(weights, raw_terms, objective, usable, *, rtol: float = EXCHANGE
     donor = np.flatnonzero(usable)[pick]
     predicted = cost[np.arange(B), pick]
     J = np.asarray(objective, np.float64)
-    better = np.isfinite(J) & (predicted < J - rtol * np.abs(J))
+    better = ~usable | (np.isfinite(J) & (predicted < J - rtol * np.abs(J)))
     return donor, predicted, better
 
 
@@ -101,19 +106,23 @@ def exchange(weights, sol, terms, raw, *, rounds: int, resolve: Callable,
     B = raw.shape[0]
     report = dict(donors=np.full(B, -1), first_objective=np.asarray(sol.objective).copy(),
                   first_status=status_names(sol.status),
+                  first_max_violation=np.asarray(sol.max_violation).copy(),
                   first_iterations=np.asarray(sol.inner_iterations).copy(),
                   iterations=np.zeros(B, int))
     tried, accepted, c_s, s_s = [], [], 0.0, 0.0
+    seen = set()                # (member, donor) pairs solved already: the same again is the same
     for _ in range(rounds):
         ok = usable(sol)
         donor, _, better = best_donors(weights, raw, sol.objective, ok, rtol=rtol)
-        members = np.flatnonzero(better)
+        members = np.array([j for j in np.flatnonzero(better) if (j, donor[j]) not in seen], int)
         if not members.size:
             break
+        seen.update(zip(members.tolist(), donor[members].tolist()))
         new, new_terms, new_raw, c, s = resolve(members, np.asarray(sol.params)[donor[members]])
         c_s, s_s = c_s + c, s_s + s
         report["iterations"][members] += np.asarray(new.inner_iterations)
-        keep = usable(new) & (np.asarray(new.objective) < np.asarray(sol.objective)[members])
+        own_ok = ok[members]
+        keep = usable(new) & (~own_ok | (np.asarray(new.objective) < np.asarray(sol.objective)[members]))
         tried.append(members.size)
         accepted.append(int(keep.sum()))
         if not keep.any():
