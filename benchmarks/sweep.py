@@ -10,6 +10,8 @@ CasADi + IPOPT (exact Hessian via JAX) on the same jrider functions.
     python benchmarks/sweep.py --chunk 1 16             # chunk sizes side by side
     python benchmarks/sweep.py --cpu-devices 1 2        # CPU meshes of 1 and 2 devices side by side
     python benchmarks/sweep.py --starts zero coarse     # a = 0 and the coarse-to-fine start
+    python benchmarks/sweep.py --exchange 3             # sweep(..., exchange=3): members solved again from
+                                                        # another member's solution where it is lower
 
 On the CPU the host is split into as many JAX devices as the largest ``--cpu-devices``
 (default: 1 and one per core, side by side); each mesh takes the first N of them. The
@@ -28,7 +30,10 @@ per process, so the first of the repeats), for each ``--schedule`` (``jrider.swe
 "queue", the same in worker threads; "refill", finished members leave their slots
 after every round; "chunks", each chunk runs until its slowest member is done). Agreement: member by member on the serial subset, jrider's
 objective relative to each peer's, and whether jrider's member is feasible (violation
-<= 1e-6) and no higher than the peer's + 1e-6 relative.
+<= 1e-6) and no higher than the peer's + 1e-6 relative. With ``--exchange`` the
+agreement is given for the members after the exchange and for their first pass (the
+same run: the first pass is the sweep without the exchange), and the exchange stage's
+time, iterations and members lowered are reported; its time is part of jrider's.
 """
 from __future__ import annotations
 
@@ -67,13 +72,15 @@ def serial_peer(name, fns, problem, W, log, ipopt_hessian="exact", X0=None):
     return out
 
 
-def agreement(rs, ref):
-    """Member by member, jrider's reference run ``ref`` against a peer's results ``rs``."""
+def agreement(rs, ref, first=False):
+    """Member by member, jrider's reference run ``ref`` against a peer's results ``rs``
+    (first: its members before the exchange)."""
     agree = []
+    J, V = (ref["first_objective"], ref["first_violation"]) if first else (ref["objective"], ref["violation"])
     for i, r in enumerate(rs):
         if r is None:
             continue
-        Jj, Vj = ref["objective"][i], ref["violation"][i]
+        Jj, Vj = J[i], V[i]
         agree.append(dict(member=i, jrider=Jj, peer=r.objective, rel=(Jj - r.objective) / abs(r.objective),
                           peer_violation=r.max_violation, jrider_violation=Vj,
                           ok=bool(Vj <= FEAS_TOL and Jj <= r.objective * (1 + REL_TOL)),
@@ -86,7 +93,7 @@ def agreement(rs, ref):
 
 
 def bench(n_pieces, sizes, *, serial, peers, chunks, repeats, meshes, ipopt_hessian="exact",
-          schedules=("auto",), starts=("zero",), log=print) -> dict:
+          schedules=("auto",), starts=("zero",), exchange=0, log=print) -> dict:
     problem = jrider.sitting_trot(n_pieces=n_pieces)
     n = problem.n_params
     W = log_uniform_weights(max(max(sizes), serial), low=0.1, high=10.0, seed=0)
@@ -104,7 +111,7 @@ def bench(n_pieces, sizes, *, serial, peers, chunks, repeats, meshes, ipopt_hess
         seen.add(run_key)
         # x0="coarse": the 4-piece sweep first; both stages' times count
         run = lambda: sweep(problem, weights=W[:B], chunk=c, mesh=mesh, schedule=sched,
-                            x0=None if start == "zero" else start)
+                            x0=None if start == "zero" else start, exchange=exchange)
         res = run()
         ts = [res.total_solve_seconds]
         for _ in range(repeats - 1):
@@ -119,17 +126,36 @@ def bench(n_pieces, sizes, *, serial, peers, chunks, repeats, meshes, ipopt_hess
                        statuses={s: res.status.count(s) for s in set(res.status)},
                        objective=res.objective.tolist(),
                        violation=np.asarray(res.solution.max_violation).tolist()))
+        ex = res.exchange
+        if ex is not None:
+            jr[-1].update(first_objective=ex.first_objective.tolist(),
+                          first_violation=ex.first_max_violation.tolist(),
+                          exchange=dict(rounds=ex.tried.tolist(), kept=ex.accepted.tolist(),
+                                        n_improved=ex.n_improved, iterations=int(ex.iterations.sum()),
+                                        solve_seconds=ex.solve_seconds, compile_seconds=ex.compile_seconds,
+                                        median_gain=float(np.median(
+                                            (res.objective - ex.first_objective)[ex.donors >= 0]
+                                            / ex.first_objective[ex.donors >= 0])) if ex.n_improved else 0.0))
         log(f"  jrider B={B:5d}, start {start} ({res.n_devices} device(s), chunk {res.chunk}, {res.schedule}): "
             f"{t:.2f} s warm, {B / t:.2f} solutions/s, {jr[-1]['iterations']} iterations in all"
             + (f" (+{its_coarse} of the coarse stage)" if res.coarse else "")
             + f", compile {jr[-1]['compile_seconds']:.1f} s, {int(feas.sum())}/{B} feasible, {jr[-1]['statuses']}")
+        if ex is not None:
+            e = jr[-1]["exchange"]
+            log(f"    exchange: {e['n_improved']} members lowered (median {e['median_gain']:+.1%}; re-solved "
+                f"per round {e['rounds']}, kept {e['kept']}), {e['iterations']} iterations, "
+                f"{e['solve_seconds']:.2f} s of the {t:.2f} s (last run), compile {e['compile_seconds']:.1f} s")
         if B >= serial:          # reference members for the agreement check: the largest run
             refs[start], x0s[start] = jr[-1], res.x0[:serial]
     for start in starts:
         if start not in refs:
-            res = sweep(problem, weights=W[:serial], mesh=meshes[-1], x0=None if start == "zero" else start)
+            res = sweep(problem, weights=W[:serial], mesh=meshes[-1], x0=None if start == "zero" else start,
+                        exchange=exchange)
             refs[start] = dict(objective=res.objective.tolist(),
                                violation=np.asarray(res.solution.max_violation).tolist())
+            if res.exchange is not None:
+                refs[start].update(first_objective=res.exchange.first_objective.tolist(),
+                                   first_violation=res.exchange.first_max_violation.tolist())
             x0s[start] = res.x0
     fns = _peers.jax_functions(problem.nlp, problem.params,
                                hessians=("trust-constr" in peers or ("ipopt" in peers and ipopt_hessian == "exact")))
@@ -150,7 +176,9 @@ def bench(n_pieces, sizes, *, serial, peers, chunks, repeats, meshes, ipopt_hess
                        statuses=[None if r is None else r.status for r in rs],
                        n_peer_feasible=int(sum(r.max_violation <= FEAS_TOL for r in good)),
                        **agreement(rs, refs[pstart]),
-                       against={st: agreement(rs, refs[st]) for st in starts})
+                       against={st: agreement(rs, refs[st]) for st in starts},
+                       against_first={st: agreement(rs, refs[st], first=True) for st in starts
+                                      if "first_objective" in refs[st]})
         rel = [a["rel"] for a in pr[key]["agreement"]]
         secs = [r.seconds for r in good]
         log(f"  {key}: {len(good)} serial solves, {mean:.3f} s each (median {np.median(secs):.3f}, "
@@ -160,6 +188,8 @@ def bench(n_pieces, sizes, *, serial, peers, chunks, repeats, meshes, ipopt_hess
             f"{np.median(rel):+.2e}, min {np.min(rel):+.2e}, max {np.max(rel):+.2e}; "
             f"jrider feasible and <= peer: " + ", ".join(
                 f"{a['n_ok']}/{len(a['agreement'])} ({st} start)" for st, a in pr[key]["against"].items())
+            + "".join(f" [before the exchange: {a['n_ok']}/{len(a['agreement'])} ({st} start)]"
+                      for st, a in pr[key]["against_first"].items())
             + f"; both infeasible: {pr[key]['n_both_infeasible']}, of which jrider's violation is the "
             f"smaller: {pr[key]['n_less_violation']}")
     return dict(n_pieces=n_pieces, n_params=n, jrider=jr, peers=pr, serial=serial)
@@ -180,6 +210,8 @@ def table(results) -> str:
         for nm, p in r["peers"].items():
             vs = ", ".join(f"{a['n_ok']}/{len(a['agreement'])} from its {st} start"
                            for st, a in p.get("against", {p.get("start", "zero"): p}).items())
+            vs += "".join(f" (before the exchange {a['n_ok']}/{len(a['agreement'])} from its {st} start)"
+                          for st, a in p.get("against_first", {}).items())
             lines.append(f"    {nm}: serial on {p['n']} members ({p['mean_seconds']:.3f} s a solve); jrider "
                          f"feasible and <= {nm} (+1e-6 rel.) on {vs}; both infeasible on "
                          f"{p['n_both_infeasible']} (jrider's violation smaller on {p['n_less_violation']})")
@@ -209,6 +241,10 @@ def main(argv=None) -> int:
                     help="jrider's starts, side by side: zero (a = 0) and/or coarse (sweep(..., "
                          "x0='coarse'): the 4-piece sweep first, both stages timed); the peers "
                          "solve from a = 0 and from the coarse starts too")
+    ap.add_argument("--exchange", type=int, default=0, metavar="ROUNDS",
+                    help="sweep(..., exchange=ROUNDS): after the sweep, members solved again from "
+                         "another member's solution where that is lower under their weights "
+                         "(default 0: off)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     cpu_meshes = sorted(set(args.cpu_devices or [1, os.cpu_count() or 1]))
@@ -232,7 +268,7 @@ def main(argv=None) -> int:
           f"{devs[0].device_kind} ({devs[0].platform}); {os.cpu_count()} CPU cores")
     results = [bench(k, sizes, serial=serial, peers=args.peers, chunks=args.chunk or [None], repeats=repeats,
                      meshes=meshes, ipopt_hessian=args.ipopt_hessian, schedules=tuple(args.schedule),
-                     starts=tuple(args.starts))
+                     starts=tuple(args.starts), exchange=args.exchange)
                for k in args.pieces]
     return print_and_save(results, table, args.json)
 
