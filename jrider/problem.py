@@ -595,12 +595,13 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
         # the closed-form per-time derivatives (pair form) against the reverse-mode
         # Jacobian (13 cotangents) and the forward-over-reverse Hessian (10 tangents)
         # they replace, n = 50, inside one compiled loop, fifteenth session: Jacobian
-        # 1.23 -> 0.60 ms, Hessian 1.48 -> 0.70 ms. At n = 10 plain jax.jacfwd /
-        # jax.hessian are kept: the structured pair ran 0.83 -> 0.65 ms there, but the
-        # thesis solve's time did not move (0.054 s either way)
-        stacked_jacobian=stacked_and_jacobian if spec.n_params > 13 else None,
-        stacked_hessian=stacked_hessian if spec.n_params > 13 else None,
-        stacked_derivatives=stacked_derivatives if spec.n_params > 13 else None,
+        # 1.23 -> 0.60 ms, Hessian 1.48 -> 0.70 ms. At n = 10 too (seventeenth session:
+        # a 64-member sweep in two worker processes 30.4-30.6 -> 34.2-34.6 solutions/s,
+        # the same 3008 iterations; the thesis solve 0.066-0.070 s either way, its
+        # compile 12 -> 10-11 s)
+        stacked_jacobian=stacked_and_jacobian,
+        stacked_hessian=stacked_hessian,
+        stacked_derivatives=stacked_derivatives,
         inequality_pairs=True)       # _torque_limits: [T/lim - 1; -T/lim - 1]
     fns = {k: jax.jit(f) for k, f in (("objective", objective), ("terms", terms),
                                        ("residual", residual), ("inequality_all", inequality_all))}

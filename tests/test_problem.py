@@ -73,7 +73,6 @@ def test_structured_jacobian_equals_forward_mode(trot8):
     vmap over parameters (what a sweep does)."""
     nlp = trot8.nlp
     assert nlp.stacked_jacobian is not None
-    assert sitting_trot().nlp.stacked_jacobian is None          # n = 10 < 30: plain jacfwd
     rng = np.random.default_rng(5)
     a = jnp.asarray(rng.normal(size=50) * 0.1)
     ps = [trot8.params,
@@ -125,7 +124,6 @@ def test_structured_hessian_equals_jax_hessian(trot8):
     w·[r; h; g] in the walk form, at other weights and rider masses and under vmap."""
     nlp = trot8.nlp
     assert nlp.stacked_hessian is not None
-    assert sitting_trot().nlp.stacked_hessian is None           # n = 10 <= 13: jax.hessian
     rng = np.random.default_rng(7)
     a = jnp.asarray(rng.normal(size=50) * 0.1)
     p = trot8.params.replace(weights=jnp.asarray(rng.uniform(0.1, 3.0, size=12)),
@@ -153,7 +151,6 @@ def test_structured_derivatives_equal_jax_jacobian_and_hessian(trot8):
     under vmap."""
     nlp = trot8.nlp
     assert nlp.stacked_derivatives is not None
-    assert sitting_trot().nlp.stacked_derivatives is None       # n = 10: the composition
     rng = np.random.default_rng(13)
     a = jnp.asarray(rng.normal(size=50) * 0.1)
     p = trot8.params.replace(weights=jnp.asarray(rng.uniform(0.1, 3.0, size=12)),
@@ -179,6 +176,38 @@ def test_structured_derivatives_equal_jax_jacobian_and_hessian(trot8):
     np.testing.assert_allclose(H_b[1], H_r, rtol=1e-11, atol=1e-11 * float(jnp.max(jnp.abs(H_r))))
     H0_r = jax.jit(ref)(a, trot8.params)[2]
     np.testing.assert_allclose(H_b[0], H0_r, rtol=1e-11, atol=1e-11 * float(jnp.max(jnp.abs(H0_r))))
+
+
+def test_structured_derivatives_of_the_thesis_problem_equal_jax(trot4):
+    """At 10 parameters too: F, JF and the Hessian of w·F + JFᵀ diag(d) JF from
+    NLP.derivatives against jax.jacfwd and jax.hessian of the walk form, at a random
+    point with other weights and rider masses."""
+    nlp = trot4.nlp
+    assert nlp.n_params == 10
+    assert None not in (nlp.stacked_jacobian, nlp.stacked_hessian, nlp.stacked_derivatives)
+    rng = np.random.default_rng(17)
+    a = jnp.asarray(rng.normal(size=10) * 0.1)
+    p = trot4.params.replace(weights=jnp.asarray(rng.uniform(0.1, 3.0, size=12)),
+                             model=trot4.params.model.replace(mass=trot4.params.model.mass * 1.05))
+    walk = dataclasses.replace(nlp, stacked=None, stacked_jacobian=None, stacked_hessian=None,
+                               stacked_derivatives=None)
+    M = walk.stack(a, p).shape[0]
+    w0, d0 = jnp.asarray(rng.normal(size=M)), jnp.asarray(rng.uniform(size=M))
+    weights = lambda F: (w0 + 0.5 * F, d0 * (1.0 + F ** 2))
+
+    def ref(x, p):
+        F = walk.stack(x, p)
+        JF = jax.jacfwd(walk.stack)(x, p)
+        w, d = weights(F)
+        H = jax.hessian(lambda y: jax.lax.stop_gradient(w) @ walk.stack(y, p))(x)
+        return F, JF, H + JF.T @ (d[:, None] * JF)
+
+    F, JF, H = jax.jit(lambda x, p: nlp.derivatives(x, p, weights))(a, p)
+    F_r, JF_r, H_r = jax.jit(ref)(a, p)
+    assert H.dtype == jnp.float64 and H.shape == (10, 10)
+    np.testing.assert_allclose(F, F_r, rtol=1e-12, atol=1e-12 * float(jnp.max(jnp.abs(F_r))))
+    np.testing.assert_allclose(JF, JF_r, rtol=1e-11, atol=1e-11 * float(jnp.max(jnp.abs(JF_r))))
+    np.testing.assert_allclose(H, H_r, rtol=1e-11, atol=1e-11 * float(jnp.max(jnp.abs(H_r))))
 
 
 def test_joint_blocks_map_like_the_dense_design(trot8):
