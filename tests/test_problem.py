@@ -142,6 +142,17 @@ def test_structured_hessian_equals_jax_hessian(trot8):
                                atol=1e-11 * float(jnp.max(jnp.abs(H_ref))))
 
 
+def _assert_derivatives_equal(nlp, ref, a, p, weights):
+    """NLP.derivatives(a, p, weights) against ref(a, p) = (F, JF, H); returns H."""
+    F, JF, H = jax.jit(lambda x, p: nlp.derivatives(x, p, weights))(a, p)
+    F_r, JF_r, H_r = jax.jit(ref)(a, p)
+    assert H.dtype == jnp.float64 and H.shape == (nlp.n_params, nlp.n_params)
+    np.testing.assert_allclose(F, F_r, rtol=1e-12, atol=1e-12 * float(jnp.max(jnp.abs(F_r))))
+    np.testing.assert_allclose(JF, JF_r, rtol=1e-11, atol=1e-11 * float(jnp.max(jnp.abs(JF_r))))
+    np.testing.assert_allclose(H, H_r, rtol=1e-11, atol=1e-11 * float(jnp.max(jnp.abs(H_r))))
+    return H_r
+
+
 def test_structured_derivatives_equal_jax_jacobian_and_hessian(trot8):
     """NLP.stacked_derivatives (F, JF and the Hessian of w·F + JFᵀ diag(d) JF at one
     point, the Gram part summed over times with the second order) against the
@@ -165,12 +176,7 @@ def test_structured_derivatives_equal_jax_jacobian_and_hessian(trot8):
         w, d = weights(F)
         return F, JF, pieces.hessian(x, p, w) + JF.T @ (d[:, None] * JF)
 
-    F, JF, H = jax.jit(lambda x, p: nlp.derivatives(x, p, weights))(a, p)
-    F_r, JF_r, H_r = jax.jit(ref)(a, p)
-    assert H.dtype == jnp.float64 and H.shape == (50, 50)
-    np.testing.assert_allclose(F, F_r, rtol=1e-12, atol=1e-12 * float(jnp.max(jnp.abs(F_r))))
-    np.testing.assert_allclose(JF, JF_r, rtol=1e-11, atol=1e-11 * float(jnp.max(jnp.abs(JF_r))))
-    np.testing.assert_allclose(H, H_r, rtol=1e-11, atol=1e-11 * float(jnp.max(jnp.abs(H_r))))
+    H_r = _assert_derivatives_equal(nlp, ref, a, p, weights)
     ps = jax.tree.map(lambda *l: jnp.stack(l), trot8.params, p)
     H_b = jax.jit(jax.vmap(lambda x, p: nlp.derivatives(x, p, weights)[2], in_axes=(None, 0)))(a, ps)
     np.testing.assert_allclose(H_b[1], H_r, rtol=1e-11, atol=1e-11 * float(jnp.max(jnp.abs(H_r))))
@@ -202,12 +208,7 @@ def test_structured_derivatives_of_the_thesis_problem_equal_jax(trot4):
         H = jax.hessian(lambda y: jax.lax.stop_gradient(w) @ walk.stack(y, p))(x)
         return F, JF, H + JF.T @ (d[:, None] * JF)
 
-    F, JF, H = jax.jit(lambda x, p: nlp.derivatives(x, p, weights))(a, p)
-    F_r, JF_r, H_r = jax.jit(ref)(a, p)
-    assert H.dtype == jnp.float64 and H.shape == (10, 10)
-    np.testing.assert_allclose(F, F_r, rtol=1e-12, atol=1e-12 * float(jnp.max(jnp.abs(F_r))))
-    np.testing.assert_allclose(JF, JF_r, rtol=1e-11, atol=1e-11 * float(jnp.max(jnp.abs(JF_r))))
-    np.testing.assert_allclose(H, H_r, rtol=1e-11, atol=1e-11 * float(jnp.max(jnp.abs(H_r))))
+    _assert_derivatives_equal(nlp, ref, a, p, weights)
 
 
 def test_joint_blocks_map_like_the_dense_design(trot8):
