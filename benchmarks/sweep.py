@@ -128,6 +128,9 @@ def bench(n_pieces, sizes, *, serial, peers, chunks, repeats, meshes, ipopt_hess
                        violation=np.asarray(res.solution.max_violation).tolist()))
         ex = res.exchange
         if ex is not None:
+            # every iteration run: the first pass's and all re-solves' (the kept
+            # solutions' own counts omit the first solves they replaced)
+            jr[-1]["iterations"] = int(ex.first_iterations.sum() + ex.iterations.sum())
             jr[-1].update(first_objective=ex.first_objective.tolist(),
                           first_violation=ex.first_max_violation.tolist(),
                           exchange=dict(rounds=ex.tried.tolist(), kept=ex.accepted.tolist(),
@@ -144,7 +147,8 @@ def bench(n_pieces, sizes, *, serial, peers, chunks, repeats, meshes, ipopt_hess
             e = jr[-1]["exchange"]
             log(f"    exchange: {e['n_improved']} members lowered (median {e['median_gain']:+.1%}; re-solved "
                 f"per round {e['rounds']}, kept {e['kept']}), {e['iterations']} iterations, "
-                f"{e['solve_seconds']:.2f} s of the {t:.2f} s (last run), compile {e['compile_seconds']:.1f} s")
+                f"{e['solve_seconds']:.2f} s (in the first of the repeats; the median of all: {t:.2f} s), "
+                f"compile {e['compile_seconds']:.1f} s")
         if B >= serial:          # reference members for the agreement check: the largest run
             refs[start], x0s[start] = jr[-1], res.x0[:serial]
     for start in starts:

@@ -11,6 +11,7 @@ import jrider
 from jrider import data
 from jrider.sweep import log_uniform_weights, sweep
 from jrider.sweep.exchange import DEFAULT_ROUNDS, best_donors, rounds_of
+from typing import NamedTuple
 
 
 def test_best_donors_equal_a_loop_over_pairs():
@@ -66,13 +67,16 @@ def test_exchange_lowers_members_only_from_other_members_solutions(trot8):
     assert all(res.status[i] == "CONVERGED" for i in np.flatnonzero(moved))
     assert res.feasible().all()
     np.testing.assert_array_equal(res.solution.params[~moved], plain.solution.params[~moved])
-    assert (ex.iterations[~moved] >= 0).all() and (ex.iterations[moved] > 0).all()
-    # a donor's solution is lower under the member's weights than the member's own optimum
-    for j in np.flatnonzero(moved):
-        k = ex.donors[j]
-        assert W[j] @ plain.raw_terms[k] < plain.objective[j]
+    assert (ex.iterations[moved] > 0).all() and (ex.donor_round[moved] >= 1).all()
+    assert (ex.donor_round[~moved] == 0).all()
+    # a first-round donor's (first-pass) solution is lower under the member's weights
+    # than the member's own optimum
+    first_round = np.flatnonzero(ex.donor_round == 1)
+    assert first_round.size
+    for j in first_round:
+        assert W[j] @ plain.raw_terms[ex.donors[j]] < plain.objective[j]
     # each moved member is what a solve from its donor's solution gives
-    j = int(np.flatnonzero(moved)[0])
+    j = int(first_round[0])
     again = sweep(trot8, weights=W[j:j + 1], x0=plain.solution.params[ex.donors[j]])
     np.testing.assert_allclose(res.objective[j], again.objective[0], rtol=1e-10)
     # the cost terms follow the kept solutions
@@ -122,21 +126,13 @@ def test_exchange_rescues_members_without_a_feasible_solution_and_retries_no_pai
     # a stand-in solver: members 0 and 2 start unusable (an INFEASIBLE verdict, a
     # violation); a re-solve lands near the donor's point, except member 2's, which stays
     # unusable. Round 2 finds only pairs (member, donor) solved already: it solves none
-    from typing import NamedTuple
     from jrider.sweep.exchange import exchange
-
-    class Sol(NamedTuple):                   # a pytree, as the solver's Solution
-        params: np.ndarray
-        objective: np.ndarray
-        status: np.ndarray
-        max_violation: np.ndarray
-        inner_iterations: np.ndarray
 
     W = np.array([[1.0, 2.0], [1.0, 1.0], [3.0, 1.0]])
     raw = np.array([[5.0, 5.0], [1.0, 1.0], [9.0, 9.0]])
 
     def sol_of(params, J, status, viol, its):
-        return Sol(params=np.asarray(params, float), objective=np.asarray(J, float),
+        return _Sol(params=np.asarray(params, float), objective=np.asarray(J, float),
                                status=np.asarray(status), max_violation=np.asarray(viol, float),
                                inner_iterations=np.asarray(its))
 
@@ -151,11 +147,8 @@ def test_exchange_rescues_members_without_a_feasible_solution_and_retries_no_pai
         return (sol_of(starts, J, np.where(ok, 0, 2), np.where(ok, 0.0, 0.3), [4] * members.size),
                 W[members] * new_raw, new_raw, 0.5, 1.0)
 
-    def usable(s):
-        return (np.asarray(s.status) == 0) & (np.asarray(s.max_violation) <= 1e-6)
-
     out, terms, raw_out, rep = exchange(W, sol, W * raw, raw.copy(), rounds=3, resolve=resolve,
-                                        usable=usable, status_names=lambda c: tuple(map(int, c)))
+                                        usable=_usable, status_names=lambda c: tuple(map(int, c)))
     assert calls == [([0, 2], [1.0, 1.0])]
     assert rep.donors.tolist() == [1, -1, -1] and rep.tried.tolist() == [2] and rep.accepted.tolist() == [1]
     np.testing.assert_allclose(out.objective, [3.03, 2.0, (W[2] * raw[2]).sum()])
@@ -163,3 +156,66 @@ def test_exchange_rescues_members_without_a_feasible_solution_and_retries_no_pai
     np.testing.assert_array_equal(rep.first_max_violation, [0.5, 0.0, 0.1])
     assert rep.iterations.tolist() == [4, 0, 4] and rep.solve_seconds == 1.0
     np.testing.assert_allclose(raw_out[0], raw[1] * 1.01)
+
+
+class _Sol(NamedTuple):                      # a pytree, as the solver's Solution
+    params: np.ndarray
+    objective: np.ndarray
+    status: np.ndarray
+    max_violation: np.ndarray
+    inner_iterations: np.ndarray
+
+
+def _usable(s):
+    return (np.asarray(s.status) == 0) & (np.asarray(s.max_violation) <= 1e-6)
+
+
+def test_exchange_tries_a_donor_again_once_its_solution_changed():
+    # round 1: member 0 from member 1 fails, member 1 from member 2 improves; round 2:
+    # member 1's new solution is member 0's best donor again, and this time it works
+    # (member 2 takes member 1's new solution too); round 3: member 1 tries member 0's
+    # new solution and ends no lower, so keeps its own
+    from jrider.sweep.exchange import exchange
+    W = np.array([[1.0, 1.0], [3.0, 1.0], [5.0, 1.0]])
+    raw = np.array([[10.0, 10.0], [3.0, 3.0], [1.0, 6.0]])
+    lands = {0: np.array([1.0, 4.5]), 1: np.array([1.0, 5.0]), 2: np.array([0.5, 7.0])}
+    calls = []
+
+    def resolve(members, starts):
+        calls.append((members.tolist(), starts[:, 0].tolist()))
+        new_raw = np.array([lands[j] for j in members])
+        fail = [len(calls) == 1 and j == 0 for j in members]     # member 0's first try
+        return (_Sol(params=np.array([[10.0 + j] for j in members]), objective=(W[members] * new_raw).sum(1),
+                     status=np.where(fail, 2, 0), max_violation=np.zeros(members.size),
+                     inner_iterations=np.full(members.size, 3)),
+                W[members] * new_raw, new_raw, 0.0, 1.0)
+
+    sol = _Sol(params=np.array([[0.0], [1.0], [2.0]]), objective=(W * raw).sum(1),
+               status=np.zeros(3, int), max_violation=np.zeros(3), inner_iterations=np.full(3, 9))
+    out, _, raw_out, rep = exchange(W, sol, W * raw, raw.copy(), rounds=3, resolve=resolve,
+                                    usable=_usable, status_names=lambda c: tuple(map(int, c)))
+    # starts: member 1's first solution (param 1.0), then its re-solve (param 11.0)
+    # starts: member 1's first solution (param 1.0), then its re-solve (11.0), then
+    # member 0's re-solve (10.0)
+    assert calls == [([0, 1], [1.0, 2.0]), ([0, 2], [11.0, 11.0]), ([1], [10.0])], calls
+    assert rep.donors.tolist() == [1, 2, 1] and rep.donor_round.tolist() == [2, 1, 2]
+    assert rep.tried.tolist() == [2, 2, 1] and rep.accepted.tolist() == [1, 2, 0]
+    np.testing.assert_allclose(out.objective, [5.5, 8.0, 9.5])
+    np.testing.assert_allclose(raw_out[0], lands[0])
+
+
+def test_exchange_re_solves_with_the_first_pass_schedule_and_chunk(monkeypatch):
+    # the re-solves keep the first pass's chunk (slots or workers): the same compiled
+    # program, not one for the number of members re-solved
+    from jrider.sweep import core
+    seen = []
+
+    def fake_run_batch(problem, batched, x0, **kw):
+        seen.append((sorted(batched), np.asarray(batched["weights"]).shape, x0.shape, kw["chunk"], kw["schedule"]))
+        return (None, None, None, 8, 1, 0.0, 0.0, kw["schedule"])
+
+    monkeypatch.setattr(core, "run_batch", fake_run_batch)
+    resolve = core._exchange_resolver("problem", {"weights": np.ones((5, 12))}, chunk=8, options=None,
+                                      mesh=None, schedule="refill")
+    resolve(np.array([1, 3]), np.zeros((2, 50)))
+    assert seen == [(["weights"], (2, 12), (2, 50), 8, "refill")]

@@ -726,8 +726,9 @@ def sweep(problem, *, weights=None, postures=None, models=None, saddles=None, x0
     True (:data:`jrider.sweep.exchange.DEFAULT_ROUNDS` rounds) or a number of rounds. For
     a sweep that varies only the weights (and the starts), a member whose local optimum
     is higher than another member's solution under its own weights (the same
-    constraints, so that point is feasible for it) is solved again from that solution,
-    with the same schedule, and keeps the result if it CONVERGED lower
+    constraints, so that point is feasible for it), or that has no converged, feasible
+    solution, is solved again from that solution, with the same schedule and chunk, and
+    keeps the result if it CONVERGED feasible and lower
     (:mod:`jrider.sweep.exchange`; ``.exchange`` reports it). A lower optimum that no
     member found stays unfound.
     """
@@ -748,15 +749,12 @@ def sweep(problem, *, weights=None, postures=None, models=None, saddles=None, x0
         schedule=schedule)
     report = None
     if rounds:
-        def resolve(members, starts):
-            sub = {k: np.asarray(v)[members] for k, v in batched.items()}
-            out = run_batch(problem, sub, starts, chunk=chunk if schedule in ("queue", "processes") else None,
-                            options=options, mesh=mesh, schedule=schedule)
-            return out[0], out[1], out[2], out[5], out[6]
-
+        tol = max(1e-6, (options or SolverOptions()).tol_feasibility)
         sol, terms, raw, report = _ex.exchange(
             batched.get("weights", np.asarray(base.weights)), sol, terms, raw, rounds=rounds,
-            resolve=resolve, usable=_usable, status_names=status_names)
+            resolve=_exchange_resolver(problem, batched, chunk=chunk, options=options, mesh=mesh,
+                                       schedule=schedule),
+            usable=lambda s: _usable(s, tol), status_names=status_names)
         c_s, s_s = c_s + report.compile_seconds, s_s + report.solve_seconds
     used = base.replace(**{k: (v if k in ("model", "saddle") else np.asarray(v)) for k, v in batched.items()})
     return SweepResult(solution=sol, status=status_names(sol.status), params=used,
@@ -777,8 +775,21 @@ def _check_exchange(prob, **others):
                          f"varies {', '.join(given)}")
 
 
+def _exchange_resolver(problem, batched, *, chunk, options, mesh, schedule):
+    """resolve(members, starts) for the exchange: those members solved from those starts
+    by the first pass's schedule and chunk (workers, or slots: the same compiled program;
+    fewer members than slots leave slots empty or padded)."""
+    def resolve(members, starts):
+        sub = {k: jax.tree_util.tree_map(lambda v: np.asarray(v)[members], v) for k, v in batched.items()}
+        out = run_batch(problem, sub, starts, chunk=chunk, options=options, mesh=mesh, schedule=schedule)
+        return out[0], out[1], out[2], out[5], out[6]
+
+    return resolve
+
+
 def _usable(sol, tol: float = 1e-6) -> np.ndarray:
-    """(B,) bool: CONVERGED and feasible (max violation <= tol): fit to donate and to keep."""
+    """(B,) bool: CONVERGED and feasible (max violation <= tol, the larger of 1e-6 and the
+    solver's feasibility tolerance): fit to donate and to keep."""
     v = np.asarray(sol.max_violation)
     return (np.asarray(sol.status) == Status.CONVERGED) & np.isfinite(v) & (v <= tol)
 

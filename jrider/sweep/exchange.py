@@ -10,7 +10,8 @@ found; it is solved again from that solution (the donor), and keeps the new resu
 if it CONVERGED, is feasible and is lower. A member that is not converged and feasible
 itself (e.g. an INFEASIBLE verdict, which another member's feasible point disproves, as
 the constraints are the same) is solved again from the best donor in any case. Rounds
-repeat while some member can still improve.
+repeat while some member can still improve; a member is not solved again from a donor
+whose solution has not changed since it tried it.
 
 Which local optimum a path from a = 0 reaches changes with the weighting in no monotone
 way (issue 7's notes); on the 8-piece trot with 64 log-uniform weightings, 26 members
@@ -36,6 +37,8 @@ class ExchangeReport(NamedTuple):
 
     donors:           (B,) int: the member whose solution started the re-solve this
                       member kept; -1 where it kept its first solution.
+    donor_round:      (B,) int: the round (1, 2, ...) of that re-solve, 0 for none; from
+                      round 2 on, the donor's solution may itself be a re-solve.
     first_objective:  (B,) the objectives before the exchange.
     first_status:     (B,) status names before the exchange.
     first_max_violation: (B,) the constraint violations before the exchange.
@@ -47,6 +50,7 @@ class ExchangeReport(NamedTuple):
     """
 
     donors: np.ndarray
+    donor_round: np.ndarray
     first_objective: np.ndarray
     first_status: tuple
     first_max_violation: np.ndarray
@@ -104,20 +108,23 @@ def exchange(weights, sol, terms, raw, *, rounds: int, resolve: Callable,
     from those starts; usable(sol) -> (B,) bool of members fit to be donors and to be
     kept (converged and feasible). Returns (sol, terms, raw, ExchangeReport)."""
     B = raw.shape[0]
-    report = dict(donors=np.full(B, -1), first_objective=np.asarray(sol.objective).copy(),
+    report = dict(donors=np.full(B, -1), donor_round=np.zeros(B, int), first_objective=np.asarray(sol.objective).copy(),
                   first_status=status_names(sol.status),
                   first_max_violation=np.asarray(sol.max_violation).copy(),
                   first_iterations=np.asarray(sol.inner_iterations).copy(),
                   iterations=np.zeros(B, int))
     tried, accepted, c_s, s_s = [], [], 0.0, 0.0
-    seen = set()                # (member, donor) pairs solved already: the same again is the same
-    for _ in range(rounds):
+    # (member, donor, the donor's version) solved already: the same start gives the same
+    # result; a donor's version counts the re-solves it kept
+    seen, version = set(), np.zeros(B, int)
+    for round_ in range(1, rounds + 1):
         ok = usable(sol)
         donor, _, better = best_donors(weights, raw, sol.objective, ok, rtol=rtol)
-        members = np.array([j for j in np.flatnonzero(better) if (j, donor[j]) not in seen], int)
+        members = np.array([j for j in np.flatnonzero(better)
+                            if (j, donor[j], version[donor[j]]) not in seen], int)
         if not members.size:
             break
-        seen.update(zip(members.tolist(), donor[members].tolist()))
+        seen.update((j, donor[j], version[donor[j]]) for j in members.tolist())
         new, new_terms, new_raw, c, s = resolve(members, np.asarray(sol.params)[donor[members]])
         c_s, s_s = c_s + c, s_s + s
         report["iterations"][members] += np.asarray(new.inner_iterations)
@@ -129,6 +136,8 @@ def exchange(weights, sol, terms, raw, *, rounds: int, resolve: Callable,
             break
         idx, donor_kept = members[keep], donor[members][keep]
         report["donors"][idx] = donor_kept
+        report["donor_round"][idx] = round_
+        version[idx] += 1
         sol, terms, raw = jax.tree_util.tree_map(
             lambda full, part: _put(full, idx, np.asarray(part)[keep]), (sol, terms, raw),
             (new, new_terms, new_raw))
