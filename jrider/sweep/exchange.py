@@ -21,7 +21,7 @@ median against 63 from a = 0).
 """
 from __future__ import annotations
 
-from typing import Callable, NamedTuple, Optional
+from typing import Callable, NamedTuple
 
 import jax
 import numpy as np
@@ -108,7 +108,8 @@ def exchange(weights, sol, terms, raw, *, rounds: int, resolve: Callable,
     from those starts; usable(sol) -> (B,) bool of members fit to be donors and to be
     kept (converged and feasible). Returns (sol, terms, raw, ExchangeReport)."""
     B = raw.shape[0]
-    report = dict(donors=np.full(B, -1), donor_round=np.zeros(B, int), first_objective=np.asarray(sol.objective).copy(),
+    report = dict(donors=np.full(B, -1), donor_round=np.zeros(B, int),
+                  first_objective=np.asarray(sol.objective).copy(),
                   first_status=status_names(sol.status),
                   first_max_violation=np.asarray(sol.max_violation).copy(),
                   first_iterations=np.asarray(sol.inner_iterations).copy(),
