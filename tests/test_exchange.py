@@ -4,6 +4,8 @@ weights, re-solves equal to a sweep from the donor's solution, and bad input ref
 before any solve."""
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 import pytest
 
@@ -11,7 +13,6 @@ import jrider
 from jrider import data
 from jrider.sweep import log_uniform_weights, sweep
 from jrider.sweep.exchange import DEFAULT_ROUNDS, best_donors, rounds_of
-from typing import NamedTuple
 
 
 def test_best_donors_equal_a_loop_over_pairs():
