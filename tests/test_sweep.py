@@ -399,7 +399,7 @@ def test_chunk_is_rounded_to_devices():
 
 def test_module_is_callable():
     import jrider.sweep as js
-    import jrider.sweep.designs
+    import jrider.sweep.designs  # noqa: F401  (the submodule stays reachable as js.designs)
     assert callable(js) and js.designs.N_TERMS == 12
 
 
