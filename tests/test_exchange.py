@@ -100,17 +100,29 @@ def test_exchange_refuses_what_it_cannot_compare_before_solving(trot8):
         sweep(trot8, weights=W, exchange=-2)
 
 
-def test_cli_exchange_writes_donors_and_refuses_negative_rounds(tmp_path, capsys):
+def test_cli_exchange_writes_donors_and_refuses_negative_rounds(trot8, tmp_path, capsys, monkeypatch):
     import csv
     import json
+    import jrider.sweep as js
     from jrider.sweep.cli import main
     assert main(["--n", "2", "--exchange", "-1", "--out", str(tmp_path / "bad")]) == 2
     assert "--exchange must be >= 0 rounds, got -1" in capsys.readouterr().err
     assert not (tmp_path / "bad").exists()
+    # the CLI's own 8-piece trot has the structure of trot8: solve on trot8, whose
+    # program the test above compiled, and check what the CLI passed
+    passed = []
+
+    def on_trot8(problem, **kw):
+        assert problem.n_params == trot8.n_params and problem.name == trot8.name
+        passed.append(kw["exchange"])
+        return sweep(trot8, **kw)
+
+    monkeypatch.setattr(js, "sweep", on_trot8)
     out = tmp_path / "run"
     # the weights of the library test above: member 0 is lowered
     assert main(["--n", "8", "--low", "0.1", "--high", "10", "--pieces", "8", "--exchange",
                  "--no-figures", "--no-cache", "--out", str(out)]) == 0
+    assert passed == [3]                                  # --exchange alone: 3 rounds
     assert "the exchange lowered" in capsys.readouterr().err
     s = json.loads((out / "summary.json").read_text())
     assert s["exchange"]["n_improved"] >= 1 and s["exchange"]["rounds_run"] >= 1
