@@ -185,9 +185,10 @@ def test_structured_derivatives_equal_jax_jacobian_and_hessian(trot8):
 
 
 def test_structured_derivatives_of_the_thesis_problem_equal_jax(trot4):
-    """At 10 parameters too: F, JF and the Hessian of w·F + JFᵀ diag(d) JF from
-    NLP.derivatives against jax.jacfwd and jax.hessian of the walk form, at a random
-    point with other weights and rider masses."""
+    """At 10 parameters too: F and JF from NLP.derivatives against the walk form and
+    jax.jacfwd of it; the Hessian of w·F + JFᵀ diag(d) JF against central differences
+    of the (so checked) gradient JFᵀ w, w held at the point's value. (jax.hessian of the
+    walk form would take 30-50 s to compile here.)"""
     nlp = trot4.nlp
     assert nlp.n_params == 10
     assert None not in (nlp.stacked_jacobian, nlp.stacked_hessian, nlp.stacked_derivatives)
@@ -197,18 +198,23 @@ def test_structured_derivatives_of_the_thesis_problem_equal_jax(trot4):
                              model=trot4.params.model.replace(mass=trot4.params.model.mass * 1.05))
     walk = dataclasses.replace(nlp, stacked=None, stacked_jacobian=None, stacked_hessian=None,
                                stacked_derivatives=None)
-    M = walk.stack(a, p).shape[0]
+    F_r = walk.stack(a, p)
+    M = F_r.shape[0]
     w0, d0 = jnp.asarray(rng.normal(size=M)), jnp.asarray(rng.uniform(size=M))
     weights = lambda F: (w0 + 0.5 * F, d0 * (1.0 + F ** 2))
 
-    def ref(x, p):
-        F = walk.stack(x, p)
-        JF = jax.jacfwd(walk.stack)(x, p)
-        w, d = weights(F)
-        H = jax.hessian(lambda y: jax.lax.stop_gradient(w) @ walk.stack(y, p))(x)
-        return F, JF, H + JF.T @ (d[:, None] * JF)
-
-    _assert_derivatives_equal(nlp, ref, a, p, weights)
+    F, JF, H = jax.jit(lambda x, p: nlp.derivatives(x, p, weights))(a, p)
+    JF_r = jax.jit(jax.jacfwd(walk.stack))(a, p)
+    assert H.dtype == jnp.float64 and H.shape == (10, 10)
+    np.testing.assert_allclose(F, F_r, rtol=1e-12, atol=1e-12 * float(jnp.max(jnp.abs(F_r))))
+    np.testing.assert_allclose(JF, JF_r, rtol=1e-11, atol=1e-11 * float(jnp.max(jnp.abs(JF_r))))
+    w, d = weights(F_r)
+    grad = jax.jit(lambda y: nlp.stacked_jacobian(y, p)[1].T @ w)
+    h = 3e-5                                   # error ~4e-10 of max |H| here (1e-3: 5e-7)
+    E = np.eye(10) * h
+    H_fd = jnp.stack([(grad(a + E[i]) - grad(a - E[i])) / (2 * h) for i in range(10)], axis=1)
+    H_r = H_fd + JF_r.T @ (d[:, None] * JF_r)
+    np.testing.assert_allclose(H, H_r, rtol=0, atol=1e-8 * float(jnp.max(jnp.abs(H_r))))
 
 
 def test_joint_blocks_map_like_the_dense_design(trot8):
