@@ -27,6 +27,7 @@ from jrider.problem import Problem, ProblemParams, TERM_NAMES, check_params
 from jrider.solver import Solution, SolverOptions, Status
 from jrider.solver.result import decided
 from jrider.sweep import exchange as _ex
+from jrider.sweep import members as _members
 from jrider.sweep import processes as _proc
 from jrider.sweep import sharding as _sh
 
@@ -105,8 +106,7 @@ class SweepResult(NamedTuple):
 
     def feasible(self, tol: float = 1e-6) -> np.ndarray:
         """(B,) bool: max violation (scaled, as the NLP scales its constraints) <= tol."""
-        v = np.asarray(self.solution.max_violation)
-        return np.isfinite(v) & (v <= tol)
+        return _members.feasible(self.solution.max_violation, tol)
 
     def member(self, i: int):
         """(Solution, ProblemParams) of member i, unbatched."""
@@ -359,7 +359,7 @@ def _run_queue(prob, nlp, base, batched, x0, workers, options, mesh, progress, c
     dev = mesh.devices.flat[0]
     put = lambda tree: jax.device_put(tree, dev)
     base_dev = put(base)
-    host = lambda i: (x0[i], jax.tree_util.tree_map(lambda v: np.asarray(v)[i], batched))
+    host = lambda i: (x0[i], _members.take(batched, i))
     member = lambda i: put(host(i))
     exe, compile_s = _compiled(fn, store, member(0) + (base_dev,))
     outs: list = [None] * B
@@ -437,7 +437,6 @@ def _run_slots(prob, nlp, base, batched, x0, chunk, options, mesh, progress):
     fns, store = _slot_functions(prob, nlp, options, mesh, tuple(batched))
     B, C = int(x0.shape[0]), chunk
     base_dev = _sh.replicate(base, mesh)
-    take = lambda idx: jax.tree_util.tree_map(lambda v: np.asarray(v)[idx], batched)
     compile_s = 0.0
 
     def call(name, *args):
@@ -450,7 +449,7 @@ def _run_slots(prob, nlp, base, batched, x0, chunk, options, mesh, progress):
     member = np.arange(C)                       # slot -> member (-1: empty)
     member[member >= B] = -1
     idx = np.maximum(member, 0)
-    vs_host = take(idx)
+    vs_host = _members.take(batched, idx)
     vs = _sh.shard_leading(vs_host, mesh)
     carry = call("start", _sh.shard_leading(x0[idx], mesh), vs, base_dev)
     if np.any(member < 0):                      # empty slots: frozen from the start
@@ -478,7 +477,7 @@ def _run_slots(prob, nlp, base, batched, x0, chunk, options, mesh, progress):
             mask = np.zeros(C, bool)
             mask[free] = True
             vs_host = jax.tree_util.tree_map(lambda cur, new: np.where(
-                mask.reshape((C,) + (1,) * (np.ndim(cur) - 1)), new, cur), vs_host, take(idx))
+                mask.reshape((C,) + (1,) * (np.ndim(cur) - 1)), new, cur), vs_host, _members.take(batched, idx))
             vs = _sh.shard_leading(vs_host, mesh)
             new = call("start", _sh.shard_leading(x0[idx], mesh), vs, base_dev)
             carry = call("merge", _sh.shard_leading(mask, mesh), new, carry)
@@ -492,7 +491,7 @@ def _run_slots(prob, nlp, base, batched, x0, chunk, options, mesh, progress):
         outs = []
         for idx, keep in _chunk_indices(B, C):
             out = _sh.gather(call("terms", _sh.shard_leading(sol.params[idx], mesh),
-                                  _sh.shard_leading(take(idx), mesh), base_dev))
+                                  _sh.shard_leading(_members.take(batched, idx), mesh), base_dev))
             outs.append(jax.tree_util.tree_map(lambda v: v[:keep], out))
         terms, raw = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *outs)
     solve_s = time.perf_counter() - t0 - compile_s
@@ -595,17 +594,11 @@ def run_batch(problem, batched, x0, *, chunk=None, options=None, mesh=None,
     if redo.size:
         al_opt = dataclasses.replace(options, method="augmented_lagrangian")
         n_ok = B - redo.size
-        sub = jax.tree_util.tree_map(lambda v: np.asarray(v)[redo], batched)
+        sub = _members.take(batched, redo)
         sub_progress = None if progress is None else (
             lambda done, _b, dt: progress(n_ok + done, B, dt))
         out = later(prob, nlp, base, sub, x0[redo], chunk, al_opt, mesh, sub_progress)
-
-        def put(full, part):
-            full = np.array(full)
-            full[redo] = part
-            return full
-        # (terms and raw are None without a Problem: no leaves, nothing to put)
-        sol, terms, raw = jax.tree_util.tree_map(put, (sol, terms, raw), tuple(out[:3]))
+        sol, terms, raw = _members.put((sol, terms, raw), redo, tuple(out[:3]))
         c_s, s_s = c_s + out[3], s_s + out[4]
     return sol, terms, raw, chunk, nd, c_s, s_s, used[0]
 
@@ -641,7 +634,7 @@ def _run_chunks(prob, nlp, base, batched, x0, chunk, options, mesh, progress, co
     n_done = 0
     for idx, keep in _chunk_indices(B, chunk):
         xs = _sh.shard_leading(x0[idx], mesh)
-        vs = _sh.shard_leading(jax.tree_util.tree_map(lambda v: np.asarray(v)[idx], batched), mesh)
+        vs = _sh.shard_leading(_members.take(batched, idx), mesh)
         exe, dt = _compiled(fn, store, (xs, vs, base_dev))
         compile_s += dt
         t = time.perf_counter()
@@ -780,8 +773,8 @@ def _exchange_resolver(problem, batched, *, chunk, options, mesh, schedule):
     by the first pass's schedule and chunk (workers, or slots: the same compiled program;
     fewer members than slots leave slots empty or padded)."""
     def resolve(members, starts):
-        sub = {k: jax.tree_util.tree_map(lambda v: np.asarray(v)[members], v) for k, v in batched.items()}
-        out = run_batch(problem, sub, starts, chunk=chunk, options=options, mesh=mesh, schedule=schedule)
+        out = run_batch(problem, _members.take(batched, members), starts, chunk=chunk,
+                        options=options, mesh=mesh, schedule=schedule)
         return out[0], out[1], out[2], out[5], out[6]
 
     return resolve
@@ -790,8 +783,7 @@ def _exchange_resolver(problem, batched, *, chunk, options, mesh, schedule):
 def _usable(sol, tol: float = 1e-6) -> np.ndarray:
     """(B,) bool: CONVERGED and feasible (max violation <= tol, the larger of 1e-6 and the
     solver's feasibility tolerance): fit to donate and to keep."""
-    v = np.asarray(sol.max_violation)
-    return (np.asarray(sol.status) == Status.CONVERGED) & np.isfinite(v) & (v <= tol)
+    return (np.asarray(sol.status) == Status.CONVERGED) & _members.feasible(sol.max_violation, tol)
 
 
 def _coarse_stage(prob, kind, kwargs):

@@ -24,8 +24,9 @@ from __future__ import annotations
 
 from typing import Callable, NamedTuple
 
-import jax
 import numpy as np
+
+from jrider.sweep import members as _members
 
 #: a donor must lower a member's objective by more than this (relative) to be tried
 EXCHANGE_RTOL = 1e-6
@@ -140,14 +141,8 @@ def exchange(weights, sol, terms, raw, *, rounds: int, resolve: Callable,
         report["donors"][idx] = donor_kept
         report["donor_round"][idx] = round_
         version[idx] += 1
-        sol, terms, raw = jax.tree_util.tree_map(
-            lambda full, part: _put(full, idx, np.asarray(part)[keep]), (sol, terms, raw),
-            (new, new_terms, new_raw))
+        kept = _members.take((new, new_terms, new_raw), keep)
+        sol, terms, raw = _members.put((sol, terms, raw), idx, kept)
     return sol, terms, raw, ExchangeReport(tried=np.asarray(tried, int), accepted=np.asarray(accepted, int),
                                            compile_seconds=c_s, solve_seconds=s_s, **report)
 
-
-def _put(full, idx, part):
-    full = np.array(full)
-    full[idx] = part
-    return full

@@ -13,6 +13,7 @@ import jax
 import numpy as np
 
 from jrider.solver import Solution, SolverOptions, Status
+from jrider.sweep import members as _members
 from jrider.sweep.core import _resolve, run_batch, status_names
 
 
@@ -105,7 +106,7 @@ def best_member(objective, violation, *, feasibility_tol: float = 1e-6):
     member. The rule :func:`multistart` picks its ``best`` by."""
     J = np.asarray(objective, dtype=np.float64)
     V = np.asarray(violation, dtype=np.float64)
-    feas = np.isfinite(V) & (V <= feasibility_tol) & np.isfinite(J)
+    feas = _members.feasible(V, feasibility_tol) & np.isfinite(J)
     if feas.any():
         return int(np.flatnonzero(feas)[np.argmin(J[feas])]), feas
     return int(np.nanargmin(np.where(np.isfinite(V), V, np.inf))), feas
