@@ -67,6 +67,18 @@ def test_gradients_match_finite_differences(trot8):
     _fd_check(lambda x: trot8.nlp.inequality(x, p), a)
 
 
+def _moved_point(problem, *, seed, mass_factor):
+    """(rng, a, p): a random design vector (scale 0.1) and the problem's parameters with
+    random weights in [0.1, 3] and the rider's masses times mass_factor, drawn in that
+    order from default_rng(seed), whose later draws the caller continues."""
+    rng = np.random.default_rng(seed)
+    a = jnp.asarray(rng.normal(size=problem.n_params) * 0.1)
+    model = problem.params.model
+    p = problem.params.replace(weights=jnp.asarray(rng.uniform(0.1, 3.0, size=12)),
+                               model=model.replace(mass=model.mass * mass_factor))
+    return rng, a, p
+
+
 def test_structured_jacobian_equals_forward_mode(trot8):
     """NLP.stacked_jacobian (30 per-time tangents mapped to a) against jax.jacfwd of the
     stacked function: at a random point, with other weights and rider masses, and under
@@ -106,10 +118,7 @@ def test_stacked_equals_the_walk_form(trot8):
     nlp = trot8.nlp
     assert nlp.stacked is not None and nlp.stacked_jacobian is not None
     walk = dataclasses.replace(nlp, stacked=None, stacked_jacobian=None, stacked_hessian=None)
-    rng = np.random.default_rng(6)
-    a = jnp.asarray(rng.normal(size=50) * 0.1)
-    p = trot8.params.replace(weights=jnp.asarray(rng.uniform(0.1, 3.0, size=12)),
-                             model=trot8.params.model.replace(mass=trot8.params.model.mass * 0.9))
+    rng, a, p = _moved_point(trot8, seed=6, mass_factor=0.9)
     F, JF = jax.jit(nlp.stack_and_jacobian)(a, p)
     F_ref, JF_ref = jax.jit(walk.stack_and_jacobian)(a, p)
     assert F.dtype == JF.dtype == jnp.float64
@@ -124,10 +133,7 @@ def test_structured_hessian_equals_jax_hessian(trot8):
     w·[r; h; g] in the walk form, at other weights and rider masses and under vmap."""
     nlp = trot8.nlp
     assert nlp.stacked_hessian is not None
-    rng = np.random.default_rng(7)
-    a = jnp.asarray(rng.normal(size=50) * 0.1)
-    p = trot8.params.replace(weights=jnp.asarray(rng.uniform(0.1, 3.0, size=12)),
-                             model=trot8.params.model.replace(mass=trot8.params.model.mass * 1.1))
+    rng, a, p = _moved_point(trot8, seed=7, mass_factor=1.1)
     w = jnp.asarray(rng.normal(size=nlp.stack(a, p).shape[0]))
     walk = dataclasses.replace(nlp, stacked=None, stacked_jacobian=None, stacked_hessian=None)
     ref = jax.jit(lambda x, p, w: jax.hessian(lambda y: w @ walk.stack(y, p))(x))
@@ -162,10 +168,7 @@ def test_structured_derivatives_equal_jax_jacobian_and_hessian(trot8):
     under vmap."""
     nlp = trot8.nlp
     assert nlp.stacked_derivatives is not None
-    rng = np.random.default_rng(13)
-    a = jnp.asarray(rng.normal(size=50) * 0.1)
-    p = trot8.params.replace(weights=jnp.asarray(rng.uniform(0.1, 3.0, size=12)),
-                             model=trot8.params.model.replace(mass=trot8.params.model.mass * 0.9))
+    rng, a, p = _moved_point(trot8, seed=13, mass_factor=0.9)
     M = nlp.stack(a, p).shape[0]
     w0, d0 = jnp.asarray(rng.normal(size=M)), jnp.asarray(rng.uniform(size=M))
     weights = lambda F: (w0 + 0.5 * F, d0 * (1.0 + F ** 2))
@@ -192,10 +195,7 @@ def test_structured_derivatives_of_the_thesis_problem_equal_jax(trot4):
     nlp = trot4.nlp
     assert nlp.n_params == 10
     assert None not in (nlp.stacked_jacobian, nlp.stacked_hessian, nlp.stacked_derivatives)
-    rng = np.random.default_rng(17)
-    a = jnp.asarray(rng.normal(size=10) * 0.1)
-    p = trot4.params.replace(weights=jnp.asarray(rng.uniform(0.1, 3.0, size=12)),
-                             model=trot4.params.model.replace(mass=trot4.params.model.mass * 1.05))
+    rng, a, p = _moved_point(trot4, seed=17, mass_factor=1.05)
     walk = dataclasses.replace(nlp, stacked=None, stacked_jacobian=None, stacked_hessian=None,
                                stacked_derivatives=None)
     F_r = walk.stack(a, p)
