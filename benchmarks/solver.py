@@ -147,7 +147,7 @@ def bench(n_pieces: int, *, repeats: int, peers, methods=("interior", "augmented
     rows = [row("jrider solve()", sol, auto_s, auto_c,
                 sol.status_name + (f" (after interior {per['interior'][0].status_name})"
                                    if fell_back else ""))]
-    coarse = coarse and n_pieces > jrider.start.COARSE_PIECES
+    coarse = coarse and n_pieces > jrider.problem.start.COARSE_PIECES
     if coarse:
         # the coarse-to-fine start (jrider.coarse_start): its time holds both solves
         st, sol_c, first_c, warm_c = time_coarse(problem, repeats=repeats)

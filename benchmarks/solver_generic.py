@@ -24,7 +24,7 @@ import jax.numpy as jnp
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import jrider  # noqa: F401  (float64)
-from jrider.nlp import NLP
+from jrider.solver.nlp import NLP
 from jrider.solver import SolverOptions, solve
 
 from _timing import timed
@@ -124,7 +124,7 @@ def bench(n: int, options: SolverOptions = SolverOptions(), repeats: int = 5, se
 
 def bench_trot(n_pieces: int = 8, options: SolverOptions = SolverOptions(), repeats: int = 3):
     """jrider.sitting_trot(n_pieces) from a = 0."""
-    import jrider.problem as problem
+    import jrider.problem.core as problem
     nlp = problem.sitting_trot(n_pieces=n_pieces).nlp
     sol, first, run = _timed_solve(nlp, options, repeats)
     print(f"trot n_p={n_pieces} (n={nlp.n_params}): compile ~{first - run:.1f} s, run {run:.2f} s | "

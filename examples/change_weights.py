@@ -5,7 +5,7 @@ solve compiles).
     python examples/change_weights.py
 
 Weights are ordered T_A, T_B, T_C, T_L5, T_T12, T_D, T_E, T_F, T_T1, T_CS1, M_horse,
-F_horse (jrider.problem.TERM_NAMES).
+F_horse (jrider.problem.core.TERM_NAMES).
 """
 import time
 
@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jrider
-from jrider.problem import TERM_NAMES, normalised_weights
+from jrider.problem.core import TERM_NAMES, normalised_weights
 
 problem = jrider.sitting_trot(n_pieces=8)
 w_spine = np.ones(12)

@@ -1,19 +1,15 @@
 """jrider: a biomechanical horse-rider model and trajectory optimiser in JAX."""
 from jrider import _config  # noqa: F401  (enables float64 before anything else)
-from jrider import data
-from jrider.types import BaseState
-from jrider.nlp import NLP
-from jrider.model import RiderModel, default_model, make_model
-from jrider.kinematics import forward_kinematics, rider_com_offset, foot_com_offset
-from jrider.dynamics import DynamicsResult, inverse_dynamics, rnea
-from jrider.export import to_mjcf, to_urdf
+from jrider.physics import (BaseState, DynamicsResult, RiderModel, data, default_model,
+                            foot_com_offset, forward_kinematics, inverse_dynamics, make_model,
+                            rider_com_offset, rnea, to_mjcf, to_urdf)
 from jrider import saddle
-from jrider.parameterisation import PiecewisePolynomial, boundary_values
-from jrider.problem import Problem, ProblemParams, sitting_trot, sudden_stop
-from jrider.solver import KKT, Solution, SolverOptions, Status
+from jrider.problem import (CoarseStart, PiecewisePolynomial, Problem, ProblemParams,
+                            boundary_values, coarse_start, sitting_trot, sudden_stop)
+from jrider.solver import KKT, NLP, Solution, SolverOptions, Status
 from jrider import sweep                    # callable module: jrider.sweep(problem, ...)
 from jrider.sweep import multistart
-from jrider.start import CoarseStart, coarse_start
+from jrider import solver as _solver
 
 
 def solve(problem, *, x0=None, params=None, options=None) -> Solution:
@@ -21,7 +17,6 @@ def solve(problem, *, x0=None, params=None, options=None) -> Solution:
     point, with the augmented Lagrangian as its fallback); see :func:`jrider.solver.solve`.
     x0 defaults to a = 0 (:func:`coarse_start` gives another start). Check ``sol.status`` /
     ``sol.converged``."""
-    from jrider import solver as _solver
     nlp = problem.nlp if isinstance(problem, Problem) else problem
     if params is None and isinstance(problem, Problem):
         params = problem.params
@@ -33,5 +28,5 @@ __all__ = [
     "rider_com_offset", "foot_com_offset", "DynamicsResult", "inverse_dynamics", "rnea",
     "to_urdf", "to_mjcf", "saddle", "PiecewisePolynomial", "boundary_values", "Problem",
     "ProblemParams", "sitting_trot", "sudden_stop", "solve", "Solution", "SolverOptions",
-    "Status", "KKT", "sweep", "multistart", "coarse_start", "CoarseStart", "__version__",
+    "Status", "KKT", "data", "sweep", "multistart", "coarse_start", "CoarseStart", "__version__",
 ]

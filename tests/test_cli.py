@@ -11,9 +11,9 @@ import sys
 import pytest
 
 import jrider
-import jrider.cli
+import jrider.cli.solve
 from jrider.cli import main
-from jrider.model import JOINT_NAMES
+from jrider.physics.model import JOINT_NAMES
 from jrider.report.summary import SUMMARY_KEYS, trajectory_columns
 
 CHEAP = ["--pieces", "4", "--max-outer", "2", "--quiet"]
@@ -179,7 +179,7 @@ def test_gpu_without_gpu_is_a_clear_error(capsys, tmp_path):
 
 def test_starts_without_multistart(capsys, tmp_path, monkeypatch):
     # Simulates a jrider without the sweep engine's multistart.
-    monkeypatch.setattr(jrider.cli, "_multistart", lambda: None)
+    monkeypatch.setattr(jrider.cli.solve, "_multistart", lambda: None)
     assert main(["trot", "--starts", "4", "--out", str(tmp_path / "o")]) == 2
     assert "multistart" in capsys.readouterr().err
 
@@ -198,9 +198,10 @@ def test_help_of_the_module_and_subcommands(capsys):
 
 
 def test_start_auto_is_coarse_for_the_trot_from_12_pieces():
-    import jrider.start
-    from jrider.cli import COARSE_FROM, COARSE_PIECES, build_parser, start_kind
-    assert COARSE_PIECES == jrider.start.COARSE_PIECES
+    import jrider.problem.start
+    from jrider.cli import build_parser
+    from jrider.cli.solve import COARSE_FROM, COARSE_PIECES, start_kind
+    assert COARSE_PIECES == jrider.problem.start.COARSE_PIECES
     kind = lambda *a: start_kind(build_parser().parse_args(list(a)))
     assert kind("trot") == "zero"                                  # 8 pieces
     assert kind("trot", "--pieces", str(COARSE_FROM)) == "coarse"

@@ -6,11 +6,11 @@ import pytest
 from jax.test_util import check_grads
 
 import jrider
-from jrider import model as M
-from jrider.dynamics import inverse_dynamics, rnea, rnea_rows, rnea_rows_compact
-from jrider.kinematics import forward_kinematics, rider_com_offset, to_rows
-from jrider.model import default_model
-from jrider.types import BaseState
+from jrider.physics import model as M
+from jrider.physics.dynamics import inverse_dynamics, rnea, rnea_rows, rnea_rows_compact
+from jrider.physics.kinematics import forward_kinematics, rider_com_offset, to_rows
+from jrider.physics.model import default_model
+from jrider.physics.types import BaseState
 
 pin = pytest.importorskip("pinocchio")
 
@@ -131,7 +131,7 @@ def test_compact_form_depends_on_the_rates_only_through_squared_link_rates():
     """rnea_rows_compact(..., omega_sq=u): given the angles, the inverse dynamics depends
     on the rates only through the squared absolute link rates u = (w_base + ANCESTRY
     qd)^2, and is affine in u (what the problem's structured Hessian relies on)."""
-    from jrider.model import ANCESTRY
+    from jrider.physics.model import ANCESTRY
     model = default_model(loads=True)
     rng = np.random.default_rng(12)
     base, q, qd, qdd = random_state(rng, batch=(5,))
@@ -334,7 +334,7 @@ def test_default_model_numbers():
 def test_default_posture_is_the_riding_posture():
     """Table A.21: ear-shoulder-hip-heel close to one vertical line; trunk upright."""
     model = default_model()
-    q = np.deg2rad(np.array(jrider.data.POSTURE_DEG))
+    q = np.deg2rad(np.array(jrider.physics.data.POSTURE_DEG))
     base = BaseState(np.zeros(2), np.zeros(2), np.zeros(2), 0.0, 0.0, 0.0)
     kin = forward_kinematics(model, base, q, np.zeros(10), np.zeros(10))
     jp = np.asarray(kin.joint_position)

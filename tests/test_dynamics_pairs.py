@@ -1,4 +1,4 @@
-"""The pair form of the inverse dynamics (jrider.dynamics_pairs) against the compact
+"""The pair form of the inverse dynamics (jrider.physics.dynamics_pairs) against the compact
 Newton-Euler form it restates: values, per-time Jacobians against jax.jacfwd, weighted
 per-time Hessians against jax.hessian, for a perturbed rider and under vmap."""
 from __future__ import annotations
@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 import jrider
-from jrider import dynamics_pairs as dp
-from jrider.dynamics import rnea_rows_compact
-from jrider.problem import _saddle_rows
+from jrider.physics import dynamics_pairs as dp
+from jrider.physics.dynamics import rnea_rows_compact
+from jrider.problem.core import _saddle_rows
 
 T = 5
 

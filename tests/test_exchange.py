@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import jrider
-from jrider import data
+from jrider.physics import data
 from jrider.sweep import log_uniform_weights, sweep
 from jrider.sweep.exchange import DEFAULT_ROUNDS, best_donors, rounds_of
 
@@ -104,7 +104,7 @@ def test_cli_exchange_writes_donors_and_refuses_negative_rounds(trot8, tmp_path,
     import csv
     import json
     import jrider.sweep as js
-    from jrider.sweep.cli import main
+    from jrider.cli.sweep import main
     assert main(["--n", "2", "--exchange", "-1", "--out", str(tmp_path / "bad")]) == 2
     assert "--exchange must be >= 0 rounds, got -1" in capsys.readouterr().err
     assert not (tmp_path / "bad").exists()

@@ -8,9 +8,9 @@ import pytest
 from numpy.polynomial import Legendre
 
 import jrider  # noqa: F401  (float64)
-from jrider.parameterisation import (Boundary, PiecewisePolynomial, boundary_values,
+from jrider.problem.parameterisation import (Boundary, PiecewisePolynomial, boundary_values,
                                      projection)
-from jrider.quadrature import piecewise_rule
+from jrider.problem.quadrature import piecewise_rule
 
 # Seed Table A.21 posture (deg), joint order of DESIGN.md; only used as test data here.
 POSTURE = np.deg2rad([51.0, 69.0, -110.0, 0.0, 0.0, 70.0, -35.0, 0.0, 0.0, 0.0])

@@ -8,8 +8,8 @@ import pytest
 from jax.test_util import check_grads
 
 import jrider
-from jrider import data
-from jrider.problem import sitting_trot, sudden_stop, normalised_weights
+from jrider.physics import data
+from jrider.problem.core import sitting_trot, sudden_stop, normalised_weights
 
 
 @pytest.fixture(scope="module")
@@ -220,7 +220,7 @@ def test_structured_derivatives_of_the_thesis_problem_equal_jax(trot4):
 def test_joint_blocks_map_like_the_dense_design(trot8):
     """The joint-block sums (sum_t D_tᵀ H_t D_t, and d D_t) equal the dense products, and
     a design whose rows reach another joint's parameters is refused."""
-    from jrider.problem import _joint_blocks, _map_to_params, _sum_over_times
+    from jrider.problem.core import _joint_blocks, _map_to_params, _sum_over_times
     spec = trot8.spec
     t = np.linspace(spec.t0, spec.tf, 7)
     D = np.stack([m.G.reshape(7, 10, -1) for m in spec.design_matrices(t)], axis=1).reshape(7, 30, -1)

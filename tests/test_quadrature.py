@@ -4,7 +4,7 @@ import pytest
 from numpy.polynomial import Polynomial
 
 import jrider  # noqa: F401  (float64)
-from jrider.quadrature import gauss_legendre, piecewise_rule
+from jrider.problem.quadrature import gauss_legendre, piecewise_rule
 
 # Seed Table 6.1, as printed: (weight, node). Nine decimals each; x3, x4 are printed
 # as ±0.2386191860, a tenth decimal that is truncated, not rounded (the root is

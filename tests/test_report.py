@@ -11,7 +11,7 @@ from matplotlib.figure import Figure
 
 import jrider
 from jrider import plotting
-from jrider.model import JOINT_NAMES
+from jrider.physics.model import JOINT_NAMES
 from jrider.report import summary, verdict
 from jrider.solver import KKT, Solution, Status
 
@@ -40,7 +40,7 @@ def stop():
 def test_body_points_up_is_up_and_rider_faces_forward():
     model = jrider.default_model()
     pts = plotting.body_points(model, plotting.posture.level_base(),
-                               np.deg2rad(jrider.data.POSTURE_DEG))
+                               np.deg2rad(jrider.physics.data.POSTURE_DEG))
     up = lambda n: -pts[n][1]                     # world y is down
     # Head above neck above trunk above hip above the seat; the feet below the seat.
     assert up("head_end") > up("CS1") > up("T1") > up("T12") > up("L5") > up("A") > up("M4") == 0
@@ -88,7 +88,7 @@ def test_trajectory_csv_37_frames(stop, tmp_path):
     t = np.array([float(r[0]) for r in rows[1:]])
     assert np.allclose(t, np.arange(37) / 30.0)
     # Frame 0 is the Table A.21 posture.
-    assert np.allclose([float(x) for x in rows[1][1:11]], jrider.data.POSTURE_DEG, atol=1e-9)
+    assert np.allclose([float(x) for x in rows[1][1:11]], jrider.physics.data.POSTURE_DEG, atol=1e-9)
 
 
 def test_stop_verdict_names_the_joints(stop):

@@ -9,7 +9,7 @@ import pytest
 import jrider  # noqa: F401  (float64)
 from jrider.saddle import (SaddleMotion, canter, data, fourier_motion, peak_deceleration,
                            spline_motion, sudden_stop, trot, walk)
-from jrider.types import BaseState
+from jrider.physics.types import BaseState
 
 FIELDS = BaseState._fields
 

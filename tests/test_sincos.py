@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 
 import jrider  # noqa: F401  (float64)
-from jrider._sincos import sincos
+from jrider.physics._sincos import sincos
 
 
 def test_sincos_matches_numpy_to_one_ulp():

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import pytest
 
 import jrider  # noqa: F401  (float64)
-from jrider.nlp import NLP
+from jrider.solver.nlp import NLP
 from jrider.solver import KKT, Solution, SolverOptions, Status, solve
 
 TIGHT = SolverOptions(tol_stationarity=1e-10, tol_feasibility=1e-10,

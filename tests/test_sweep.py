@@ -19,9 +19,9 @@ import numpy as np
 import pytest
 
 import jrider
-from jrider import data
-from jrider.nlp import NLP
-from jrider.problem import ProblemParams
+from jrider.physics import data
+from jrider.solver.nlp import NLP
+from jrider.problem.core import ProblemParams
 from jrider.solver import SolverOptions, Status
 from jrider import solver as _solver
 from jrider.sweep import (cluster_optima, feasible_starts, grid_weights, load_design,
@@ -440,7 +440,7 @@ def test_prepare_batch_stacks_models_and_saddles():
 
 
 def test_cli_refuses_to_overwrite_and_rejects_bad_designs(tmp_path, capsys):
-    from jrider.sweep.cli import main
+    from jrider.cli.sweep import main
     out = tmp_path / "run"
     out.mkdir()
     (out / "sweep.npz").write_bytes(b"")
@@ -460,7 +460,7 @@ def test_cli_refuses_to_overwrite_and_rejects_bad_designs(tmp_path, capsys):
 @slow
 def test_cli_sweep_trot(tmp_path):
     out = tmp_path / "run"
-    r = subprocess.run([sys.executable, "-m", "jrider.sweep.cli", "--n", "4", "--pieces", "4",
+    r = subprocess.run([sys.executable, "-m", "jrider", "sweep", "--n", "4", "--pieces", "4",
                         "--out", str(out)], capture_output=True, text=True, timeout=1800)
     assert r.returncode == 0, r.stderr[-2000:]
     assert "4/4 members" in r.stderr
@@ -495,7 +495,7 @@ def test_use_cpu_devices_splits_the_host_before_jax_starts_and_checks_after():
 
 
 def test_cli_rejects_bad_cpu_devices_before_solving(tmp_path, capsys):
-    from jrider.sweep.cli import main
+    from jrider.cli.sweep import main
     assert main(["--n", "2", "--cpu-devices", "0", "--out", str(tmp_path / "a")]) == 2
     assert "--cpu-devices must be >= 1, got 0" in capsys.readouterr().err
     # this process's JAX already runs with its devices: another count is refused, by name

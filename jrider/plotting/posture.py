@@ -13,9 +13,9 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from jrider import data
-from jrider.model import JOINT_NAMES, LINK_PARENT, RiderModel, default_model
-from jrider.types import BaseState
+from jrider.physics import data
+from jrider.physics.model import JOINT_NAMES, LINK_PARENT, RiderModel, default_model
+from jrider.physics.types import BaseState
 
 # Segments as (name, from point, to point); points are "M4", a joint name, or "<link>_end"
 # for the free ends of the foot, hand and head.

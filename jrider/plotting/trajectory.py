@@ -15,7 +15,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from jrider.model import JOINT_NAMES
+from jrider.physics.model import JOINT_NAMES
 
 JOINT_TITLES = {
     "A": "hip A (θ12, thigh)", "B": "knee B (θ23)", "C": "ankle C (θ34)",

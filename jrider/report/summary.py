@@ -35,8 +35,8 @@ from typing import Optional
 import jax
 import numpy as np
 
-from jrider.model import JOINT_NAMES
-from jrider.problem import TERM_NAMES
+from jrider.physics.model import JOINT_NAMES
+from jrider.problem.core import TERM_NAMES
 
 SUMMARY_KEYS = ("case", "created_utc", "command", "jrider_version", "jax_version", "device",
                 "options", "problem", "solver", "J", "cost_terms", "params", "limits",
@@ -55,7 +55,7 @@ def dense_report(problem, a) -> dict:
     1 ms grid), computed from the evaluation the figures share, so that a run compiles
     the trajectory evaluation once."""
     from jrider.plotting.trajectory import dense_evaluation
-    from jrider.problem import limit_violations
+    from jrider.problem.core import limit_violations
     return limit_violations(dense_evaluation(problem, a), problem.params)
 
 

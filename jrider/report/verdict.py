@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from jrider.model import JOINT_NAMES
+from jrider.physics.model import JOINT_NAMES
 from jrider.plotting.trajectory import evaluations
 
 TOUCH_DEG = 0.5            # an angle "touches" its limit within 0.5 deg

@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jrider.types import BaseState
+from jrider.physics.types import BaseState
 from jrider.saddle import data
 
 _KINDS = ("fourier", "stop", "spline")

@@ -14,10 +14,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jrider.solver.nlp import NLP
 from jrider.solver.options import SolverOptions
 from jrider.solver.result import KKT, Solution, Status, decided
 
-__all__ = ["solve", "SolverOptions", "Solution", "Status", "KKT"]
+__all__ = ["solve", "NLP", "SolverOptions", "Solution", "Status", "KKT"]
 
 
 class _Structure:
@@ -92,7 +93,7 @@ def _solve_interior_host(handle, options, x0, params) -> Solution:
 
 
 def solve(nlp, *, x0=None, params=None, options: SolverOptions | None = None) -> Solution:
-    """Solve min |r(a,p)|^2 s.t. h = 0, g <= 0, A a <= b(p) (a :class:`jrider.nlp.NLP`).
+    """Solve min |r(a,p)|^2 s.t. h = 0, g <= 0, A a <= b(p) (a :class:`jrider.solver.nlp.NLP`).
 
     x0: (n,) start (default zeros; projected onto A a <= b if outside); params: the
     parameter pytree (default ``nlp.params``); options: :class:`SolverOptions`.

@@ -10,7 +10,7 @@ loop takes Newton steps on the perturbed KKT conditions
     grad f~ + Jhᵀ y + Jcᵀ z = 0,    h = 0,    c + s = 0,    s z = mu
 
 with the exact Hessian W of the Lagrangian (Gauss-Newton part plus the second order of
-[r; h; g] weighted by [2 r / J0; y; z_g], :meth:`jrider.nlp.NLP.hessian`). s and z are
+[r; h; g] weighted by [2 r / J0; y; z_g], :meth:`jrider.solver.nlp.NLP.hessian`). s and z are
 eliminated (Sigma = z / s), leaving (W + Jcᵀ Sigma Jc + delta I) dx + Jhᵀ dy = rhs,
 Jh dx = -h, solved by a Cholesky and a Schur complement on the equalities. delta is
 IPOPT's inertia correction (0 if K + rho JhᵀJh factors; otherwise grown x8 from
@@ -129,7 +129,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jrider.nlp import NLP
+from jrider.solver.nlp import NLP
 from jrider.solver.inner import (ALData, gain_ratio, max_step, nielsen_update, phi_value, propose,
                                  second_order_weights)
 from jrider.solver.outer import feasibility, project_start, sizes

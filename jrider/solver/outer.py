@@ -50,7 +50,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jrider.nlp import NLP
+from jrider.solver.nlp import NLP
 from jrider.solver.inner import (ALData, al_gradient, gain_ratio, nielsen_update,
                                  phi_value, propose, second_order_weights, secant_update,
                                  solve_qp)

@@ -24,7 +24,7 @@ __all__ = ["sweep", "SweepResult", "multistart", "MultistartResult", "LocalOptim
 
 
 # ``jrider.sweep`` is both this package and, called, :func:`sweep`: the package can be
-# exported as ``jrider.sweep`` without a function shadowing it (``jrider.sweep.cli``,
+# exported as ``jrider.sweep`` without a function shadowing it (``jrider.cli.sweep``,
 # ``jrider.sweep.designs`` stay reachable).
 import sys as _sys
 import types as _types

@@ -20,10 +20,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jrider import model as _model
+from jrider.physics import model as _model
 from jrider import solver as _solver
-from jrider.nlp import NLP
-from jrider.problem import Problem, ProblemParams, TERM_NAMES, check_params
+from jrider.solver.nlp import NLP
+from jrider.problem.core import Problem, ProblemParams, TERM_NAMES, check_params
 from jrider.solver import Solution, SolverOptions, Status
 from jrider.solver.result import decided
 from jrider.sweep import exchange as _ex
@@ -788,7 +788,7 @@ def _usable(sol, tol: float = 1e-6) -> np.ndarray:
 
 def _coarse_stage(prob, kind, kwargs):
     """(the coarse sweep's SweepResult, (B, n) starts) for sweep(..., x0="coarse")."""
-    from jrider.start import COARSE_PIECES, projected
+    from jrider.problem.start import COARSE_PIECES, projected
     if kind != "coarse":
         raise ValueError(f"x0 must be an array of starts or 'coarse', not {kind!r}")
     if prob is None:

@@ -1,8 +1,8 @@
 """Designs of weightings for sweeps: (B, 12) arrays in the order of
-:data:`jrider.problem.TERM_NAMES` (T_A .. T_CS1, M_horse, F_horse).
+:data:`jrider.problem.core.TERM_NAMES` (T_A .. T_CS1, M_horse, F_horse).
 
 Every design multiplies a ``base`` weighting (default: unit weights, the thesis' formula
-taken literally; pass :func:`jrider.problem.normalised_weights` to make the 12 terms
+taken literally; pass :func:`jrider.problem.core.normalised_weights` to make the 12 terms
 comparable first), so "factor 10" always means "ten times the base weight".
 """
 from __future__ import annotations

@@ -148,7 +148,7 @@ def multistart(problem, *, n: int = 64, seed: int = 0, spread: float = 0.5,
             X0[0] = 0.0
     t_coarse = 0.0
     if include_coarse:
-        from jrider.start import coarse_start
+        from jrider.problem.start import coarse_start
         t0 = time.perf_counter()
         X0[int(bool(include_zero))] = np.asarray(coarse_start(prob, options=options).params)
         t_coarse = time.perf_counter() - t0

@@ -1,15 +1,5 @@
-"""The ``jrider`` command line: the seed's two case studies end to end.
-
-    jrider trot [options]     sitting trot (seed §7.1): torque and angle limits constrained
-    jrider stop [options]     sudden stop (seed §7.2): torques left free, checked afterwards
-
-Each solves on the built-in defaults (or the options given) and writes a results folder:
-summary.json, trajectory.csv (30 fps), PNG figures and an animation (see docs/cli.md).
-Exit status: 0 a feasible result (for the stop: the position conditions held, except
-where the boundary conditions make them impossible; whatever the torque verdict), 1 no
-feasible point found (the least-violation result is still written), 2 bad input (nothing
-written).
-"""
+"""``jrider trot`` and ``jrider stop``: one case study solved and written to a results
+folder (summary.json, trajectory.csv, figures, animation; docs/cli.md)."""
 from __future__ import annotations
 
 import argparse
@@ -18,40 +8,26 @@ import json
 import math
 import os
 import shutil
-import sys
 import tempfile
-import textwrap
 import time
 import warnings
-from typing import Optional, Sequence
+from typing import Optional
+
+from jrider.cli.common import (COARSE_FROM, COARSE_PIECES, START_KINDS, UsageError, check_device,
+                               COMPILE_TIME, Progress, listen_compile_time, numbers, resolve_start,
+                               use_cache, use_cpu_devices)
+from jrider.physics.data import JOINT_NAMES
+from jrider.problem.core import GRIDS, TERM_NAMES
 
 CASES = {"trot": "sitting_trot", "stop": "sudden_stop"}
 SADDLES = ("trot", "walk", "canter", "stop")
-GRIDS = ("knots", "frames", "quadrature")
 BOUNDARIES = ("fixed_periodic", "fixed_start", "periodic", "free")
-START_KINDS = ("auto", "zero", "coarse")
-# jrider.start.COARSE_PIECES, restated so that parsing the arguments does not import JAX
-COARSE_PIECES = 4
-# --start auto: the coarse start from this many pieces (fourteenth session, 16 weightings
-# of the trot: lower optima on 16/16 at 12 pieces, on 13/32 at 8; docs/solver.md)
-COARSE_FROM = 12
 DEFAULT_PIECES = {"trot": 8, "stop": 4}
 DEFAULT_BOUNDARY = {"trot": "fixed_periodic", "stop": "fixed_periodic"}
-N_WEIGHTS, N_JOINTS = 12, 10
-
-
-class UsageError(Exception):
-    """Bad input: reported as one line 'jrider: error: ...', exit status 2."""
-
-
-class _Parser(argparse.ArgumentParser):
-    # One line per error (argparse prints the whole usage first by default).
-    def error(self, message):
-        raise UsageError(f"{message} (see '{self.prog} --help')")
-
+N_WEIGHTS, N_JOINTS = len(TERM_NAMES), len(JOINT_NAMES)
 
 # --------------------------------------------------------------------------- parser
-_EPILOG = """\
+EPILOG = """\
 examples:
   jrider trot                          # 8 pieces (50 parameters), unit weights -> results/trot/
   jrider trot --pieces 4 --out thesis  # the thesis' 10-parameter problem
@@ -64,7 +40,7 @@ exit status: 0 feasible result written (stop: whatever the verdict), 1 no feasib
 """
 
 
-def _common(p: argparse.ArgumentParser, case: str):
+def add_arguments(p: argparse.ArgumentParser, case: str):
     g = p.add_argument_group("trajectory parameterisation")
     g.add_argument("--pieces", type=int, default=DEFAULT_PIECES[case], metavar="N",
                    help=("polynomial pieces per joint angle (default %(default)s"
@@ -147,63 +123,9 @@ def _common(p: argparse.ArgumentParser, case: str):
     g.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(
-        prog="jrider", formatter_class=argparse.RawDescriptionHelpFormatter, epilog=_EPILOG,
-        description=textwrap.fill(
-            "Optimal joint-angle trajectories of a horse rider (11-link planar model on a "
-            "moving saddle) that minimise the rider's joint torques and the horse-saddle "
-            "load, under joint-angle and torque limits, while the rider's centre of mass "
-            "keeps its place over the saddle and the stirrup length stays constant (Arslan "
-            "2014, chapters 4-7). Progress goes to stderr, the verdict to stdout.", 88))
-    from jrider import __version__
-    parser.add_argument("--version", action="version", version=f"jrider {__version__}")
-    sub = parser.add_subparsers(dest="case", metavar="{trot,stop}", parser_class=_Parser)
-    sub.required = True
-    helps = {"trot": "sitting trot (seed §7.1): minimise torques and horse load over one "
-                     "1.2 s period with torque and angle limits",
-             "stop": "sudden stop (seed §7.2): the same cost with angle limits only; the "
-                     "torques are checked afterwards and a verdict says whether the rider "
-                     "can stay on"}
-    for case, text in helps.items():
-        sp = sub.add_parser(case, help=text, description=text + ".")
-        _common(sp, case)
-    try:    # `jrider sweep` lives with the sweep engine (jrider.sweep.cli), when present
-        from jrider.sweep.cli import register
-    except ImportError:
-        register = None
-    if register is not None:
-        register(sub)
-        sub.metavar = "{trot,stop,sweep}"
-    return parser
-
-
 # --------------------------------------------------------------------------- validation
-def _numbers(text: str, what: str):
-    import re
-    cleaned = "\n".join(line.split("#", 1)[0] for line in text.splitlines())
-    items = [s for s in re.split(r"[,\s;]+", cleaned) if s]
-    try:
-        vals = [float(s) for s in items]
-    except ValueError:
-        bad = next(s for s in items if not _is_float(s))
-        raise UsageError(f"{what}: not a number: {bad!r}") from None
-    if not all(math.isfinite(v) for v in vals):
-        raise UsageError(f"{what}: numbers must be finite")
-    return vals
-
-
-def _is_float(s):
-    try:
-        float(s)
-        return True
-    except ValueError:
-        return False
-
-
 def parse_weights(value: str):
     """--weights -> 'unit' | 'normalised' | list of 12 floats >= 0 (UsageError if bad)."""
-    from jrider.problem import TERM_NAMES
     v = value.strip()
     if v in ("unit", "normalised", "normalized"):
         return "normalised" if v.startswith("normali") else "unit"
@@ -234,10 +156,10 @@ def parse_weights(value: str):
                 raise UsageError(f"weights file {v}: expected a list of {N_WEIGHTS} numbers")
             vals = [float(x) for x in obj]
         else:
-            vals = _numbers(text, f"weights file {v}")
+            vals = numbers(text, f"weights file {v}")
         where = f"weights file {v}"
     else:
-        vals = _numbers(v, "--weights")
+        vals = numbers(v, "--weights")
         where = "--weights"
     if len(vals) != N_WEIGHTS:
         raise UsageError(f"{where} has {len(vals)} numbers, expected {N_WEIGHTS} "
@@ -252,8 +174,8 @@ def parse_posture(value: Optional[str]):
     """--posture-deg -> list of 10 angles in deg within the Table A.13 limits, or None."""
     if value is None:
         return None
-    from jrider import data
-    vals = _numbers(value, "--posture-deg")
+    from jrider.physics import data
+    vals = numbers(value, "--posture-deg")
     if len(vals) != N_JOINTS:
         raise UsageError(f"--posture-deg has {len(vals)} numbers, expected {N_JOINTS} "
                          f"({', '.join(data.JOINT_NAMES)})")
@@ -286,71 +208,6 @@ def load_markers(path: str, periodic: bool):
         msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise UsageError(f"--markers {path}: {msg}") from None
     return motion, [str(w.message).splitlines()[0] for w in caught]
-
-
-def _jax_started() -> bool:
-    """Whether JAX's backends already run (their platform and CPU device count are then
-    fixed). A private JAX call: if it moves, assume they run and change nothing."""
-    try:
-        from jax._src import xla_bridge
-        return bool(xla_bridge.backends_are_initialized())
-    except Exception:
-        return True
-
-
-def check_device(args):
-    """Select the JAX platform before JAX initialises (--cpu/--gpu); UsageError if absent."""
-    import jax
-    if not (args.gpu or args.cpu):
-        return None
-    want = "gpu" if args.gpu else "cpu"
-    if not _jax_started():
-        jax.config.update("jax_platforms", "cuda,rocm" if want == "gpu" else "cpu")
-    try:
-        devs = jax.devices(want)
-    except RuntimeError:
-        devs = []
-    if not devs:
-        raise UsageError("--gpu: JAX finds no GPU here (install jax[cuda12] and check "
-                         "nvidia-smi), or run without --gpu" if want == "gpu" else
-                         "--cpu: JAX finds no CPU device")
-    return devs[0]
-
-
-def use_cpu_devices(args, wanted: bool = True):
-    """Split the CPU into ``--cpu-devices`` JAX devices (default: one per core) for work
-    that is a batch of independent solves (sweeps, --starts); must run before JAX's first
-    computation. Without --cpu-devices, a JAX that already runs is left as it is (the
-    in-process tests). Returns the CPU device count set, or None."""
-    n = getattr(args, "cpu_devices", None)
-    if n is not None and n < 1:
-        raise UsageError(f"--cpu-devices must be >= 1, got {n}")
-    if not wanted:
-        return None
-    if n is None:
-        if _jax_started():
-            return None
-        n = os.cpu_count() or 1
-    from jrider.sweep.sharding import use_cpu_devices as split
-    try:
-        return split(n)
-    except RuntimeError as e:
-        raise UsageError(f"--cpu-devices {n}: {e}") from None
-
-
-def use_cache(args):
-    """Turn on JAX's persistent compilation cache unless --no-cache; returns its folder
-    (None when off). A folder that cannot be made is a UsageError."""
-    if getattr(args, "no_cache", False):
-        return None
-    from jrider._config import default_cache_dir, enable_compilation_cache
-    path = default_cache_dir()
-    try:
-        enable_compilation_cache(path)
-    except OSError as e:
-        raise UsageError(f"compilation cache folder {path}: {e.strerror}; set "
-                         f"JRIDER_CACHE_DIR or add --no-cache") from None
-    return path
 
 
 def resolve_out(args) -> str:
@@ -403,40 +260,8 @@ def validate(args) -> dict:
 
 
 # --------------------------------------------------------------------------- running
-class Progress:
-    """Progress lines '[  12.3 s] message' on stderr (silent with --quiet)."""
-
-    def __init__(self, quiet: bool):
-        self.quiet, self.t0 = quiet, time.perf_counter()
-
-    def __call__(self, message: str):
-        if not self.quiet:
-            print(f"[{time.perf_counter() - self.t0:7.1f} s] {message}", file=sys.stderr, flush=True)
-
-
-_COMPILE = {"s": 0.0}
-_LISTENING = []
-_COMPILE_EVENTS = ("/jax/core/compile/jaxpr_trace_duration",
-                   "/jax/core/compile/jaxpr_to_mlir_module_duration",
-                   "/jax/core/compile/backend_compile_duration")
-
-
-def _listen_compile_time():
-    # jax.monitoring reports every trace/lowering/compile duration: summed over a call
-    # they give its compile time without solving twice.
-    if _LISTENING:
-        return
-    import jax
-
-    def listener(name, duration, **_):
-        if name in _COMPILE_EVENTS:
-            _COMPILE["s"] += duration
-    jax.monitoring.register_event_duration_secs_listener(listener)
-    _LISTENING.append(listener)
-
-
 def _boundary(name: str):
-    from jrider.parameterisation import Boundary
+    from jrider.problem.parameterisation import Boundary
     if name == "fixed_start":
         return Boundary("fixed", order=2, at="start")
     return name
@@ -490,17 +315,6 @@ def _best_of(result):
     return jax.tree_util.tree_map(lambda x: x[k], result)
 
 
-def resolve_start(start: str, case: str, pieces: int) -> str:
-    """"zero" or "coarse": what --start ("auto", "zero", "coarse") means for a case ("trot"
-    or "stop") and a piece count (auto: coarse for the trot from COARSE_FROM pieces).
-    ValueError for coarse with too few pieces (both commands' check)."""
-    if start == "coarse" and pieces <= COARSE_PIECES:
-        raise ValueError(f"--start coarse needs --pieces > {COARSE_PIECES}, got {pieces}")
-    if start != "auto":
-        return start
-    return "coarse" if case == "trot" and pieces >= COARSE_FROM else "zero"
-
-
 def start_kind(args) -> str:
     """"zero" or "coarse": what --start resolves to for these arguments."""
     return resolve_start(args.start, args.case, args.pieces)
@@ -511,7 +325,7 @@ def solve(problem, args, progress):
     import jax
     import jrider
     options = None if args.max_outer is None else jrider.SolverOptions(max_outer=args.max_outer)
-    _listen_compile_time()
+    listen_compile_time()
     coarse = start_kind(args) == "coarse"
 
     def once():
@@ -528,10 +342,10 @@ def solve(problem, args, progress):
             return jrider.solve(problem, x0=st.params, options=options)
         return jrider.solve(problem, options=options)
 
-    c0, t0 = _COMPILE["s"], time.perf_counter()
+    c0, t0 = COMPILE_TIME["s"], time.perf_counter()
     sol = jax.block_until_ready(once())
     first = time.perf_counter() - t0
-    compile_s = min(_COMPILE["s"] - c0, first)
+    compile_s = min(COMPILE_TIME["s"] - c0, first)
     timings = dict(first_solve_s=first, compile_s=compile_s, solve_s=max(first - compile_s, 0.0),
                    warm_solve_s=None)
     if args.warm_resolve:
@@ -655,26 +469,3 @@ def run(args, settings, command: str) -> int:
     return 0 if feasible else 1
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
-    """Entry point of the ``jrider`` command; returns the exit status (see module doc)."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    try:
-        parser = build_parser()
-        try:
-            args = parser.parse_args(argv)
-        except SystemExit as e:         # --help / --version
-            return int(e.code or 0)
-        if args.case not in CASES:      # a subcommand registered by another module (sweep)
-            return int(args.handler(args))
-        settings = validate(args)
-        return run(args, settings, "jrider " + " ".join(argv))
-    except UsageError as e:
-        print(f"jrider: error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("jrider: interrupted; nothing written", file=sys.stderr)
-        return 130
-
-
-if __name__ == "__main__":
-    sys.exit(main())

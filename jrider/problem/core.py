@@ -26,16 +26,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jrider import data
-from jrider import model as _m
-from jrider import dynamics_pairs as _pairs
-from jrider.dynamics import rnea_rows, rnea_rows_compact
-from jrider.kinematics import foot_com_offset, rider_com_offset
-from jrider.model import RiderModel, default_model
-from jrider.nlp import NLP
-from jrider.parameterisation import PiecewisePolynomial, boundary_values
-from jrider.quadrature import piecewise_rule
-from jrider.types import BaseState
+from jrider.physics import data
+from jrider.physics import model as _m
+from jrider.physics import dynamics_pairs as _pairs
+from jrider.physics.dynamics import rnea_rows, rnea_rows_compact
+from jrider.physics.kinematics import foot_com_offset, rider_com_offset
+from jrider.physics.model import RiderModel, default_model
+from jrider.solver.nlp import NLP
+from jrider.problem.parameterisation import PiecewisePolynomial, boundary_values
+from jrider.problem.quadrature import piecewise_rule
+from jrider.physics.types import BaseState
 
 GRIDS = ("knots", "frames", "quadrature")
 TERM_NAMES = tuple(f"T_{j}" for j in _m.JOINT_NAMES) + ("M_horse", "F_horse")
@@ -297,7 +297,7 @@ def _saddle_rows(p: ProblemParams, t):
 
 def _dynamics_at(maps, t, a, b, p: ProblemParams, rnea=rnea_rows):
     """theta, rates, accelerations (T, 10) and inverse dynamics at the static times t
-    (``rnea``: jrider.dynamics.rnea_rows, or its compact form)."""
+    (``rnea``: jrider.physics.dynamics.rnea_rows, or its compact form)."""
     th, thd, thdd = (m(a, b) for m in maps)
     base, rows = _saddle_rows(p, t)
     out = rnea(p.model, rows, th.T, thd.T, thdd.T)
@@ -513,7 +513,7 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
         rows, q, qd, qdd = _joint_state(a, p)
         out = rnea_rows_compact(p.model, rows, q, qd, qdd)
         # the per-time Jacobians (13 outputs x 30 variables) in closed form, from the
-        # pair form of the dynamics (jrider.dynamics_pairs)
+        # pair form of the dynamics (jrider.physics.dynamics_pairs)
         coef = _pairs.pair_coefficients(p.model)
         state = _pairs.pair_state(p.model, rows, q, qd, qdd)
         rows_o = _pairs.jacobian_rows(coef, state)
@@ -550,7 +550,7 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
         # dz_da maps the blocks to a. It is linear in the inverse dynamics' 13 outputs:
         # the weights of the outputs at each time are the transpose of _post applied to
         # (w_r, w_g), and the per-time blocks of the weighted outputs come in closed form
-        # from the pair form of the dynamics (jrider.dynamics_pairs). extra: more
+        # from the pair form of the dynamics (jrider.physics.dynamics_pairs). extra: more
         # per-time blocks (T, 30, 30) to sum with them.
         w_r, w_h, w_g = w[:n_res], w[n_res:n_res + n_eq], w[n_res + n_eq:]
         Hz = _pairs.weighted_hessian_blocks(coef, state, _post_transpose(p)(w_r, w_g))

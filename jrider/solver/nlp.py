@@ -44,7 +44,7 @@ class NLP:
                 ``jax.jacfwd`` of ``stack``). Give it when the structure makes the
                 Jacobian cheaper than n forward-mode tangents (jrider's problems: the
                 per-time Jacobians of the inverse dynamics in closed form, from its pair
-                form, jrider.dynamics_pairs, mapped to a joint by joint).
+                form, jrider.physics.dynamics_pairs, mapped to a joint by joint).
     stacked_compact: the same function as ``stacked``, written to trace to few operations
                 rather than to run fast, or None (then ``stack``). The solver uses it
                 where compile time dominates run time: second derivatives and the few

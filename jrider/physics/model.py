@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jrider import _config  # noqa: F401
-from jrider import data
+from jrider.physics import data
 
 N_LINKS = 11
 N_JOINTS = 10
@@ -176,7 +176,7 @@ def _default_arrays(bilateral: bool, saddle: bool, loads: bool):
 
 
 def default_model(*, loads: bool = True, bilateral: bool = True, saddle: bool = True) -> RiderModel:
-    """The seed's medium-size male aviator on a saddle (see :mod:`jrider.data`).
+    """The seed's medium-size male aviator on a saddle (see :mod:`jrider.physics.data`).
 
     loads: apply the seed's stirrup (260 N), knee friction (8.8 N) and rein (3.53 N) forces,
         as the seed does, to the (lumped) foot, thigh and hand: they are not doubled;

@@ -1,6 +1,6 @@
 """Numbers of the default rider model, each with its provenance.
 
-Units here are the sources' (kg, kg cm^2, cm, deg, N); :mod:`jrider.model` converts to SI.
+Units here are the sources' (kg, kg cm^2, cm, deg, N); :mod:`jrider.physics.model` converts to SI.
 
 Sources
 -------

@@ -16,7 +16,7 @@ run: XLA fuses the walk into a few loops), :func:`rnea_rows_compact` works on wh
 arrays with static incidence matrices (a third of the operations: its derivatives compile
 about 7x faster; its forward-mode Jacobian runs about 2x slower). The problems' solver
 functions evaluate the compact form, and take its per-time derivatives in closed form
-from the pair form of the same recursion (:mod:`jrider.dynamics_pairs`, fifteenth
+from the pair form of the same recursion (:mod:`jrider.physics.dynamics_pairs`, fifteenth
 session); the walk serves single evaluations (reports, the checked
 ``inverse_dynamics``). ``python benchmarks/compile.py`` compares the two.
 """
@@ -28,10 +28,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jrider import model as _m
-from jrider.kinematics import _col, _lead, link_kinematics_compact, link_kinematics_rows, to_rows
-from jrider.model import RiderModel, check_joint_vector
-from jrider.types import BaseState
+from jrider.physics import model as _m
+from jrider.physics.kinematics import _col, _lead, link_kinematics_compact, link_kinematics_rows, to_rows
+from jrider.physics.model import RiderModel, check_joint_vector
+from jrider.physics.types import BaseState
 
 
 
@@ -67,7 +67,7 @@ def _loads(model: RiderModel, k):
 
 def external_loads(model: RiderModel, k):
     """World forces of the applied loads and their moments about M4, each (4, *batch);
-    ``k`` is row-form kinematics (:func:`jrider.kinematics.link_kinematics_rows`)."""
+    ``k`` is row-form kinematics (:func:`jrider.physics.kinematics.link_kinematics_rows`)."""
     loads = _loads(model, k)
     return tuple(_stack_rows([ld[i] for ld in loads]) for i in (1, 2, 3))
 
@@ -141,7 +141,7 @@ def rnea_rows_compact(model: RiderModel, base: BaseState, q, qd, qdd,
                       omega_sq=None) -> DynamicsResult:
     """:func:`rnea_rows` (same layouts, same numbers to rounding) in compact form: whole
     (11, *batch) link arrays and static incidence matrices instead of a walk link by
-    link (see :func:`jrider.kinematics.link_kinematics_compact` for why both exist).
+    link (see :func:`jrider.physics.kinematics.link_kinematics_compact` for why both exist).
     omega_sq (11, *batch): the squared absolute link rates, if given (then the result
     depends on qd only through it; see link_kinematics_compact).
     """

@@ -4,7 +4,7 @@ second derivatives along a trajectory.
 In complex notation (x + i y, world frame) every link-fixed vector v of link k is
 v e_k with e_k = exp(i phi_k), its second time derivative (i alpha_k - u_k) v e_k with
 u_k = omega_k^2, and a planar cross product is x cross y = Im(conj(x) y). Every position
-in :func:`jrider.dynamics.rnea_rows_compact` is a sum of link-fixed vectors, every
+in :func:`jrider.physics.dynamics.rnea_rows_compact` is a sum of link-fixed vectors, every
 acceleration a sum of link-fixed vectors times X_k = i alpha_k - u_k plus the base's
 acceleration, and every output is a cross product of the two, or a sum of forces. So
 each moment output o (the 10 joint torques, the horse's moment about M4) is
@@ -33,9 +33,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jrider import model as _m
-from jrider.model import RiderModel
-from jrider.types import BaseState
+from jrider.physics import model as _m
+from jrider.physics.model import RiderModel
+from jrider.physics.types import BaseState
 
 _N = _m.N_LINKS
 _ANC = _m.ANCESTRY                                     # (11, 10)

@@ -60,7 +60,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jrider.quadrature import piecewise_rule
+from jrider.problem.quadrature import piecewise_rule
 
 __all__ = [
     "Boundary",
@@ -638,7 +638,7 @@ def projection(src: PiecewisePolynomial, dst: PiecewisePolynomial) -> ParamsProj
     dst.n_pieces a multiple of src.n_pieces (4 -> 8, 4 -> 12; not 8 -> 12). The integral is
     computed exactly, by Gauss-Legendre rules on the pieces between the union of both
     knot sets. Used to start a fine problem from a coarse one's solution
-    (:func:`jrider.start.coarse_start`).
+    (:func:`jrider.problem.start.coarse_start`).
     """
     for name in ("t0", "tf", "n_joints"):
         if getattr(src, name) != getattr(dst, name):

@@ -28,6 +28,8 @@ from typing import Optional, Sequence
 
 import numpy as np
 
+from jrider.cli.common import COARSE_PIECES, UsageError, resolve_start, use_cache, use_cpu_devices
+
 OUTPUTS = ("sweep.npz", "sweep.csv", "summary.json", "pareto.png", "angles.png")
 
 
@@ -106,10 +108,9 @@ def run(args) -> int:
         _log(f"jrider sweep: {out} already holds {', '.join(existing)}; use --force to overwrite")
         return 2
     import jrider
-    from jrider.problem import normalised_weights
+    from jrider.problem.core import normalised_weights
     from jrider.solver import SolverOptions
     from jrider.sweep import sweep
-    from jrider.cli import COARSE_PIECES, UsageError, resolve_start, use_cache, use_cpu_devices
     try:
         use_cpu_devices(args)           # before JAX's first computation
     except UsageError as e:
@@ -180,7 +181,7 @@ def pareto_mask(x, y, ok) -> np.ndarray:
 
 def write_results(problem, res, out: str, *, base, figures: bool = True, feasibility_tol: float = 1e-6) -> dict:
     """sweep.npz, sweep.csv and the figures; returns the summary dict (not yet written)."""
-    from jrider.problem import TERM_NAMES
+    from jrider.problem.core import TERM_NAMES
     sol = res.solution
     W = np.asarray(res.params.weights) if "weights" in res.varied else np.tile(np.asarray(res.params.weights), (res.size, 1))
     feas = res.feasible(feasibility_tol)
@@ -263,7 +264,7 @@ def plot_pareto(effort, load, feas, front, path) -> None:
 
 def plot_angle_spread(problem, res, feas, path, *, n_times: int = 121) -> None:
     import matplotlib.pyplot as plt
-    from jrider.model import JOINT_NAMES
+    from jrider.physics.model import JOINT_NAMES
     from jrider.sweep.core import member_angles
     t = np.linspace(problem.t0, problem.tf, n_times)
     th = np.rad2deg(member_angles(problem, res, t))             # (B, T, 10)
@@ -286,12 +287,8 @@ def plot_angle_spread(problem, res, feas, path, *, n_times: int = 121) -> None:
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    """Stand-alone entry: ``python -m jrider.sweep.cli ...`` (same as ``jrider sweep ...``)."""
+    """``jrider sweep ...`` from a list of arguments (those after ``sweep``)."""
     parser = argparse.ArgumentParser(prog="jrider sweep", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     add_arguments(parser)
     return run(parser.parse_args(argv))
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -22,9 +22,9 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from jrider.parameterisation import boundary_values, projection
-from jrider.problem import Problem
-from jrider.solver import Solution, SolverOptions
+from jrider.problem.parameterisation import boundary_values, projection
+from jrider.problem.core import Problem
+from jrider.solver import Solution, SolverOptions, solve
 
 __all__ = ["CoarseStart", "coarse_start", "projected", "COARSE_PIECES"]
 
@@ -51,7 +51,7 @@ class CoarseStart(NamedTuple):
 def coarse_start(problem: Problem, *, pieces: int = COARSE_PIECES, params=None,
                  options: SolverOptions | None = None) -> CoarseStart:
     """Solve ``problem`` with its angles in ``pieces`` pieces from a = 0 and project the
-    result onto the problem's pieces (:func:`jrider.parameterisation.projection`).
+    result onto the problem's pieces (:func:`jrider.problem.parameterisation.projection`).
 
     pieces: fewer than the problem's, and with at least one free parameter; exact when the
     problem's piece count is a multiple of it (4 -> 8, 12). params: the problem's
@@ -60,7 +60,6 @@ def coarse_start(problem: Problem, *, pieces: int = COARSE_PIECES, params=None,
     On concrete arrays only (not under jit or vmap); for a batch, ``sweep(problem, ...,
     x0="coarse")`` does the same member by member.
     """
-    from jrider import solve
     if not isinstance(problem, Problem):
         raise TypeError(f"coarse_start needs a jrider Problem, got {type(problem).__name__}")
     try:
@@ -72,7 +71,7 @@ def coarse_start(problem: Problem, *, pieces: int = COARSE_PIECES, params=None,
         raise ValueError(f"pieces must be between 1 and the problem's {n_p - 1}, got {pieces}")
     coarse = problem.with_pieces(pieces)       # ValueError if it has no free parameter
     p = problem.params if params is None else params
-    sol = solve(coarse, params=p, options=options)
+    sol = solve(coarse.nlp, params=p, options=options)
     return CoarseStart(jnp.asarray(projected(coarse, sol.params, p, problem)), coarse, sol)
 
 

@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from jrider import model as _m
-from jrider.model import RiderModel
+from jrider.physics import model as _m
+from jrider.physics.model import RiderModel
 
 
 def _link_inertials(model: RiderModel):

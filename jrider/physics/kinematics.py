@@ -14,10 +14,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jrider import model as _m
-from jrider._sincos import sincos
-from jrider.model import RiderModel
-from jrider.types import BaseState
+from jrider.physics import model as _m
+from jrider.physics._sincos import sincos
+from jrider.physics.model import RiderModel
+from jrider.physics.types import BaseState
 
 _ANC_T = _m.ANCESTRY.T          # (10, 11): x_joints @ _ANC_T sums along each link's path
 _JP = _m.JOINT_PARENT
@@ -151,7 +151,7 @@ def link_kinematics_compact(model: RiderModel, base: BaseState, q, qd, qdd,
     the dense (11 x 10) products cost more flops than the walk's adds: its Jacobian runs
     about 2x slower on CPU (3.1 vs 1.6 ms; ``python benchmarks/compile.py``). The
     problems' solver functions use it throughout, with reverse-mode Jacobians (see
-    :mod:`jrider.dynamics`).
+    :mod:`jrider.physics.dynamics`).
     """
     nb = q.ndim - 1
     col = lambda v: _col(v, nb)

@@ -1,0 +1,14 @@
+"""The optimisation problem: joint angles as piecewise polynomials
+(:mod:`~jrider.problem.parameterisation`), Gauss quadrature of the cost
+(:mod:`~jrider.problem.quadrature`), the problem itself (:mod:`~jrider.problem.core`)
+and starting points (:mod:`~jrider.problem.start`)."""
+from jrider.problem.core import (GRIDS, TERM_NAMES, Problem, ProblemParams, check_params,
+                                 limit_violations, normalised_weights, sitting_trot, sudden_stop,
+                                 unit_weights)
+from jrider.problem.parameterisation import Boundary, PiecewisePolynomial, boundary_values
+from jrider.problem.start import COARSE_PIECES, CoarseStart, coarse_start, projected
+
+__all__ = ["GRIDS", "TERM_NAMES", "Problem", "ProblemParams", "check_params", "limit_violations",
+           "normalised_weights", "sitting_trot", "sudden_stop", "unit_weights", "Boundary",
+           "PiecewisePolynomial", "boundary_values", "COARSE_PIECES", "CoarseStart",
+           "coarse_start", "projected"]
