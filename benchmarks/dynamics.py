@@ -23,6 +23,7 @@ import jrider
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from _timing import timed  # noqa: E402
+
 from jrider.physics.dynamics import rnea, rnea_rows
 from jrider.physics.types import BaseState
 

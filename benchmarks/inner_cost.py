@@ -26,12 +26,11 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import jax
 import jax.numpy as jnp
+from _timing import timed
 
 import jrider
 from jrider import solver as _solver
 from jrider.solver import SolverOptions
-
-from _timing import timed
 
 
 def variants(nlp):

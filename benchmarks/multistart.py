@@ -23,16 +23,15 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
+import _peers
 import jax
 import numpy as np
+from _timing import print_and_save, timed
 
 import jrider
 from jrider.solver import SolverOptions
 from jrider.sweep import batch_mesh, multistart, use_cpu_devices
 from jrider.sweep.multistart import best_member, cluster_optima
-
-import _peers
-from _timing import print_and_save, timed
 
 FEAS_TOL = 1e-6
 

@@ -31,17 +31,16 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
+import _peers
 import jax
 import jax.numpy as jnp
 import numpy as np
+from _timing import print_and_save, timed
 
 import jrider
 from jrider import solver as _solver
 from jrider.solver import SolverOptions
 from jrider.solver.result import decided
-
-import _peers
-from _timing import print_and_save, timed
 
 FEAS_TOL = 1e-6
 

@@ -17,17 +17,17 @@ import os
 import sys
 import time
 
-import numpy as np
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-import jrider  # noqa: F401  (float64)
-from jrider.solver.nlp import NLP
-from jrider.solver import SolverOptions, solve
-
 from _timing import timed
+
+import jrider  # noqa: F401  (float64)
+from jrider.solver import SolverOptions, solve
+from jrider.solver.nlp import NLP
 
 
 def make_problem(n: int = 50, seed: int = 0) -> NLP:

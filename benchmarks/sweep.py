@@ -44,14 +44,13 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
+import _peers
 import jax
 import numpy as np
+from _timing import print_and_save
 
 import jrider
 from jrider.sweep import SCHEDULES, batch_mesh, log_uniform_weights, sweep, use_cpu_devices
-
-import _peers
-from _timing import print_and_save
 
 FEAS_TOL = 1e-6
 REL_TOL = 1e-6

@@ -1,15 +1,37 @@
 """jrider: a biomechanical horse-rider model and trajectory optimiser in JAX."""
-from jrider import _config  # noqa: F401  (enables float64 before anything else)
-from jrider.physics import (BaseState, DynamicsResult, RiderModel, data, default_model,
-                            foot_com_offset, forward_kinematics, inverse_dynamics, make_model,
-                            rider_com_offset, rnea, to_mjcf, to_urdf)
-from jrider import saddle
-from jrider.problem import (CoarseStart, PiecewisePolynomial, Problem, ProblemParams,
-                            boundary_values, coarse_start, sitting_trot, sudden_stop)
-from jrider.solver import KKT, NLP, Solution, SolverOptions, Status
-from jrider import sweep                    # callable module: jrider.sweep(problem, ...)
-from jrider.sweep import multistart
+from jrider import (
+    _config,  # noqa: F401  (enables float64 before anything else)
+    saddle,
+    sweep,  # callable module: jrider.sweep(problem, ...)
+)
 from jrider import solver as _solver
+from jrider.physics import (
+    BaseState,
+    DynamicsResult,
+    RiderModel,
+    data,
+    default_model,
+    foot_com_offset,
+    forward_kinematics,
+    inverse_dynamics,
+    make_model,
+    rider_com_offset,
+    rnea,
+    to_mjcf,
+    to_urdf,
+)
+from jrider.problem import (
+    CoarseStart,
+    PiecewisePolynomial,
+    Problem,
+    ProblemParams,
+    boundary_values,
+    coarse_start,
+    sitting_trot,
+    sudden_stop,
+)
+from jrider.solver import KKT, NLP, Solution, SolverOptions, Status
+from jrider.sweep import multistart
 
 
 def solve(problem, *, x0=None, params=None, options=None) -> Solution:

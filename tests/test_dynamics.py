@@ -1,7 +1,7 @@
 """Inverse dynamics: against Pinocchio, balance laws, finite differences, closed forms."""
-import numpy as np
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 from jax.test_util import check_grads
 

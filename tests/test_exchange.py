@@ -103,6 +103,7 @@ def test_exchange_refuses_what_it_cannot_compare_before_solving(trot8):
 def test_cli_exchange_writes_donors_and_refuses_negative_rounds(trot8, tmp_path, capsys, monkeypatch):
     import csv
     import json
+
     import jrider.sweep as js
     from jrider.cli.sweep import main
     assert main(["--n", "2", "--exchange", "-1", "--out", str(tmp_path / "bad")]) == 2

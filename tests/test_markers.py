@@ -7,9 +7,20 @@ import numpy as np
 import pytest
 
 import jrider  # noqa: F401  (float64)
-from jrider.saddle import (MarkerDataError, MarkerFileError, MarkerGapWarning, MissingMarkerError,
-                           from_markers, link1_frames, read_c3d, read_csv, sudden_stop, trot,
-                           write_c3d, write_csv)
+from jrider.saddle import (
+    MarkerDataError,
+    MarkerFileError,
+    MarkerGapWarning,
+    MissingMarkerError,
+    from_markers,
+    link1_frames,
+    read_c3d,
+    read_csv,
+    sudden_stop,
+    trot,
+    write_c3d,
+    write_csv,
+)
 
 # Marker positions in link-1 coordinates (u1 forward along the saddle, u2 "down" in the
 # saddle plane), m: M1 rear, M2 front, M3 below the M1-M2 line, M4 the frame origin.

@@ -8,8 +8,7 @@ import pytest
 from numpy.polynomial import Legendre
 
 import jrider  # noqa: F401  (float64)
-from jrider.problem.parameterisation import (Boundary, PiecewisePolynomial, boundary_values,
-                                     projection)
+from jrider.problem.parameterisation import Boundary, PiecewisePolynomial, boundary_values, projection
 from jrider.problem.quadrature import piecewise_rule
 
 # Seed Table A.21 posture (deg), joint order of DESIGN.md; only used as test data here.

@@ -1,15 +1,15 @@
 """The optimisation problem: sizes, exact gradients, residual form, traced inputs, errors."""
 import dataclasses
 
-import numpy as np
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 from jax.test_util import check_grads
 
 import jrider
 from jrider.physics import data
-from jrider.problem.core import sitting_trot, sudden_stop, normalised_weights
+from jrider.problem.core import normalised_weights, sitting_trot, sudden_stop
 
 
 @pytest.fixture(scope="module")

@@ -7,9 +7,18 @@ import numpy as np
 import pytest
 
 import jrider  # noqa: F401  (float64)
-from jrider.saddle import (SaddleMotion, canter, data, fourier_motion, peak_deceleration,
-                           spline_motion, sudden_stop, trot, walk)
 from jrider.physics.types import BaseState
+from jrider.saddle import (
+    SaddleMotion,
+    canter,
+    data,
+    fourier_motion,
+    peak_deceleration,
+    spline_motion,
+    sudden_stop,
+    trot,
+    walk,
+)
 
 FIELDS = BaseState._fields
 

@@ -1,7 +1,7 @@
 """The dynamics' own sine/cosine: accuracy against numpy, exact derivatives."""
-import numpy as np
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 import jrider  # noqa: F401  (float64)
 from jrider.physics._sincos import sincos

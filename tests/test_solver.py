@@ -3,14 +3,15 @@
 Every NLP object is built once per module so each (NLP, options) pair compiles once.
 """
 import dataclasses
-import numpy as np
+
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 
 import jrider  # noqa: F401  (float64)
-from jrider.solver.nlp import NLP
 from jrider.solver import KKT, Solution, SolverOptions, Status, solve
+from jrider.solver.nlp import NLP
 
 TIGHT = SolverOptions(tol_stationarity=1e-10, tol_feasibility=1e-10,
                       tol_complementarity=1e-10)
@@ -139,6 +140,7 @@ def test_step_qp_with_penalised_rows_is_optimal():
     is convex: its answer must satisfy the KKT conditions, with rows switched both ways
     (active at d = 0 and not at d*, and the reverse), and match SciPy's."""
     from scipy.optimize import minimize
+
     from jrider.solver.inner import solve_qp
     rng = np.random.default_rng(3)
     n, ni, nl = 6, 9, 4

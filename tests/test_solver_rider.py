@@ -146,7 +146,7 @@ def test_host_side_polish_is_the_traced_polish(trot8):
     # (x0 and params are the jit's arguments: closed-over constants would be folded into
     # the program and change its rounding; at the ninth session's objective scale, 183
     # iterations instead of 175.)
-    from jrider.solver import _Structure, _interior_unpolished_jit
+    from jrider.solver import _interior_unpolished_jit, _Structure
     from jrider.solver.interior import needs_polish
     problem, _ = trot8
     opt = SolverOptions(method="interior")

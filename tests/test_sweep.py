@@ -19,13 +19,21 @@ import numpy as np
 import pytest
 
 import jrider
+from jrider import solver as _solver
 from jrider.physics import data
-from jrider.solver.nlp import NLP
 from jrider.problem.core import ProblemParams
 from jrider.solver import SolverOptions, Status
-from jrider import solver as _solver
-from jrider.sweep import (cluster_optima, feasible_starts, grid_weights, load_design,
-                          log_uniform_weights, multistart, simplex_weights, sweep)
+from jrider.solver.nlp import NLP
+from jrider.sweep import (
+    cluster_optima,
+    feasible_starts,
+    grid_weights,
+    load_design,
+    log_uniform_weights,
+    multistart,
+    simplex_weights,
+    sweep,
+)
 from jrider.sweep.core import DEFAULT_CHUNK
 
 HERE = os.path.dirname(os.path.abspath(__file__))

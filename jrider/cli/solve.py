@@ -13,9 +13,20 @@ import time
 import warnings
 from typing import Optional
 
-from jrider.cli.common import (COARSE_FROM, COARSE_PIECES, START_KINDS, UsageError, check_device,
-                               COMPILE_TIME, Progress, listen_compile_time, numbers, resolve_start,
-                               use_cache, use_cpu_devices)
+from jrider.cli.common import (
+    COARSE_FROM,
+    COARSE_PIECES,
+    COMPILE_TIME,
+    START_KINDS,
+    Progress,
+    UsageError,
+    check_device,
+    listen_compile_time,
+    numbers,
+    resolve_start,
+    use_cache,
+    use_cpu_devices,
+)
 from jrider.physics.data import JOINT_NAMES
 from jrider.problem.core import GRIDS, TERM_NAMES
 
@@ -269,6 +280,7 @@ def _boundary(name: str):
 
 def build_problem(args, settings):
     import numpy as np
+
     import jrider
     saddle = settings["saddle"]
     kw = dict(n_pieces=args.pieces, degree=args.degree, continuity=args.continuity,
@@ -323,6 +335,7 @@ def start_kind(args) -> str:
 def solve(problem, args, progress):
     """Solve (or multistart) with timings: first call (compile + solve), compile, warm."""
     import jax
+
     import jrider
     options = None if args.max_outer is None else jrider.SolverOptions(max_outer=args.max_outer)
     listen_compile_time()
@@ -370,6 +383,7 @@ def _options_record(args, settings) -> dict:
 def write_results(folder, problem, sol, args, progress):
     """Figures and animation into ``folder``; returns (file names, figures_s, animation_s)."""
     import numpy as np
+
     from jrider import plotting
     a = np.asarray(sol.params)
     files = []
@@ -411,6 +425,7 @@ def _replace_folder(tmp: str, out: str):
 
 def run(args, settings, command: str) -> int:
     import numpy as np
+
     from jrider.report import summary as _summary
     from jrider.report import verdict as _verdict
     progress = Progress(args.quiet)

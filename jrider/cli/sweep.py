@@ -264,6 +264,7 @@ def plot_pareto(effort, load, feas, front, path) -> None:
 
 def plot_angle_spread(problem, res, feas, path, *, n_times: int = 121) -> None:
     import matplotlib.pyplot as plt
+
     from jrider.physics.model import JOINT_NAMES
     from jrider.sweep.core import member_angles
     t = np.linspace(problem.t0, problem.tf, n_times)

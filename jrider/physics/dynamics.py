@@ -34,7 +34,6 @@ from jrider.physics.model import RiderModel, check_joint_vector
 from jrider.physics.types import BaseState
 
 
-
 class DynamicsResult(NamedTuple):
     """torques (..., 10) N m; joint_forces (..., 10, 2) N (parent on child, world);
     horse_force (..., 2) N (world); horse_moment (...) N m (about M4)."""

@@ -2,9 +2,18 @@
 (:mod:`~jrider.problem.parameterisation`), Gauss quadrature of the cost
 (:mod:`~jrider.problem.quadrature`), the problem itself (:mod:`~jrider.problem.core`)
 and starting points (:mod:`~jrider.problem.start`)."""
-from jrider.problem.core import (GRIDS, TERM_NAMES, Problem, ProblemParams, check_params,
-                                 limit_violations, normalised_weights, sitting_trot, sudden_stop,
-                                 unit_weights)
+from jrider.problem.core import (
+                                 GRIDS,
+                                 TERM_NAMES,
+                                 Problem,
+                                 ProblemParams,
+                                 check_params,
+                                 limit_violations,
+                                 normalised_weights,
+                                 sitting_trot,
+                                 sudden_stop,
+                                 unit_weights,
+)
 from jrider.problem.parameterisation import Boundary, PiecewisePolynomial, boundary_values
 from jrider.problem.start import COARSE_PIECES, CoarseStart, coarse_start, projected
 

@@ -27,15 +27,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from jrider.physics import data
-from jrider.physics import model as _m
 from jrider.physics import dynamics_pairs as _pairs
+from jrider.physics import model as _m
 from jrider.physics.dynamics import rnea_rows, rnea_rows_compact
 from jrider.physics.kinematics import foot_com_offset, rider_com_offset
 from jrider.physics.model import RiderModel, default_model
-from jrider.solver.nlp import NLP
+from jrider.physics.types import BaseState
 from jrider.problem.parameterisation import PiecewisePolynomial, boundary_values
 from jrider.problem.quadrature import piecewise_rule
-from jrider.physics.types import BaseState
+from jrider.solver.nlp import NLP
 
 GRIDS = ("knots", "frames", "quadrature")
 TERM_NAMES = tuple(f"T_{j}" for j in _m.JOINT_NAMES) + ("M_horse", "F_horse")

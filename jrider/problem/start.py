@@ -22,8 +22,8 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from jrider.problem.parameterisation import boundary_values, projection
 from jrider.problem.core import Problem
+from jrider.problem.parameterisation import boundary_values, projection
 from jrider.solver import Solution, SolverOptions, solve
 
 __all__ = ["CoarseStart", "coarse_start", "projected", "COARSE_PIECES"]

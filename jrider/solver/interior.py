@@ -129,14 +129,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jrider.solver.inner import ALData, gain_ratio, max_step, nielsen_update, phi_value, propose, second_order_weights
 from jrider.solver.nlp import NLP
-from jrider.solver.inner import (ALData, gain_ratio, max_step, nielsen_update, phi_value, propose,
-                                 second_order_weights)
-from jrider.solver.outer import feasibility, project_start, sizes
 from jrider.solver.options import SolverOptions
+from jrider.solver.outer import feasibility, project_start, sizes
 from jrider.solver.polish import kkt_polish
 from jrider.solver.result import KKT, Solution, Status
-
 
 _DEBUG = False
 _FILTER = 64      # filter entries kept

@@ -50,10 +50,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jrider.solver.inner import (
+    ALData,
+    al_gradient,
+    gain_ratio,
+    nielsen_update,
+    phi_value,
+    propose,
+    secant_update,
+    second_order_weights,
+    solve_qp,
+)
 from jrider.solver.nlp import NLP
-from jrider.solver.inner import (ALData, al_gradient, gain_ratio, nielsen_update,
-                                 phi_value, propose, second_order_weights, secant_update,
-                                 solve_qp)
 from jrider.solver.options import SolverOptions
 from jrider.solver.polish import kkt_polish
 from jrider.solver.result import KKT, Solution, Status

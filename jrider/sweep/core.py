@@ -20,11 +20,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jrider.physics import model as _model
 from jrider import solver as _solver
-from jrider.solver.nlp import NLP
-from jrider.problem.core import Problem, ProblemParams, TERM_NAMES, check_params
+from jrider.physics import model as _model
+from jrider.problem.core import TERM_NAMES, Problem, ProblemParams, check_params
 from jrider.solver import Solution, SolverOptions, Status
+from jrider.solver.nlp import NLP
 from jrider.solver.result import decided
 from jrider.sweep import exchange as _ex
 from jrider.sweep import members as _members
