@@ -11,8 +11,8 @@ def _compiled_programs_freed_after_each_module():
     each compiled kernel into its own memory mappings: tests/test_solver.py alone leaves
     about 24 800 of them (1 000 after jax.clear_caches()), and the whole suite in one
     process passed the kernel's limit (vm.max_map_count, 65 530 here), after which LLVM
-    segfaulted inside a later compile (ninth session: in test_sweep.py, at 85 % of a CI
-    run; the eighth session's crash in the cache write was most likely the same)."""
+    segfaulted inside a later compile. Clearing the caches between modules keeps the
+    count far below it."""
     yield
     jax.clear_caches()
     gc.collect()

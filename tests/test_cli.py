@@ -24,8 +24,7 @@ FIGURES = ("angles.png", "torques.png", "horse_wrench.png", "posture_strip.png",
 def _persistent_cache_left_as_found():
     """The command turns on JAX's persistent compilation cache for the whole process;
     these in-process runs must not leave it on for the rest of the suite (the library
-    never turns it on itself). (The eighth session blamed a full-suite segfault on the
-    cache left on; the ninth found the cause elsewhere, see tests/conftest.py.)"""
+    never turns it on itself)."""
     import jax
     from jax._src import compilation_cache
     before = {k: getattr(jax.config, k) for k in ("jax_compilation_cache_dir",

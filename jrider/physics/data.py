@@ -130,7 +130,9 @@ STIRRUP_FORCE_N = 260.0        # seed §5.3.1.1 (iv), ref. [25]: normal to the s
 KNEE_FRICTION_N = 8.8          # seed §5.3.1.1 (ii), ref. [13]: on the thigh at B, along +x
 REIN_FORCE_N = 3.53            # seed §5.3 (rein tension) on the hand along its u1 axis
 
-# --- Joint-angle offsets (DESIGN.md conventions): phi_child = phi_parent + theta + offset.
+# --- Joint-angle offsets (docs/design.md, "Frames, signs and units"): phi_child = phi_parent
+# + theta + offset; -90 deg at L5 (abdomen zero = upright), +90 deg at D (upper-arm zero =
+# perpendicular to the trunk, pointing forward).
 JOINT_OFFSET_DEG = (0.0, 0.0, 0.0, -90.0, 0.0, 90.0, 0.0, 0.0, 0.0, 0.0)
 
 # --- Limits. Torque [N m]: seed Table A.12, symmetric. Angles [deg]: seed Table A.13 with

@@ -1,6 +1,6 @@
 """Newton-Euler inverse dynamics of the rider on a prescribed saddle motion (seed §5.3).
 
-Sign conventions (DESIGN.md): T_j is the torque the parent applies to the child about +z
+Sign conventions (docs/design.md): T_j is the torque the parent applies to the child about +z
 at joint j; the joint force is the force the parent applies to the child; F_horse and
 M_horse are the wrench the horse applies to link 1 (force in world coordinates, moment
 about M4).
@@ -16,9 +16,8 @@ run: XLA fuses the walk into a few loops), :func:`rnea_rows_compact` works on wh
 arrays with static incidence matrices (a third of the operations: its derivatives compile
 about 7x faster; its forward-mode Jacobian runs about 2x slower). The problems' solver
 functions evaluate the compact form, and take its per-time derivatives in closed form
-from the pair form of the same recursion (:mod:`jrider.physics.dynamics_pairs`, fifteenth
-session); the walk serves single evaluations (reports, the checked
-``inverse_dynamics``). ``python benchmarks/compile.py`` compares the two.
+from the pair form of the same recursion (:mod:`jrider.physics.dynamics_pairs`); the walk
+serves single evaluations (reports, the checked ``inverse_dynamics``). ``python benchmarks/compile.py`` compares the two.
 """
 from __future__ import annotations
 

@@ -282,7 +282,7 @@ def animate(problem, a, path, *, fps: float = 30.0, dpi: int = 80, follow: bool 
         return rider.artists + [title]
 
     # lay the figure out once, on the longest title, and keep that layout for every
-    # frame: constrained layout re-solved per frame was most of the writing time
+    # frame: re-solving the constrained layout for every frame would dominate the writing time
     pose(int(np.argmax(over.any(axis=1))) if over.any() else 0)
     fig.canvas.draw()
     fig.set_layout_engine("none")

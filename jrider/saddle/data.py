@@ -3,7 +3,8 @@
 Units: SI and radians (m, s, m/s, rad). World frame: x forward, y down; angles positive
 from +x toward +y (saddle front down = positive pitch). The seed's own saddle data
 (Appendix A.7) survive as figure captions only, so every default below is either from the
-seed's text, from a source cited in jrider's DESIGN.md, or marked as a jrider choice.
+seed's text, from a published source cited here (and in docs/design.md), or marked as a
+jrider choice.
 Where a number is a jrider choice, no published value was verified for it: override it
 with measured data (:func:`jrider.saddle.from_markers`) when you have them.
 
@@ -17,19 +18,19 @@ _DEG = math.pi / 180.0
 #: Sitting trot (two beats per stride: the dominant vertical harmonic is 2).
 TROT = dict(
     # Seed Appendix A.6 inputs ("t_f: 1.2 (period of sitting trot)") and §7.1 (Fig. 7.47,
-    # "one period of the horse motion 1.2 sec"); DESIGN.md "period 1.2 s (the seed)".
+    # "one period of the horse motion 1.2 sec").
     period=1.2,
-    # Ridden trot 2.6-3.6 m/s (Wiestner et al. 2014, as cited in DESIGN.md). The seed
+    # Ridden trot 2.6-3.6 m/s (Wiestner et al. 2014). The seed
     # §3.1.2 gives 8-10 km/h (2.2-2.8 m/s) as the usual trot speed. 3.0 m/s: middle of
     # Wiestner's range.
     speed=3.0,
-    # Saddle vertical range 4.5-5 % of withers height (Licka et al. 2001, as cited in
-    # DESIGN.md): 6.8-8.3 cm for withers heights 1.5-1.65 m; DESIGN.md asks ~7-8 cm.
+    # Saddle vertical range 4.5-5 % of withers height (Licka et al. 2001): 6.8-8.3 cm for
+    # withers heights 1.5-1.65 m; 7.5 cm lies inside that range.
     vertical_range=0.075,
-    # jrider choice (DESIGN.md: "small surge"): 3 cm peak to peak of forward displacement
+    # jrider choice (a small surge): 3 cm peak to peak of forward displacement
     # about the mean progression, i.e. +-0.16 m/s speed and +-1.6 m/s^2 at harmonic 2.
     surge_range=0.03,
-    # jrider choice (DESIGN.md: "small pitch"): 3 deg peak to peak.
+    # jrider choice (a small pitch): 3 deg peak to peak.
     pitch_range=3.0 * _DEG,
     # Mean saddle line horizontal (the posture angles of Table A.21 are relative to link 1).
     pitch_mean=0.0,
