@@ -14,22 +14,27 @@ For each size: XLA compile (lower + compile) of
     the KKT-Newton polish;
 and the warm run time of each derivative (median of 30 calls). Every compile is a fresh
 function (no cache), and the variants alternate within each repeat; medians over the
-repeats.
+repeats. The results go to benchmarks/results/compile.json (or ``--json PATH``).
 """
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import statistics
+import sys
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-import jrider
-from jrider.solver import SolverOptions
-from jrider.solver.outer import solve_impl
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from _timing import save_results  # noqa: E402
+
+import jrider  # noqa: E402
+from jrider.solver import SolverOptions  # noqa: E402
+from jrider.solver.outer import solve_impl  # noqa: E402
 
 
 def _compile(fn, *args):
@@ -76,7 +81,9 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--pieces", type=int, nargs="+", default=[8])
     ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--json", default=None, help="results file (default benchmarks/results/compile.json)")
     args = ap.parse_args(argv)
+    results = []
     print(f"jax {jax.__version__}, {jax.devices()[0].platform}; compile s (median of {args.repeats}), run ms")
     for n_p in args.pieces:
         prob = jrider.sitting_trot(n_pieces=n_p)
@@ -93,6 +100,10 @@ def main(argv=None):
         for name in vs:
             r = f"   run {run[name]:7.2f} ms" if name in run else ""
             print(f"  {name:22s} compile {statistics.median(comp[name]):6.1f} s{r}", flush=True)
+        results.append(dict(n_pieces=n_p, n_params=prob.n_params, repeats=args.repeats,
+                            compile_seconds={k: statistics.median(v) for k, v in comp.items()},
+                            compile_seconds_all=comp, run_ms=run))
+    save_results(results, args.json)
 
 
 if __name__ == "__main__":

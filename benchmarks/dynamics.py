@@ -7,7 +7,8 @@ All on the same exported model (jrider.to_urdf / to_mjcf), same random states, f
 compile time separately) and ratios to jrider's row-layout core. Derivatives: jrider's
 full Jacobian of (torques, horse force, moment) w.r.t. (q, qd, qdd) per state (vmap of
 jacfwd) and the reverse-mode gradient of a batch sum, vs Pinocchio's
-``computeRNEADerivatives`` loop (which returns the full Jacobians).
+``computeRNEADerivatives`` loop (which returns the full Jacobians). The results go to
+benchmarks/results/dynamics.json (or ``--json PATH``).
 """
 from __future__ import annotations
 
@@ -22,7 +23,7 @@ import numpy as np
 import jrider
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from _timing import timed  # noqa: E402
+from _timing import save_results, timed  # noqa: E402
 
 from jrider.physics.dynamics import rnea, rnea_rows
 from jrider.physics.types import BaseState
@@ -120,7 +121,9 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--no-mjx", action="store_true")
     ap.add_argument("--no-pinocchio", action="store_true")
+    ap.add_argument("--json", default=None, help="results file (default benchmarks/results/dynamics.json)")
     args = ap.parse_args(argv)
+    results = []
     model = jrider.default_model(loads=False)     # peers have no loads: compare like with like
     print(f"device: {jax.devices()[0].device_kind}, x64={jax.config.jax_enable_x64}, "
           f"jax {jax.__version__}")
@@ -136,6 +139,10 @@ def main(argv=None):
         for name, (first, med) in res.items():
             rate = B / med
             print(f"{name:30s} {rate:12.4g} {ref / rate:12.2f} {first:13.3f}")
+            results.append(dict(batch=B, method=name, evaluations_per_second=rate,
+                                jrider_rows_ratio=ref / rate, first_call_seconds=first,
+                                warm_median_seconds=med))
+    save_results(results, args.json)
 
 
 if __name__ == "__main__":

@@ -1,5 +1,5 @@
 """Cost of the solver's inner iterations on the sitting trot, with and without the NLP's
-structure hints, side by side in one run (issue 5).
+structure hints, side by side in one run.
 
     python benchmarks/inner_cost.py                  # n_pieces 8 12, 3 warm repeats
     python benchmarks/inner_cost.py --pieces 8 --repeats 5
@@ -14,6 +14,7 @@ time divided by it is the cost of one iteration (model, QP, trial evaluation). V
 
 The variants differ by rounding only, so their iterates drift apart slowly. Ratios are
 plain's ms per iteration / the variant's (> 1: faster). Compile s is first call - warm.
+The results go to benchmarks/results/inner_cost.json (or ``--json PATH``).
 """
 from __future__ import annotations
 
@@ -26,7 +27,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import jax
 import jax.numpy as jnp
-from _timing import timed
+from _timing import save_results, timed
 
 import jrider
 from jrider import solver as _solver
@@ -44,7 +45,9 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--pieces", type=int, nargs="+", default=[8, 12])
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--json", default=None, help="results file (default benchmarks/results/inner_cost.json)")
     args = ap.parse_args(argv)
+    results = []
     opt = SolverOptions(max_outer=2, kkt_newton_steps=0)
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}, {os.cpu_count()} CPU cores; "
           f"warm median of {args.repeats}")
@@ -63,6 +66,10 @@ def main(argv=None):
             base = per if base is None else base
             print(f"{prob.n_params:4d} {name:8} {first - warm:10.1f} {warm:8.3f} {inner:6d} "
                   f"{per:8.2f} {base / per:6.2f}", flush=True)
+            results.append(dict(n_params=prob.n_params, variant=name, compile_seconds=first - warm,
+                                warm_seconds=warm, inner_iterations=inner, ms_per_iteration=per,
+                                ratio_to_plain=base / per, repeats=args.repeats))
+    save_results(results, args.json)
 
 
 if __name__ == "__main__":

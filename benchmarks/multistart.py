@@ -5,15 +5,18 @@ SLSQP, on the sitting trot.
     python benchmarks/multistart.py                       # n_pieces 8 12, 16 starts
     python benchmarks/multistart.py --pieces 12 --starts 32 --peers ipopt --json out.json
 
-The trot has several local optima (DESIGN.md, solver notes), so which one a solve from
-a = 0 reaches depends on the method's path; a multistart is how the lowest one is found.
+The trot has several local optima (docs/solver.md, "Several local optima"), so which one
+a solve from a = 0 reaches depends on the method's path; a multistart is how the lowest
+one is found.
 The starts are ``jrider.sweep.feasible_starts`` (start 0 is a = 0), the same for every
 solver. jrider's time is the whole multistart call, warm (median of ``--repeats``; its
 compile is reported apart); a peer's is the sum of its solves (its JAX functions are
 compiled before the clock starts). Each solver's best is its lowest objective among its
 feasible members (violation <= 1e-6, scaled as the NLP scales its constraints), its
 distinct optima are clustered as ``multistart`` clusters its own (objectives within 1e-6
-relative, parameters within 1e-3). "from a = 0" is start 0 alone.
+relative, parameters within 1e-3). "from a = 0" is start 0 alone. The results go to
+benchmarks/results/multistart.json (or ``--json PATH``), with the command, the commit and
+the machine.
 """
 from __future__ import annotations
 
@@ -129,7 +132,7 @@ def main(argv=None) -> int:
                     help="split the CPU into N JAX devices (default: one per core)")
     ap.add_argument("--dual-step", choices=("primal", "full"), default="primal",
                     help="jrider's SolverOptions.interior_dual_step (default: solve's default)")
-    ap.add_argument("--json", default=None)
+    ap.add_argument("--json", default=None, help="results file (default benchmarks/results/multistart.json)")
     args = ap.parse_args(argv)
     if args.starts < 1 or args.repeats < 1:
         ap.error(f"--starts and --repeats must be >= 1, got {args.starts} and {args.repeats}")

@@ -1,11 +1,11 @@
-"""Cost, gradient and Jacobian evaluation times of the trot problem (issue 4 benchmark line).
+"""Cost, gradient and Jacobian evaluation times of the trot problem.
 
     python benchmarks/problem.py [--repeats 50]
 
 For the thesis default (10 parameters) and n_p = 8 (50 parameters): one cost, one
 cost+gradient, one residual Jacobian (jacfwd) and one constraint Jacobian (equalities and
 torque limits, jacfwd), each jitted; compile time (first call) reported separately from
-the median warm time.
+the median warm time. The results go to benchmarks/results/problem.json (or ``--json PATH``).
 """
 import argparse
 import os
@@ -18,13 +18,15 @@ import numpy as np
 import jrider
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from _timing import timed  # noqa: E402
+from _timing import save_results, timed  # noqa: E402
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser()
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=50)
+    ap.add_argument("--json", default=None, help="results file (default benchmarks/results/problem.json)")
     args = ap.parse_args(argv)
+    results = []
     print(f"{'problem':22s} {'n':>4s} {'function':26s} {'warm ms':>9s} {'compile s':>10s}")
     for n_pieces in (4, 8):
         prob = jrider.sitting_trot(n_pieces=n_pieces)
@@ -40,6 +42,9 @@ def main(argv=None):
         for name, f in fns.items():
             first, med = timed(lambda: f(a, p), args.repeats)
             print(f"sitting_trot n_p={n_pieces:<2d}    {prob.n_params:4d} {name:26s} {1e3 * med:9.3f} {first:10.2f}")
+            results.append(dict(n_pieces=n_pieces, n_params=prob.n_params, function=name,
+                                warm_ms=1e3 * med, first_call_seconds=first, repeats=args.repeats))
+    save_results(results, args.json)
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""Single-solve baseline (issue 5): jrider vs SciPy SLSQP vs SciPy trust-constr vs CasADi +
+"""Single-solve baseline: jrider vs SciPy SLSQP vs SciPy trust-constr vs CasADi +
 IPOPT (exact Hessian via JAX) on the sitting trot, each from a = 0, on the same jrider
 functions and exact derivatives.
 
@@ -19,7 +19,9 @@ the whole solve under ``jax.jit`` (one program holding the end-of-loop polish, w
 concrete-array call compiles only for a solve that needs it): a jitted or vmapped
 caller's compile. ``--coarse`` adds ``jrider.coarse_start`` followed by ``jrider.solve`` from
 its start (both solves in its time; its compile is the coarse program's, the fine one being
-compiled by then), and each peer from that same start; not at 4 pieces or fewer.
+compiled by then), and each peer from that same start; not at 4 pieces or fewer. The
+results go to benchmarks/results/solver.json (or ``--json PATH``), with the command, the
+commit and the machine.
 """
 from __future__ import annotations
 
@@ -226,7 +228,7 @@ def main(argv=None) -> int:
                     help="also time jrider.coarse_start + solve, and the peers from that start")
     ap.add_argument("--repeats", type=int, default=None)
     ap.add_argument("--quick", action="store_true", help="one warm repeat")
-    ap.add_argument("--json", default=None, help="write the results here")
+    ap.add_argument("--json", default=None, help="results file (default benchmarks/results/solver.json)")
     args = ap.parse_args(argv)
     repeats = args.repeats or (1 if args.quick else 3)
     print(f"jax {jax.__version__} on {jax.devices()[0].platform} ({len(jax.devices())} device(s)), "

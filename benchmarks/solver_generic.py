@@ -1,7 +1,7 @@
 """Time jrider.solver on a synthetic problem shaped like the sitting trot.
 
-    python benchmarks/solver_generic.py [n ...]          (default: 10 50 90)
-    python benchmarks/solver_generic.py trot [n_pieces ...]   (jrider.sitting_trot, a = 0)
+    python benchmarks/solver_generic.py [n ...]               (default: 10 50 90)
+    python benchmarks/solver_generic.py trot [n_pieces ...]   (jrider.sitting_trot, a = 0; default 8)
 
 The problem (``make_problem``): n design parameters, 10 "joint angles" affine in a at
 grid and quadrature points, "torques" T = M1 sin(theta) + M2 tanh(theta) + bias (12 per
@@ -9,10 +9,13 @@ quadrature point, residual = T), torque limits |T| <= limit at the grid (nonline
 per grid point), 2 nonlinear "CoM" equalities per grid point (scaled by 1 cm) and the
 angle limits theta0 - span <= theta <= theta0 + span at the grid (affine, 20 per grid
 point). Cost at a = 0 is about 1e6. Prints compile time, median warm run time,
-objective, violation, status and iteration counts; SciPy SLSQP alongside.
+objective, violation, status and iteration counts; SciPy SLSQP alongside, from a = 0 and
+from jrider's point (the local-optimality check). The results go to
+benchmarks/results/solver_generic.json (or ``--json PATH``).
 """
 from __future__ import annotations
 
+import argparse
 import os
 import sys
 import time
@@ -23,7 +26,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from _timing import timed
+from _timing import save_results, timed
 
 import jrider  # noqa: F401  (float64)
 from jrider.solver import SolverOptions, solve
@@ -134,18 +137,52 @@ def bench_trot(n_pieces: int = 8, options: SolverOptions = SolverOptions(), repe
     return nlp, sol
 
 
-if __name__ == "__main__":
-    if sys.argv[1:2] == ["trot"]:
-        for n_p in [int(a) for a in sys.argv[2:]] or [8]:
+def _solution_record(sol) -> dict:
+    return dict(objective=float(sol.objective), max_violation=float(sol.max_violation),
+                status=sol.status_name, outer_iterations=int(sol.outer_iterations),
+                inner_iterations=int(sol.inner_iterations),
+                stationarity=float(sol.kkt.stationarity))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("what", nargs="*", metavar="N",
+                    help="sizes n of the synthetic problem (default 10 50 90), or 'trot' and piece counts")
+    ap.add_argument("--json", default=None, help="results file (default benchmarks/results/solver_generic.json)")
+    args = ap.parse_args(argv)
+    trot = args.what[:1] == ["trot"]
+    try:
+        sizes = [int(a) for a in (args.what[1:] if trot else args.what)]
+    except ValueError:
+        ap.error(f"sizes must be integers, got {args.what}")
+    results = []
+    if trot:
+        for n_p in sizes or [8]:
             nlp, sol = bench_trot(n_p)
             res2, dt2, viol2 = slsqp(nlp, np.asarray(sol.params))
-            print(f"  SLSQP from jrider: J={res2.fun:.3f} viol={viol2:.1e} "
-                  f"rel.gain={(float(sol.objective)-res2.fun)/float(sol.objective):.2e}", flush=True)
-        sys.exit()
-    ns = [int(a) for a in sys.argv[1:]] or [10, 50, 90]
-    for n in ns:
-        nlp, sol, _ = bench(n)
+            gain = (float(sol.objective) - res2.fun) / float(sol.objective)
+            print(f"  SLSQP from jrider: J={res2.fun:.3f} viol={viol2:.1e} rel.gain={gain:.2e}", flush=True)
+            results.append(dict(problem="trot", n_pieces=n_p, n_params=nlp.n_params,
+                                jrider=_solution_record(sol),
+                                slsqp_from_jrider=dict(objective=float(res2.fun), violation=float(viol2),
+                                                       relative_gain=gain)))
+        save_results(results, args.json)
+        return 0
+    for n in sizes or [10, 50, 90]:
+        nlp, sol, run = bench(n)
         res, dt, viol = slsqp(nlp, np.zeros(n))
         print(f"  SLSQP n={n}: {dt*1e3:.0f} ms J={res.fun:.6e} viol={viol:.1e} nit={res.nit} ({res.message})")
         res2, dt2, viol2 = slsqp(nlp, np.asarray(sol.params))
-        print(f"  SLSQP from jrider: J={res2.fun:.6e} viol={viol2:.1e} rel.gain={(float(sol.objective)-res2.fun)/float(sol.objective):.2e}", flush=True)
+        gain = (float(sol.objective) - res2.fun) / float(sol.objective)
+        print(f"  SLSQP from jrider: J={res2.fun:.6e} viol={viol2:.1e} rel.gain={gain:.2e}", flush=True)
+        results.append(dict(problem="synthetic", n_params=n, jrider=_solution_record(sol), jrider_warm_seconds=run,
+                            slsqp=dict(seconds=dt, objective=float(res.fun), violation=float(viol),
+                                       iterations=int(res.nit), message=str(res.message)),
+                            slsqp_from_jrider=dict(objective=float(res2.fun), violation=float(viol2),
+                                                   relative_gain=gain)))
+    save_results(results, args.json)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,5 +1,5 @@
-"""Sweep benchmark (issue 7): B weightings of the sitting trot solved by jrider in one
-batched, sharded call, against the same solves done one by one with SciPy SLSQP and
+"""Sweep benchmark: B weightings of the sitting trot solved by jrider in one call of
+``jrider.sweep.sweep``, against the same solves done one by one with SciPy SLSQP and
 CasADi + IPOPT (exact Hessian via JAX) on the same jrider functions.
 
     python benchmarks/sweep.py                          # B = 1 16 256 1024, 10 and 50 parameters
@@ -33,7 +33,9 @@ objective relative to each peer's, and whether jrider's member is feasible (viol
 <= 1e-6) and no higher than the peer's + 1e-6 relative. With ``--exchange`` the
 agreement is given for the members after the exchange and for their first pass (the
 same run: the first pass is the sweep without the exchange), and the exchange stage's
-time, iterations and members lowered are reported; its time is part of jrider's.
+time, iterations and members lowered are reported; its time is part of jrider's. The
+results go to benchmarks/results/sweep.json (or ``--json PATH``), with the command, the
+commit and the machine.
 """
 from __future__ import annotations
 
@@ -248,7 +250,7 @@ def main(argv=None) -> int:
                     help="sweep(..., exchange=ROUNDS): after the sweep, members solved again from "
                          "another member's solution where that is lower under their weights "
                          "(default 0: off)")
-    ap.add_argument("--json", default=None)
+    ap.add_argument("--json", default=None, help="results file (default benchmarks/results/sweep.json)")
     args = ap.parse_args(argv)
     cpu_meshes = sorted(set(args.cpu_devices or [1, os.cpu_count() or 1]))
     if min(cpu_meshes) < 1:

@@ -12,7 +12,7 @@ from jrider.problem.start import COARSE_PIECES
 
 START_KINDS = ("auto", "zero", "coarse")
 #: --start auto: the coarse start from this many pieces, where it measured lower optima
-#: in fewer iterations (docs/solver.md, "The coarse-to-fine start").
+#: in fewer iterations on the trot (docs/problem.md, "Starts").
 COARSE_FROM = 12
 
 

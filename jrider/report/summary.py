@@ -5,9 +5,9 @@ ends in ``_deg``)::
 
     case, created_utc, command, jrider_version, jax_version, device
     options        what the command line asked for (pieces, degree, weights, grid, ...)
-    problem        name, n_params, n_pieces, degree, continuity, grid, n_grid_points,
-                   t0_s, tf_s, torque_constraints, weights (12), weight_names,
-                   posture_deg (10), loads, saddle
+    problem        name, n_params, n_pieces, degree, continuity, n_grid_points, t0_s,
+                   tf_s, torque_constraints, weights (12), weight_names, posture_deg (10),
+                   loads_N (3), saddle (its kind)
     solver         status, converged, objective, max_violation, kkt {stationarity,
                    feasibility, complementarity}, outer_iterations, inner_iterations,
                    n_active_angle_rows, n_active_torque_rows
@@ -23,6 +23,9 @@ ends in ``_deg``)::
                    warm_solve_s (null unless measured), figures_s, animation_s, total_s
     verdict        {text, ...} see :mod:`jrider.report.verdict`
     files          names of the files written next to summary.json
+
+The command line adds ``trajectory_rows`` (the rows of trajectory.csv). docs/cli.md
+describes every key.
 """
 from __future__ import annotations
 
