@@ -1,19 +1,13 @@
-"""A small weight sweep: 8 random weightings of the sitting trot solved in one vmapped
-call (jrider.sweep). Skips with a message where this jrider has no sweep engine.
+"""A small weight sweep: 8 random weightings of the thesis' 10-parameter sitting trot
+solved in one call of jrider.sweep (on a CPU, one worker per core, each solving the next
+member; docs/sweep.md).
 
     python examples/small_sweep.py
 """
-import sys
-
 import numpy as np
 
 import jrider
-
-try:
-    from jrider.sweep import log_uniform_weights, sweep
-except ImportError:
-    print("jrider.sweep is not available in this jrider; skipping the sweep example")
-    sys.exit(0)
+from jrider.sweep import log_uniform_weights, sweep
 
 problem = jrider.sitting_trot(n_pieces=4)
 W = log_uniform_weights(8, low=0.1, high=10.0, seed=0)       # factors on unit weights

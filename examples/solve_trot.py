@@ -3,8 +3,8 @@
     python examples/solve_trot.py [out_dir]
 
 8 pieces of C2 cubics per joint (50 parameters): the thesis' 4 pieces (10 parameters)
-may have no feasible point with this model's data. The first solve compiles the solver
-(about a minute on 2 CPU cores).
+have no feasible point with this model's data. The first solve compiles the solver
+(10-60 s on 2 CPU cores); later solves of the same structure reuse it.
 """
 import os
 import sys
