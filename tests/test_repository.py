@@ -1,5 +1,5 @@
-"""The repository's own guarantees: the linter passes, the package has no import cycle,
-every file the docs cite exists, the reference libraries the comparisons need are
+"""The repository's own guarantees: the linter passes, the documentation builds with
+warnings as errors, the package has no import cycle, every file the docs cite exists, the reference libraries the comparisons need are
 installed, and jrider computes in float64."""
 import ast
 import pathlib
@@ -18,6 +18,15 @@ def test_ruff_passes():
     r = subprocess.run([sys.executable, "-m", "ruff", "check", "--no-cache", str(ROOT)],
                        capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-2000:]
+
+
+def test_docs_build_strictly(tmp_path):
+    """The site (docs/ and the API reference from the docstrings) builds with every
+    warning an error: broken links, missing pages, docstrings mkdocstrings cannot read."""
+    r = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir",
+                        str(tmp_path / "site")], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 0, r.stderr[-4000:]
+    assert (tmp_path / "site" / "api" / "solver" / "index.html").exists()
 
 
 def _module_names():
