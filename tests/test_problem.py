@@ -220,23 +220,23 @@ def test_structured_derivatives_of_the_thesis_problem_equal_jax(trot4):
 def test_joint_blocks_map_like_the_dense_design(trot8):
     """The joint-block sums (sum_t D_tᵀ H_t D_t, and d D_t) equal the dense products, and
     a design whose rows reach another joint's parameters is refused."""
-    from jrider.problem.core import _joint_blocks, _map_to_params, _sum_over_times
+    from jrider.problem.blocks import joint_blocks, map_to_params, sum_over_times
     spec = trot8.spec
     t = np.linspace(spec.t0, spec.tf, 7)
     D = np.stack([m.G.reshape(7, 10, -1) for m in spec.design_matrices(t)], axis=1).reshape(7, 30, -1)
-    blocks = _joint_blocks(D, spec.joint_slices)
+    blocks = joint_blocks(D, spec.joint_slices)
     rng = np.random.default_rng(11)
     H_t = rng.normal(size=(7, 30, 30))
     d = rng.normal(size=(7, 4, 30))
     ref = np.einsum("tkn,tkl,tlm->nm", D, H_t, D)
-    np.testing.assert_allclose(_sum_over_times(jnp.asarray(H_t), blocks), ref, rtol=1e-12,
+    np.testing.assert_allclose(sum_over_times(jnp.asarray(H_t), blocks), ref, rtol=1e-12,
                                atol=1e-12 * np.abs(ref).max())
-    np.testing.assert_allclose(_map_to_params(jnp.asarray(d), blocks),
+    np.testing.assert_allclose(map_to_params(jnp.asarray(d), blocks),
                                np.einsum("tok,tkn->otn", d, D), rtol=1e-12, atol=1e-12)
     D_bad = D.copy()
     D_bad[0, 3, 0] = 1.0                     # joint 3's angle on joint 0's parameter
     with pytest.raises(ValueError, match="joint 3"):
-        _joint_blocks(D_bad, spec.joint_slices)
+        joint_blocks(D_bad, spec.joint_slices)
 
 
 def test_check_grads_second_order(trot4):

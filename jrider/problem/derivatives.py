@@ -1,0 +1,196 @@
+"""Closed-form derivatives of [r; h; g] (:func:`jrider.problem.functions.stacked`).
+
+The inverse dynamics at one time depends on a only through that time's 30 angles, rates
+and accelerations z (row r*10 + j: derivative order r of joint j) and gives 13 outputs
+there (10 torques, the horse's force and moment). z is affine in a, with a constant
+Jacobian dz/da that is block diagonal over the joints (:mod:`jrider.problem.blocks`).
+So:
+
+* the Jacobian of [r; g] is the per-time Jacobians (13, 30), in closed form from the
+  pair form of the dynamics (:mod:`jrider.physics.dynamics_pairs`), mapped to a by
+  dz/da, then through the rows' layout (affine in the outputs);
+* the Hessian of w·[r; g] is a sum over times of per-time blocks (30, 30), also in
+  closed form, weighted by the transpose of the rows' layout applied to w;
+* each equality is a function of one time's angles minus its value at t0: its weighted
+  Hessian is a sum over times too, from 10 tangents of its gradient;
+* the Gram part JFᵀ diag(d) JF of the interior point's iteration is a sum over times of
+  rows_oᵀ diag(e) rows_o (each row of r and g is one output at one time times a
+  constant), added to the second-order blocks before the one map to a.
+
+Each function takes the static :class:`DerivativeData` first, then (a, p).
+"""
+from __future__ import annotations
+
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jrider.physics import dynamics_pairs as _pairs
+from jrider.physics.dynamics import rnea_rows_compact
+from jrider.physics.types import BaseState
+from jrider.problem import functions as _fn
+from jrider.problem.blocks import JointBlocks, joint_blocks, map_to_params, sum_over_times
+from jrider.problem.parameterisation import PiecewisePolynomial, boundary_values
+from jrider.problem.trajectory import saddle_rows
+
+__all__ = ["DerivativeData", "derivative_data", "stacked_and_jacobian", "stacked_hessian",
+           "stacked_derivatives"]
+
+
+class DerivativeData(NamedTuple):
+    """Static data of the derivatives.
+
+    layout:          the functions' :class:`~jrider.problem.functions.Layout`;
+    rows:            the live equality rows;
+    state_blocks:    dz/da at Layout.all, (T_all, 30, n) as joint blocks;
+    equality_blocks: d theta/da at Layout.equality, (T_eq, 10, n) as joint blocks.
+    """
+
+    layout: _fn.Layout
+    rows: _fn.EqualityRows
+    state_blocks: JointBlocks
+    equality_blocks: JointBlocks
+
+    @property
+    def n_residual(self) -> int:
+        return 13 * self.layout.n_quadrature
+
+    @property
+    def n_equality(self) -> int:
+        return int(self.rows.live.size)
+
+
+class JointState(NamedTuple):
+    """The inverse dynamics' inputs at Layout.all: the saddle (rows layout) and q, qd,
+    qdd (10, T_all)."""
+
+    base: BaseState
+    q: jax.Array
+    qd: jax.Array
+    qdd: jax.Array
+
+
+class FirstOrder(NamedTuple):
+    """[r; h; g] (M,) and its Jacobian (M, n), with what the second order reuses: the
+    pair form's coefficients and state, the per-time Jacobians rows_o (T, 13, 30)
+    [t, o, k], the linear part of the rows' layout at this point (outputs -> OutputRows)
+    and the outputs (torques (10, T), horse_force (2, T), horse_moment (T,))."""
+
+    F: jax.Array
+    JF: jax.Array
+    coef: Any
+    state: Any
+    rows_o: jax.Array
+    rows_jvp: Callable
+    outputs: tuple
+
+
+def derivative_data(spec: PiecewisePolynomial, lay: _fn.Layout, rows: _fn.EqualityRows) -> DerivativeData:
+    """The DerivativeData of a problem with angles ``spec``."""
+    T_all = lay.all.times.size
+    dz_da = np.stack([m.G.reshape(T_all, 10, -1) for m in lay.all.maps], axis=1)
+    dz_da = dz_da.reshape(T_all, 30, spec.n_params)
+    T_eq = lay.equality.times.size
+    G_eq = lay.equality.maps[0].G.reshape(T_eq, 10, spec.n_params)
+    return DerivativeData(lay, rows, joint_blocks(dz_da, spec.joint_slices),
+                          joint_blocks(G_eq, spec.joint_slices))
+
+
+def gradient_tangents(fn, z, seeds):
+    """The tangents of grad fn at z along each of ``seeds`` (stacked on a leading axis):
+    Hessian-vector products, forward over reverse."""
+    grad = jax.grad(fn)
+    return jax.vmap(lambda v: jax.jvp(grad, (z,), (v,))[1])(jnp.asarray(seeds))
+
+
+def joint_state(dd: DerivativeData, a, p) -> JointState:
+    """The inverse dynamics' inputs at Layout.all."""
+    b = boundary_values(p.posture, p.rate, p.acceleration)
+    th, thd, thdd = (m(a, b) for m in dd.layout.all.maps)
+    return JointState(saddle_rows(p, dd.layout.all.times).rows, th.T, thd.T, thdd.T)
+
+
+def first_order(dd: DerivativeData, a, p) -> FirstOrder:
+    """[r; h; g] and its Jacobian: r and g from the per-time Jacobians in closed form,
+    h by reverse mode (n_eq cotangents instead of n tangents)."""
+    lay = dd.layout
+    js = joint_state(dd, a, p)
+    out = rnea_rows_compact(p.model, *js)
+    coef = _pairs.pair_coefficients(p.model)
+    state = _pairs.pair_state(p.model, *js)
+    rows_o = _pairs.jacobian_rows(coef, state)
+    d_dz = (rows_o[:, :10], rows_o[:, 10:12], rows_o[:, 12])     # [t, o, k]
+    d_da = tuple(map_to_params(d, dd.state_blocks) for d in d_dz)
+    outs = (out.torques, out.horse_force, out.horse_moment)
+    (res, tl), rows_jvp = jax.linearize(lambda *o: _fn.output_rows(lay, *o, p), *outs)
+    J_res, J_tl = jax.vmap(rows_jvp, in_axes=-1, out_axes=-1)(*d_da)
+    h, eq_vjp = jax.vjp(lambda x: _fn.live_equality(lay, dd.rows, x, p), a)
+    J_h = jax.vmap(lambda c: eq_vjp(c)[0])(jnp.eye(h.shape[0], dtype=h.dtype))
+    F, JF = jnp.concatenate([res, h, tl]), jnp.concatenate([J_res, J_h, J_tl])
+    return FirstOrder(F, JF, coef, state, rows_o, rows_jvp, outs)
+
+
+def rows_transpose(dd: DerivativeData, p) -> Callable:
+    """(rows_r, rows_g) -> the 13 outputs at each time (13, T_all): the transpose of the
+    linear part of the rows' layout (output_rows is affine in the outputs)."""
+    lay, T_all = dd.layout, dd.layout.all.times.size
+    zeros = (jnp.zeros((10, T_all)), jnp.zeros((2, T_all)), jnp.zeros((T_all,)))
+    vjp = jax.vjp(lambda *o: _fn.output_rows(lay, *o, p), *zeros)[1]
+    return lambda rows_r, rows_g: jnp.concatenate(
+        [v.reshape(-1, T_all) for v in vjp(_fn.OutputRows(rows_r, rows_g))])
+
+
+def equality_hessian(dd: DerivativeData, a, p, w_h):
+    """The Hessian (n, n) of w_h·h in a: each row is a function of one time's angles
+    minus the same at t0, so a sum over times of blocks from 10 tangents."""
+    lay, rows = dd.layout, dd.rows
+    b = boundary_values(p.posture, p.rate, p.acceleration)
+    w_all = jnp.zeros((rows.n_all,), w_h.dtype).at[rows.live].set(w_h)
+    T_eq = lay.equality.times.size
+    seeds = np.broadcast_to(np.eye(10)[:, None, :], (10, T_eq, 10))
+    He = gradient_tangents(lambda th: jnp.dot(w_all, _fn.equality_of(lay, th, p)),
+                           lay.equality.maps[0](a, b), seeds)          # [j, t, l]
+    return sum_over_times(jnp.moveaxis(He, 1, 0), dd.equality_blocks)
+
+
+def second_order(dd: DerivativeData, a, p, w, coef, state, extra=None):
+    """The Hessian (n, n) of w·[r; h; g] in a, w (M,), at the pair form's coefficients
+    and state there. extra: more per-time blocks (T, 30, 30) to sum with r's and g's."""
+    n_res, n_eq = dd.n_residual, dd.n_equality
+    w_r, w_h, w_g = w[:n_res], w[n_res:n_res + n_eq], w[n_res + n_eq:]
+    Hz = _pairs.weighted_hessian_blocks(coef, state, rows_transpose(dd, p)(w_r, w_g))
+    H = sum_over_times(Hz if extra is None else Hz + extra, dd.state_blocks)
+    if n_eq:
+        H = H + equality_hessian(dd, a, p, w_h)
+    return H
+
+
+def stacked_and_jacobian(dd: DerivativeData, a, p):
+    """([r; h; g] (M,), its Jacobian (M, n))."""
+    fo = first_order(dd, a, p)
+    return fo.F, fo.JF
+
+
+def stacked_hessian(dd: DerivativeData, a, p, w):
+    """The Hessian (n, n) of w·[r; h; g] in a."""
+    coef = _pairs.pair_coefficients(p.model)
+    return second_order(dd, a, p, w, coef, _pairs.pair_state(p.model, *joint_state(dd, a, p)))
+
+
+def stacked_derivatives(dd: DerivativeData, a, p, weights):
+    """(F, JF, H) at a: F = [r; h; g], JF its Jacobian, H the Hessian of w·F plus
+    JFᵀ diag(d) JF for (w, d) = weights(F), sharing the pair form's state."""
+    n_res, n_eq = dd.n_residual, dd.n_equality
+    fo = first_order(dd, a, p)
+    w, d = weights(fo.F)
+    d_r, d_h, d_g = d[:n_res], d[n_res:n_res + n_eq], d[n_res + n_eq:]
+    c_r, c_g = fo.rows_jvp(*(jnp.ones_like(o) for o in fo.outputs))
+    e = rows_transpose(dd, p)(d_r * c_r, d_g * c_g)                    # (13, T)
+    gram = jnp.einsum("tok,ot,tol->tkl", fo.rows_o, e, fo.rows_o)
+    H = second_order(dd, a, p, w, fo.coef, fo.state, extra=gram)
+    if n_eq:
+        J_h = fo.JF[n_res:n_res + n_eq]
+        H = H + J_h.T @ (d_h[:, None] * J_h)
+    return fo.F, fo.JF, H

@@ -1,0 +1,228 @@
+"""The problem's functions of (a, p): cost, equalities, inequalities, and [r; h; g].
+
+Every function here is pure: its first arguments are static data built once per problem
+structure (times, angle maps, rows kept: :class:`Layout`, :class:`AngleLimits`,
+:class:`EqualityRows`), the last two the parameters a (n,) and the traced
+:class:`~jrider.problem.core.ProblemParams` p. ``functools.partial`` binds the static
+data to give the (a, p) callables of :class:`jrider.solver.nlp.NLP`.
+
+Row layouts:
+    r (13 n_q,):  [sqrt(w_i) T_i; sqrt(w_11) M_horse; sqrt(w_12) F_x; sqrt(w_12) F_y],
+                  output-major, each row times sqrt(quadrature weight): J = |r|^2.
+    h (n_eq,):    rider CoM x - M4 x, then foot CoM y - M4 y, at the grid times after t0,
+                  minus their t0 values, divided by EQUALITY_SCALE.
+    g (20 n_g,):  [T/T_max - 1; -T/T_max - 1], joint-major over the grid times.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jrider.physics.dynamics import rnea_rows_compact
+from jrider.physics.kinematics import foot_com_offset, rider_com_offset
+from jrider.problem.parameterisation import AffineMap, PiecewisePolynomial, boundary_values
+from jrider.problem.quadrature import piecewise_rule
+from jrider.problem.trajectory import dynamics_at
+
+EQUALITY_SCALE = 0.01          # m: the equalities are divided by 1 cm
+#: a grid time within this of t0 [s] is t0 (its equality rows would be identically 0)
+_T0_TOL = 1e-12
+#: design-matrix rows and equality rows below this are zero
+_ZERO_TOL = 1e-13
+_LIVE_TOL = 1e-12
+
+
+class Sampling(NamedTuple):
+    """Static times (T,) [s] and the angle maps there (one AffineMap per order)."""
+
+    times: np.ndarray
+    maps: tuple
+
+
+class Layout(NamedTuple):
+    """Where a problem's functions evaluate the trajectory.
+
+    quadrature:   the Gauss points of the cost (n_q,), orders 0, 1, 2;
+    sqrt_weights: the square roots of their weights (n_q,) [s^0.5];
+    grid:         the limits' grid (n_g,), orders 0, 1, 2;
+    equality:     t0 then the grid times after t0 (T_eq,), angles only;
+    all:          the quadrature then the grid (n_q + n_g,), orders 0, 1, 2: one pass of
+                  the inverse dynamics for [r; h; g];
+    torque_constraints: whether g holds the torque limits.
+    """
+
+    quadrature: Sampling
+    sqrt_weights: np.ndarray
+    grid: Sampling
+    equality: Sampling
+    all: Sampling
+    torque_constraints: bool
+
+    @property
+    def n_quadrature(self) -> int:
+        return int(self.quadrature.times.size)
+
+
+class AngleLimits(NamedTuple):
+    """The joint-angle limits on the grid as affine rows, A a <= b(p): theta(t_g) = G a +
+    H b is affine in a. Only the rows of G that are nonzero are kept (the others are
+    angles fixed by the boundary conditions, constants that check_params checks).
+
+    A: (2 n_rows, n) [G; -G]; H: (n_rows, 60) their H; joint: (n_rows,) the joint of each."""
+
+    A: np.ndarray
+    H: np.ndarray
+    joint: np.ndarray
+
+
+class EqualityRows(NamedTuple):
+    """The rows of h that the problem keeps: live (n_eq,) indices of the n_all rows.
+    Rows that vanish identically (e.g. at tf of a periodic trot, where the posture and
+    the saddle repeat) carry no information and break the constraint qualification."""
+
+    live: np.ndarray
+    n_all: int
+
+
+class OutputRows(NamedTuple):
+    """r (13 n_q,) and g (20 n_g,) or (0,) from the inverse dynamics over Layout.all."""
+
+    residual: jax.Array
+    torque_limits: jax.Array
+
+
+# ------------------------------------------------------------------ static data
+def layout(spec: PiecewisePolynomial, grid: np.ndarray, n_gauss: int, torque_constraints: bool) -> Layout:
+    """The Layout of a problem with angles ``spec``, limits on the times ``grid`` (n_g,)
+    and n_gauss Gauss points per piece."""
+    tq, wq = piecewise_rule(spec.knots, n_gauss)
+    t_eq = np.concatenate([[spec.t0], grid[grid > spec.t0 + _T0_TOL]])
+    t_all = np.concatenate([tq, grid])
+    return Layout(quadrature=Sampling(tq, spec.design_matrices(tq)), sqrt_weights=np.sqrt(wq),
+                  grid=Sampling(grid, spec.design_matrices(grid)),
+                  equality=Sampling(t_eq, spec.design_matrices(t_eq, orders=(0,))),
+                  all=Sampling(t_all, spec.design_matrices(t_all)),
+                  torque_constraints=bool(torque_constraints))
+
+
+def angle_limits(angles: AffineMap) -> AngleLimits:
+    """The AngleLimits of the angle map on the grid."""
+    G, H = angles
+    keep = np.flatnonzero(np.abs(G).sum(axis=1) > _ZERO_TOL)
+    Gk = G[keep]
+    return AngleLimits(A=np.vstack([Gk, -Gk]), H=H[keep], joint=keep % 10)
+
+
+def equality_rows(lay: Layout, n_params: int, params) -> EqualityRows:
+    """The live rows of h: those nonzero, or with a nonzero Jacobian, at one of two
+    random points (a ~ N(0, 0.01), seeds 0 and 1) at the parameters ``params``."""
+    fn = lambda x, p: equality(lay, x, p)
+    probe = [jnp.asarray(np.random.default_rng(s).normal(size=n_params) * 0.1) for s in (0, 1)]
+    eq_and_jac = jax.jit(lambda x, p: (fn(x, p), jax.jacfwd(fn)(x, p)))
+    vals, jacs = (np.stack(v) for v in zip(*[jax.device_get(eq_and_jac(x, params)) for x in probe]))
+    live = np.flatnonzero((np.abs(vals).max(0) > _LIVE_TOL) | (np.abs(jacs).max(axis=(0, 2)) > _LIVE_TOL))
+    return EqualityRows(live, int(vals.shape[1]))
+
+
+# ------------------------------------------------------------------ the cost
+def weighted_rows(lay: Layout, torques, horse_force, horse_moment, p):
+    """r (13 n_q,) from torques (10, n_q), horse_force (2, n_q), horse_moment (n_q,) at
+    the Gauss points."""
+    sw = jnp.sqrt(p.weights)
+    rt = torques * sw[:10, None]
+    rm = horse_moment[None, :] * sw[10]
+    rf = horse_force * sw[11]
+    return (jnp.concatenate([rt, rm, rf], axis=0) * lay.sqrt_weights).reshape(-1)
+
+
+def residual(lay: Layout, a, p):
+    """r(a) (13 n_q,) with J = |r|^2."""
+    b = boundary_values(p.posture, p.rate, p.acceleration)
+    out = dynamics_at(lay.quadrature.maps, lay.quadrature.times, a, b, p).result
+    return weighted_rows(lay, out.torques, out.horse_force, out.horse_moment, p)
+
+
+def terms(lay: Layout, a, p):
+    """The 12 weighted integrals whose sum is J (12,): the torques', the horse moment's,
+    and the two force components' together."""
+    r = residual(lay, a, p).reshape(13, lay.n_quadrature)
+    r2 = jnp.sum(r * r, axis=1)
+    return jnp.concatenate([r2[:11], r2[11:13].sum(keepdims=True)])
+
+
+def objective(lay: Layout, a, p):
+    """J(a) = |r(a)|^2."""
+    r = residual(lay, a, p)
+    return jnp.sum(r * r)
+
+
+# ------------------------------------------------------------------ constraints
+def equality_of(lay: Layout, th, p):
+    """All the equality rows (n_all,) from the angles th (T_eq, 10) at Layout.equality."""
+    ang = p.saddle.state(jnp.asarray(lay.equality.times)).angle
+    xc = rider_com_offset(p.model, ang, th)[:, 0]
+    yf = foot_com_offset(p.model, ang, th)[:, 1]
+    return jnp.concatenate([xc[1:] - xc[0], yf[1:] - yf[0]]) / EQUALITY_SCALE
+
+
+def equality(lay: Layout, a, p):
+    """All the equality rows (n_all,) at a."""
+    b = boundary_values(p.posture, p.rate, p.acceleration)
+    return equality_of(lay, lay.equality.maps[0](a, b), p)
+
+
+def live_equality(lay: Layout, rows: EqualityRows, a, p):
+    """h(a) (n_eq,): the live equality rows."""
+    h = equality(lay, a, p)
+    return h[rows.live] if rows.live.size < rows.n_all else h
+
+
+def torque_rows(torques, p):
+    """[T/T_max - 1; -T/T_max - 1] (20 T,) from the torques (10, T)."""
+    T = torques / p.torque_limits[:, None]
+    return jnp.concatenate([(T - 1.0).reshape(-1), (-T - 1.0).reshape(-1)])
+
+
+def torque_inequality(lay: Layout, a, p):
+    """The torque limits on the grid, g(a) (20 n_g,), feasible when <= 0."""
+    b = boundary_values(p.posture, p.rate, p.acceleration)
+    return torque_rows(dynamics_at(lay.grid.maps, lay.grid.times, a, b, p).result.torques, p)
+
+
+def linear_b(lim: AngleLimits, p):
+    """b(p) (2 n_rows,) of the angle limits A a <= b(p): [max - H b; H b - min]."""
+    b = boundary_values(p.posture, p.rate, p.acceleration).reshape(-1)
+    hb = lim.H @ b
+    lo, hi = p.angle_limits[lim.joint, 0], p.angle_limits[lim.joint, 1]
+    return jnp.concatenate([hi - hb, hb - lo])
+
+
+def inequality_all(lay: Layout, lim: AngleLimits, a, p):
+    """Every inequality, feasible when <= 0: the angle limits [rad], then the torque
+    limits divided by their limit (if constrained)."""
+    lin = lim.A @ a - linear_b(lim, p)
+    if lay.torque_constraints:
+        return jnp.concatenate([lin, torque_inequality(lay, a, p)])
+    return lin
+
+
+# ------------------------------------------------------------------ [r; h; g]
+def output_rows(lay: Layout, torques, horse_force, horse_moment, p) -> OutputRows:
+    """r and g from the inverse dynamics over Layout.all: torques (10, T), horse_force
+    (2, T), horse_moment (T,). Affine in them; the one place that lays the rows out."""
+    nq = lay.n_quadrature
+    res = weighted_rows(lay, torques[:, :nq], horse_force[:, :nq], horse_moment[:nq], p)
+    tl = torque_rows(torques[:, nq:], p) if lay.torque_constraints else res[:0]
+    return OutputRows(res, tl)
+
+
+def stacked(lay: Layout, rows: EqualityRows, a, p):
+    """[r; h; g] (13 n_q + n_eq + 20 n_g,), from one pass of the compact inverse dynamics
+    (whole link arrays: it traces to few operations) over the quadrature and grid times."""
+    b = boundary_values(p.posture, p.rate, p.acceleration)
+    out = dynamics_at(lay.all.maps, lay.all.times, a, b, p, rnea_rows_compact).result
+    res, tl = output_rows(lay, out.torques, out.horse_force, out.horse_moment, p)
+    return jnp.concatenate([res, live_equality(lay, rows, a, p), tl])
