@@ -141,7 +141,7 @@ def test_step_qp_with_penalised_rows_is_optimal():
     (active at d = 0 and not at d*, and the reverse), and match SciPy's."""
     from scipy.optimize import minimize
 
-    from jrider.solver.inner import solve_qp
+    from jrider.solver.qp import solve_qp
     rng = np.random.default_rng(3)
     n, ni, nl = 6, 9, 4
     B = rng.normal(size=(n, n))

@@ -1,358 +1,175 @@
-"""Inner step of the augmented Lagrangian: projected Levenberg-Marquardt pieces.
+"""The augmented Lagrangian's inner iteration: one projected Levenberg-Marquardt step
+(:func:`jrider.solver.lm.propose`) on the PHR augmented Lagrangian at the outer loop's
+multipliers and penalties, accepted by its gain ratio, with Nielsen's damping.
 
-For fixed multipliers (lam, mu) and penalties (rho_e, rho_i) the PHR augmented Lagrangian
-is, up to a constant, a sum of squares of the stacked residual
-
-    R(a) = [ r / sqrt(J0) ;  sqrt(rho_e/2) (h + lam/rho_e) ;  sqrt(rho_i/2) max(0, g + mu/rho_i) ]
-
-so phi = |R|^2 is minimised subject to the affine limits A a <= b, which are kept exactly:
-each step solves the damped model QP
-
-    min_d  grad.d + 1/2 dᵀ(H + diag(tau)) d   s.t.  A d <= b - A a,   H = 2 JRᵀJR (+ S)
-
-by a dense Mehrotra interior-point method (n <= 100: one n x n Cholesky per QP
-iteration). Its multipliers nu are the affine-limit multipliers. By default
-(``inequality_model="piecewise"``) the inequality rows are not in H: their penalty
-rho/2 max(0, g + mu/rho + G d)^2 of the linearised rows is a term of the QP itself, so
-the model is exact across the kinks a step crosses. S is an optional
-second-order part (exact constraint Hessians, or a structured Dennis-Gay-Welsch secant
-estimate of the residuals' and constraints' curvature built from the Jacobians the step
-needs anyway). The loop that uses these pieces (gain ratio, Nielsen damping, stopping)
-is in jrider.solver.outer: it evaluates the raw stacked values F = [r; h; g] and their
-exact ``jacfwd`` Jacobian once per iteration, at the trial point.
+The step's model is Gauss-Newton, optionally with a second-order part
+(``SolverOptions.hessian``): the exact multiplier-weighted Hessians, or a structured
+Dennis-Gay-Welsch secant estimate S of the residuals' and constraints' curvature built
+from the Jacobians the step computes anyway (no extra evaluation, no extra trace); each
+step then uses Gauss-Newton or Gauss-Newton + S, whichever predicted the last step
+better, as NL2SOL does. The loop state is :class:`jrider.solver.outer.LoopState`.
 """
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from typing import TYPE_CHECKING
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
-# ----------------------------------------------------------------------------- QP ---
+from jrider.solver.common import feasibility
+from jrider.solver.lm import (
+    ALData,
+    Proposal,
+    gain_ratio,
+    nielsen_update,
+    phi_value,
+    propose,
+    row_weights,
+    second_order_weights,
+)
+from jrider.solver.result import Status
 
-class QPResult(NamedTuple):
-    d: jax.Array        # (n,) step
-    z: jax.Array        # (nl,) multipliers of A d <= s (>= 0)
-    primal_res: jax.Array  # ||A d + w - s||_inf at exit (w >= 0 slack)
-    iterations: jax.Array
-
-
-class _QPState(NamedTuple):
-    d: jax.Array
-    w: jax.Array    # (nl,) slack of A d <= s
-    z: jax.Array    # (nl,) its multiplier
-    v: jax.Array    # (ni,) elastic variable of the penalised rows (>= 0)
-    zv: jax.Array   # (ni,) its multiplier
-    it: jax.Array
-    done: jax.Array
+if TYPE_CHECKING:
+    from jrider.solver.outer import Context, LoopState
 
 
-def max_step(v, dv, tau=1.0):
-    """Largest alpha in (0, 1] with v + alpha dv >= (1 - tau) v (v > 0): the fraction to
-    the boundary (tau = 1: v + alpha dv >= 0)."""
-    ratio = jnp.where(dv < 0, -tau * v / jnp.where(dv < 0, dv, -1.0), jnp.inf)
-    return jnp.minimum(1.0, jnp.min(ratio, initial=jnp.inf))
+def step_data(st: LoopState, b) -> ALData:
+    """The data of the inner steps: the augmented Lagrangian's, or in restoration the
+    violation alone (no objective, no multipliers, unit penalties: phi = |h|^2/2 +
+    |g+|^2/2). b: (nl,) the affine limits' right-hand side."""
+    r, o = st.resto.active, st.outer
+    return ALData(jnp.where(r, 0.0, o.lam), jnp.where(r, 0.0, o.mu),
+                  jnp.where(r, 1.0, o.rho_e), jnp.where(r, 1.0, o.rho_i),
+                  jnp.where(r, 0.0, st.iterate.inv_J0), b)
 
 
-def _pairs(X, is_pairs: bool):
-    """(X_half, sum_halves): K's term Xᵀ diag(D) X as X_hᵀ diag(D_1 + D_2) X_h when the
-    rows are +-pairs (X = [X_h; -X_h], two-sided limits): half the work."""
-    if not is_pairs:
-        return X, lambda D: D
-    h = X.shape[0] // 2
-    return X[:h], lambda D: D[:h] + D[h:]
+def _curvature(ctx: Context, al: ALData):
+    """Second-order part of the AL Hessian at PHR multipliers, (x, F) -> (n, n), or None
+    (Gauss-Newton)."""
+    opt, sz = ctx.opt, ctx.sz
+    exact = opt.hessian == "exact"
+    if opt.hessian in ("gauss_newton", "secant") or (not exact and sz.ne + sz.ni == 0):
+        return None
+
+    def S(x, F):
+        r, h, g = F[:sz.m], F[sz.m:sz.m + sz.ne], F[sz.m + sz.ne:]
+        w_r = 2.0 * al.inv_J0 * r if exact else jnp.zeros_like(r)
+        w = jnp.concatenate([w_r, al.lam + al.rho_e * h,
+                             jnp.maximum(0.0, al.mu + al.rho_i * g)])
+        return ctx.nlp.hessian(x, ctx.p, jax.lax.stop_gradient(w))
+    return S
 
 
-def solve_qp(M, c, A, s, *, G=None, g=None, rho=None, G_pairs: bool = False,
-             max_iter: int, tol: float) -> QPResult:
-    """min 1/2 dᵀ M d + cᵀ d + sum_k rho_k/2 max(0, g_k + G_k d)^2  s.t.  A d <= s,
-    by a primal-dual (Mehrotra) interior point.
-
-    M: (n, n) symmetric positive definite; c: (n,); A: (nl, n) static or None; s: (nl,)
-    may have negative entries (the start d = 0 need not be feasible). Optional penalised
-    rows G: (ni, n), g: (ni,), rho: (ni,) > 0: the piecewise-quadratic PHR penalty of
-    linearised inequalities, written smoothly as min over v >= 0 of rho/2 (g + G d + v)^2
-    (v = max(0, -(g + G d))), so the QP decides which rows the step switches on or off:
-    the model is exact across the penalty's kinks. Infeasible-start method on slacks
-    w = s - A d >= 0, v >= 0 and their multipliers z, zv >= 0; each iteration is one
-    (n, n) Cholesky (v is eliminated through its diagonal block).
-
-    Two-sided limits give rows in +- pairs (second half = -first half). A static numpy A
-    is checked for it; G_pairs=True declares it for G. Either halves the cost of forming
-    the Cholesky's matrix, the bulk of an iteration (trot, n = 50: 0.16 -> 0.07 ms; the
-    whole QP 3.6 -> 2.5 ms).
-    """
-    n = M.shape[0]
-    dt = M.dtype
-    A_pairs = (isinstance(A, np.ndarray) and A.shape[0] % 2 == 0 and A.shape[0] > 0
-               and np.array_equal(A[:A.shape[0] // 2], -A[A.shape[0] // 2:]))
-    A = jnp.zeros((0, n), dt) if A is None else jnp.asarray(A, dt)
-    s = jnp.zeros((0,), dt) if s is None else s
-    if G is None:
-        G, g, rho = jnp.zeros((0, n), dt), jnp.zeros((0,), dt), jnp.zeros((0,), dt)
-    nl, ni = A.shape[0], G.shape[0]
-    A_h, fold_A = _pairs(A, A_pairs)
-    G_h, fold_G = _pairs(G, G_pairs and ni % 2 == 0)
-    npair = max(nl + ni, 1)
-    scale = 1.0 + jnp.max(jnp.abs(c))
-    s_scale = 1.0 + jnp.max(jnp.abs(s), initial=0.0)
-
-    def residuals(st):
-        u = g + G @ st.d + st.v
-        r_d = M @ st.d + c + G.T @ (rho * u) + A.T @ st.z
-        r_v = rho * u - st.zv
-        r_p = A @ st.d + st.w - s
-        return r_d, r_v, r_p
-
-    def gap(st):
-        return (jnp.dot(st.w, st.z) + jnp.dot(st.v, st.zv)) / npair
-
-    def converged(st):
-        r_d, r_v, r_p = residuals(st)
-        return ((jnp.max(jnp.abs(r_d)) <= tol * scale)
-                & (jnp.max(jnp.abs(r_v), initial=0.0) <= tol * scale)
-                & (jnp.max(jnp.abs(r_p), initial=0.0) <= tol * s_scale)
-                & (gap(st) <= tol * scale))
-
-    def body(st):
-        r_d, r_v, r_p = residuals(st)
-        w, z, v, zv = st.w, st.z, st.v, st.zv
-        mu = gap(st)
-        Dv = zv / v
-        ev = rho / (rho + Dv)
-        K = (M + A_h.T @ (fold_A(z / w)[:, None] * A_h)
-             + G_h.T @ (fold_G(rho * Dv / (rho + Dv))[:, None] * G_h))
-        L = jnp.linalg.cholesky(K)
-
-        def direction(r_c, r_cv):
-            rhs = (-r_d - A.T @ ((z * r_p - r_c) / w)
-                   + G.T @ (ev * (r_v + r_cv / v)))
-            dd = jax.scipy.linalg.cho_solve((L, True), rhs)
-            dw = -r_p - A @ dd
-            dz = (-r_c - z * dw) / w
-            dv = (-r_v - r_cv / v - rho * (G @ dd)) / (rho + Dv)
-            dzv = (-r_cv - zv * dv) / v
-            return dd, dw, dz, dv, dzv
-
-        dd, dw, dz, dv, dzv = direction(w * z, v * zv)          # affine (predictor)
-        a_aff = jnp.minimum(jnp.minimum(max_step(w, dw), max_step(z, dz)),
-                            jnp.minimum(max_step(v, dv), max_step(zv, dzv)))
-        mu_aff = (jnp.dot(w + a_aff * dw, z + a_aff * dz)
-                  + jnp.dot(v + a_aff * dv, zv + a_aff * dzv)) / npair
-        sigma = (mu_aff / mu) ** 3
-        dd, dw, dz, dv, dzv = direction(w * z + dw * dz - sigma * mu,
-                                        v * zv + dv * dzv - sigma * mu)   # centred corrector
-        alpha = 0.995 * jnp.minimum(jnp.minimum(max_step(w, dw), max_step(z, dz)),
-                                    jnp.minimum(max_step(v, dv), max_step(zv, dzv)))
-        new = _QPState(st.d + alpha * dd, w + alpha * dw, z + alpha * dz, v + alpha * dv,
-                       zv + alpha * dzv, st.it + 1, st.done)
-        ok = (jnp.all(jnp.isfinite(new.d)) & jnp.all(jnp.isfinite(new.z))
-              & jnp.all(jnp.isfinite(new.zv)))
-        new = jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, st)
-        return new._replace(it=st.it + 1, done=(~ok) | converged(new))
-
-    v0 = jnp.maximum(-g, 0.0) + 1.0
-    st0 = _QPState(jnp.zeros(n, dt), jnp.maximum(s, 1.0), jnp.ones(nl, dt), v0,
-                   rho * (g + v0), jnp.asarray(0), jnp.asarray(False))
-    st = jax.lax.while_loop(lambda st: (~st.done) & (st.it < max_iter), body, st0)
-    _, _, r_p = residuals(st)
-    return QPResult(st.d, st.z, jnp.max(jnp.abs(r_p), initial=0.0), st.it)
-
-
-def damped_step(H, grad, tau, A, s, *, max_iter: int, tol: float, penalised=None,
-                G_pairs: bool = False):
-    """The LM step: QP with M = H + diag(tau) under the affine limits (and the optional
-    penalised rows ``penalised = (G, g, rho)``, see :func:`solve_qp`), or a Cholesky
-    solve when there is neither. tau: (n,) damping per coordinate.
-
-    Returns (d (n,), nu (nl,)). NaN in d (singular system) is left for the caller to
-    reject.
-    """
-    M = H + jnp.diag(tau)
-    no_lin = A is None or A.shape[0] == 0
-    if no_lin and penalised is None:
-        L = jnp.linalg.cholesky(M)
-        d = jax.scipy.linalg.cho_solve((L, True), -grad)
-        return d, jnp.zeros((0,), H.dtype)
-    G, g, rho = (None, None, None) if penalised is None else penalised
-    res = solve_qp(M, grad, None if no_lin else A, None if no_lin else s, G=G, g=g, rho=rho,
-                   G_pairs=G_pairs, max_iter=max_iter, tol=tol)
-    return res.d, res.z
-
-
-# ------------------------------------------------------------- the AL least squares ---
-
-class ALData(NamedTuple):
-    """What the inner problem depends on, fixed during one inner solve."""
-
-    lam: jax.Array     # (ne,)
-    mu: jax.Array      # (ni,)
-    rho_e: jax.Array   # (ne,)
-    rho_i: jax.Array   # (ni,)
-    inv_J0: jax.Array  # ()
-    b: jax.Array       # (nl,)
-
-
-def row_weights(F, al: ALData, m: int, ne: int):
-    """(Ftilde, c2): phi = sum(c2 * Ftilde**2) with Ftilde = [r; h + lam/rho; g + mu/rho].
-
-    c2 = [1/J0; rho_e/2; rho_i/2 * (g + mu/rho > 0)]: the squared row scales of R.
-    """
-    r, h, g = F[:m], F[m:m + ne], F[m + ne:]
-    he = h + al.lam / al.rho_e
-    gi = g + al.mu / al.rho_i
-    Ft = jnp.concatenate([r, he, gi])
-    c2 = jnp.concatenate([jnp.full_like(r, al.inv_J0), 0.5 * al.rho_e,
-                          jnp.where(gi > 0, 0.5 * al.rho_i, 0.0)])
-    return Ft, c2
-
-
-def phi_value(F, al, m, ne):
-    """phi minus its constant part sum(lam^2/(2 rho)) + sum(mu^2/(2 rho)), in the form
-    f~ + lam.h + rho/2 h^2 + sum psi(g) that does not lose the O(1) variation of phi to
-    rounding when the multipliers are large (psi = mu g + rho g^2/2 where
-    g >= -mu/rho, else -mu^2/(2 rho)). Differences of it are differences of phi."""
-    r, h, g = F[:m], F[m:m + ne], F[m + ne:]
-    psi = jnp.where(g >= -al.mu / al.rho_i, al.mu * g + 0.5 * al.rho_i * g * g,
-                    -0.5 * al.mu * al.mu / al.rho_i)
-    return (al.inv_J0 * jnp.sum(r * r) + jnp.sum(al.lam * h + 0.5 * al.rho_e * h * h)
-            + jnp.sum(psi))
-
-
-def gauss_newton(F, JF, al, m, ne, kink: float = 0.0, model_rows: int | None = None):
-    """(phi, grad (n,), H (n, n), grad_f (n,), diag (n,)): the AL value, its gradient
-    (= gradient of the scaled Lagrangian at the PHR-updated multipliers), the GN Hessian
-    2 JRᵀJR, the scaled cost's gradient (for the relative stationarity scale), and the
-    diagonal of the full GN Hessian (for the Marquardt damping).
-
-    kink > 0: inequalities within ``kink`` of the max(0, .) switch (g + mu/rho > -kink)
-    count in H (not in grad): the model then sees the penalty a step would switch on.
-    model_rows: H from the first ``model_rows`` rows of R only (the others are the QP's
-    penalised rows); ``diag`` always counts every row.
-    """
-    Ft, c2 = row_weights(F, al, m, ne)
-    grad = 2.0 * (JF.T @ (c2 * Ft))
-    if kink > 0:
-        gi = Ft[m + ne:]
-        c2 = c2.at[m + ne:].set(jnp.where(gi > -kink, 0.5 * al.rho_i, 0.0))
-    diag = 2.0 * (c2 @ (JF * JF))
-    k = F.shape[0] if model_rows is None else model_rows
-    H = 2.0 * (JF[:k].T @ (c2[:k, None] * JF[:k]))
-    grad_f = 2.0 * al.inv_J0 * (JF[:m].T @ F[:m])
-    return phi_value(F, al, m, ne), grad, H, grad_f, diag
-
-
-# ------------------------------------------------------------------- the LM step ---
-
-class Proposal(NamedTuple):
-    """The GN model at x and its damped step (one QP)."""
-
-    phi: jax.Array    # AL value at x
-    grad: jax.Array   # (n,) AL gradient = scaled Lagrangian gradient at PHR multipliers
-    H: jax.Array      # (n, n) model Hessian (without the penalised rows if kinks_in_qp)
-    d: jax.Array      # (n,) step (may be non-finite: the caller rejects it)
-    nu: jax.Array     # (nl,) affine-limit multipliers from the QP
-    stat: jax.Array   # ||grad + Aᵀnu||_inf / max(1, ||grad f~||_inf)
-    comp: jax.Array   # max |min(b - A x, nu)|
-    pred: jax.Array   # the model's predicted decrease of phi for d (undamped model)
-
-
-def propose(x, F, JF, tau_rel, al: ALData, *, A, m: int, ne: int, qp_max_iter: int,
-            qp_tol: float, curvature: Callable | None = None,
-            marquardt: bool = True, kink: float = 0.0, ni: int = 0,
-            kinks_in_qp: bool = False, ineq_pairs: bool = False) -> Proposal:
-    """Model of phi at x (F, JF evaluated there) and the LM step with relative damping
-    tau_rel * diag(H) (Marquardt; floored at 1e-8 max diag) or tau_rel * max(diag H)
-    (Levenberg), the affine limits kept by the QP.
-
-    curvature: None (Gauss-Newton) or (x, F) -> (n, n), the second-order part of the AL
-    Hessian (multiplier-weighted constraint Hessians, optionally the residuals'); the
-    model is then made positive definite by taking the absolute value of each of its
-    eigenvalues (floored at 1e-10 of the largest), before the damping is added. That keeps
-    every direction's curvature scale: the uniform shift by the most negative eigenvalue
-    used before damped the soft directions as much as the negative one, and the inner
-    solves crawled (n_p = 8 trot from a = 0, with the KKT-Newton acceleration after every
-    outer iteration: certified after 4 outer and 757 inner iterations at J = 982 969.256,
-    where the shift needed 8 and 1600 and stopped at another local optimum, 983 778.597).
-
-    kinks_in_qp: the ``ni`` inequality rows' penalty rho/2 max(0, g + mu/rho)^2 enters the
-    step's QP as a piecewise-quadratic term of the linearised rows (see :func:`solve_qp`)
-    instead of through the Gauss-Newton Hessian of the rows active at x: the model then
-    sees every row a step switches on or off, and the predicted decrease is that of the
-    piecewise model.
-    """
-    pw = kinks_in_qp and ni > 0
-    i0 = F.shape[0] - ni
-    # the piecewise model's H leaves the inequality rows to the QP; the damping still
-    # scales with the full diagonal (the rows active at x included)
-    phi, grad, H, grad_f, dH = gauss_newton(F, JF, al, m, ne, kink,
-                                            model_rows=i0 if pw else None)
-    big = jnp.maximum(jnp.max(dH), 1e-300)
-    # Marquardt: damp each coordinate by its own curvature, so the soft directions (the
-    # cost's, ~1e-2) are not drowned by a damping sized for the stiff penalty ones (~1e3).
-    tau = tau_rel * (jnp.maximum(dH, 1e-8 * big) if marquardt else jnp.full_like(dH, big))
-    penalised = None
-    c = grad
-    if pw:
-        # the inequality rows enter the QP as penalised rows
-        G = JF[i0:]
-        ghat, rho = row_weights(F, al, m, ne)[0][i0:], al.rho_i     # g + mu/rho
-        c = grad - G.T @ (rho * jnp.maximum(ghat, 0.0))
-        penalised = (G, ghat, rho)
-    if curvature is not None:
-        H = H + curvature(x, F)
-        H = 0.5 * (H + H.T)
-        ev, V = jnp.linalg.eigh(H)
-        floor = 1e-10 * jnp.maximum(jnp.max(jnp.abs(ev)), 1e-300)
-        H = (V * jnp.maximum(jnp.abs(ev), floor)) @ V.T
-        H = 0.5 * (H + H.T)
-    if A is None or A.shape[0] == 0:
-        s = jnp.zeros((0,), x.dtype)
+def proposal(ctx: Context, st: LoopState, al: ALData) -> Proposal:
+    """The LM step at x, with the best affine-multiplier estimate seen at x: x is
+    unchanged across rejected steps, and a heavily damped QP gives a poor estimate, so
+    the test must not drift with the damping."""
+    opt, sz, it, inn = ctx.opt, ctx.sz, st.iterate, st.inner
+    if opt.hessian == "secant":
+        # the secant estimate is the AL's curvature: Gauss-Newton in restoration
+        curvature = lambda x, F: jnp.where(inn.use_S & ~st.resto.active, inn.S, 0.0)
     else:
-        s = al.b - jnp.asarray(A) @ x
-    d, nu = damped_step(H, c, tau, A, s, max_iter=qp_max_iter, tol=qp_tol,
-                        penalised=penalised, G_pairs=ineq_pairs)
-    dd = jnp.where(jnp.isfinite(d), d, 0.0)
-    pred = -(c @ dd + 0.5 * dd @ (H @ dd))
-    if penalised is not None:
-        pen = lambda y: 0.5 * jnp.sum(rho * jnp.maximum(y, 0.0) ** 2)
-        pred = pred - (pen(ghat + G @ dd) - pen(ghat))
-    scale = jnp.maximum(1.0, jnp.max(jnp.abs(grad_f), initial=0.0))
-    if A is None or A.shape[0] == 0:
-        lag = grad
-        comp = jnp.asarray(0.0, x.dtype)
-    else:
-        lag = grad + jnp.asarray(A).T @ nu
-        comp = jnp.max(jnp.abs(jnp.minimum(s, nu)))
-    stat = jnp.max(jnp.abs(lag), initial=0.0) / scale
-    return Proposal(phi, grad, H, d, nu, stat, comp, pred)
+        curvature = _curvature(ctx, al)
+    pr = propose(it.x, it.F, it.JF, inn.tau_rel, al, A=ctx.A, m=sz.m, ne=sz.ne,
+                 qp_max_iter=opt.qp_max_iter, qp_tol=opt.qp_tol, curvature=curvature,
+                 marquardt=opt.damping == "marquardt", kink=opt.kink_margin,
+                 ni=sz.ni, kinks_in_qp=opt.inequality_model == "piecewise",
+                 ineq_pairs=ctx.nlp.inequality_pairs)
+    better = inn.fresh | (jnp.maximum(pr.stat, pr.comp) < jnp.maximum(inn.x_stat, inn.x_comp))
+    return pr._replace(nu=jnp.where(better, pr.nu, inn.x_nu),
+                       stat=jnp.where(better, pr.stat, inn.x_stat),
+                       comp=jnp.where(better, pr.comp, inn.x_comp))
 
 
-def gain_ratio(prop: Proposal, phi_trial):
-    """(actual / predicted decrease, predicted decrease) of the step's model for prop.d."""
-    pred = prop.pred
-    return (prop.phi - phi_trial) / jnp.where(pred > 0, pred, 1.0), pred
+def solved(ctx: Context, st: LoopState, pr: Proposal):
+    """Whether the inner problem is done: solved to eps, no descent left (damping at
+    its cap, or a step that did not move x), or the inner iteration cap."""
+    opt, inn = ctx.opt, st.inner
+    return st.progress.started & (((pr.stat <= st.outer.eps) & (pr.comp <= st.outer.eps))
+                                  | (inn.tau_rel >= opt.damping_max)
+                                  | (inn.it >= opt.max_inner) | inn.stalled)
 
 
-def nielsen_update(tau_rel, nielsen, accept, gain):
-    """Nielsen's damping rule: smooth shrink on good steps, geometric growth on bad."""
-    shrink = jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3)
-    tau_new = jnp.where(accept, jnp.maximum(tau_rel * shrink, 1e-12), tau_rel * nielsen)
-    return tau_new, jnp.where(accept, 2.0, 2.0 * nielsen)
+def lm_step(ctx: Context, st: LoopState, pr: Proposal, al: ALData, inner_done) -> LoopState:
+    """Try the proposed step: accepted where the gain ratio exceeds 1e-4 (or at the
+    rounding floor, below), the damping updated by Nielsen's rule. The first iteration
+    evaluates x0 and takes it (J0 is the cost there)."""
+    opt, sz, it, inn, started = ctx.opt, ctx.sz, st.iterate, st.inner, st.progress.started
+    d_ok = jnp.all(jnp.isfinite(pr.d))
+    xt = jnp.where(started, it.x + jnp.where(d_ok, pr.d, 0.0), it.x)
+    # skip the evaluation on outer-update iterations (a select under vmap)
+    Ft, JFt = jax.lax.cond(inner_done, lambda: (it.F, it.JF), lambda: ctx.evaluate(xt))
+    finite = jnp.all(jnp.isfinite(Ft)) & jnp.all(jnp.isfinite(JFt))
+    J_start = jnp.sum(Ft[:sz.m] ** 2)
+    inv_J0 = jnp.where(started, it.inv_J0,
+                       1.0 / jnp.where(finite & (J_start > 1e-12), J_start, 1.0))
+    phit = phi_value(Ft, al._replace(inv_J0=jnp.where(started, al.inv_J0, inv_J0)),
+                     sz.m, sz.ne)
+    gain, pred = gain_ratio(pr, phit)
+    # At the rounding floor the gain ratio is noise: trust the model there (this is what
+    # polishes stationarity below sqrt(machine eps)), unless phi rose.
+    rnd = 1e-13 * (1.0 + jnp.abs(pr.phi))
+    floor = d_ok & (pred <= rnd)
+    floor_ok = floor & finite & (phit <= pr.phi + 10.0 * rnd)
+    accept_step = d_ok & finite & (((pred > 0) & (gain > 1e-4)) | floor_ok)
+    accept = jnp.where(started, accept_step, True)   # the first evaluation: x0
+    # a step trusted at the floor counts as a good one: the damping must not climb on
+    # rounding noise (a huge damping also spoils the QP's multiplier estimate)
+    gain = jnp.where(floor_ok, 1.0, gain)
+    tau_rel, nielsen = nielsen_update(inn.tau_rel, inn.nielsen, accept_step, gain)
+    tau_rel = jnp.where(started, tau_rel, inn.tau_rel)
+    nielsen = jnp.where(started, nielsen, inn.nielsen)
+    tiny = jnp.max(jnp.abs(pr.d)) <= 1e-15 * (1.0 + jnp.max(jnp.abs(it.x)))
+
+    n_nf = jnp.where(accept, 0, inn.n_nonfinite + jnp.where(finite, 0, 1))
+    # non-finite at x0, or every damped trial step non-finite: stop, keep x finite
+    nonfinite = jnp.where(started, (tau_rel >= opt.damping_max) & (n_nf > 0), ~finite)
+    x = jnp.where(accept, xt, it.x)
+    S, use_S = inn.S, inn.use_S
+    if opt.hessian == "secant":
+        S, use_S = _secant(ctx, st, pr, al, xt, Ft, JFt, inv_J0, accept_step, d_ok, finite,
+                           pred, phit)
+    F = jnp.where(accept, Ft, it.F)
+    JF = jnp.where(accept, JFt, it.JF)
+    n_inner = inn.it + started.astype(inn.it.dtype)
+    stalled = started & accept & tiny
+    # (not started after k > 0: the restoration's jump back to the start)
+    best_x = jnp.where(started | (st.progress.k > 0), st.best.x, x)
+    feas = jnp.where(started | (st.progress.k > 0), st.test.feas,
+                     feasibility(Ft, x, ctx.A, ctx.b, sz))
+    return st._replace(
+        iterate=it._replace(x=x, F=F, JF=JF, inv_J0=inv_J0),
+        inner=inn._replace(tau_rel=tau_rel, nielsen=nielsen, S=S, use_S=use_S, it=n_inner,
+                           stalled=stalled, fresh=accept, n_nonfinite=n_nf),
+        test=st.test._replace(feas=feas), best=st.best._replace(x=best_x),
+        progress=st.progress._replace(started=jnp.asarray(True)),
+        status=jnp.where(nonfinite, int(Status.NON_FINITE), st.status),
+        done=st.done | nonfinite)
 
 
-# --------------------------------------------------- structured secant curvature ---
-
-def second_order_weights(F, al: ALData, m: int, ne: int):
-    """w with sum_k w_k Hess F_k = the second-order part of the AL Hessian:
-    [2 r / J0; lam + rho h; max(0, mu + rho g)] (the PHR multipliers)."""
-    r, h, g = F[:m], F[m:m + ne], F[m + ne:]
-    return jnp.concatenate([2.0 * al.inv_J0 * r, al.lam + al.rho_e * h,
-                            jnp.maximum(0.0, al.mu + al.rho_i * g)])
+def _secant(ctx: Context, st: LoopState, pr: Proposal, al: ALData, xt, Ft, JFt, inv_J0,
+            accept_step, d_ok, finite, pred, phit):
+    """(S, use_S) after the trial step to xt: the secant update of an accepted step
+    (not in restoration, whose model is Gauss-Newton), and the NL2SOL choice of model
+    for the next step."""
+    sz, it, inn, started = ctx.sz, st.iterate, st.inner, st.progress.started
+    alt = al._replace(inv_J0=inv_J0)
+    w = second_order_weights(Ft, alt, sz.m, sz.ne)
+    y = al_gradient(Ft, JFt, alt, sz.m, sz.ne) - al_gradient(it.F, it.JF, alt, sz.m, sz.ne)
+    S_new = secant_update(inn.S, xt - it.x, y, (JFt - it.JF).T @ w)
+    S = jnp.where(started & accept_step & ~st.resto.active, S_new, inn.S)
+    # next step with whichever model (GN or GN+S) predicted this one better
+    q = 0.5 * pr.d @ (inn.S @ pr.d)
+    pred_gn = jnp.where(inn.use_S, pred + q, pred)
+    pred_aug = jnp.where(inn.use_S, pred, pred - q)
+    actual = pr.phi - phit
+    use_S = jnp.where(d_ok & finite & started & ~st.resto.active,
+                      jnp.abs(actual - pred_aug) < jnp.abs(actual - pred_gn), inn.use_S)
+    return S, use_S
 
 
 def al_gradient(F, JF, al: ALData, m: int, ne: int):
+    """(n,) gradient of phi (the AL) at F, JF."""
     Ft, c2 = row_weights(F, al, m, ne)
     return 2.0 * (JF.T @ (c2 * Ft))
 

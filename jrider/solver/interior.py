@@ -1,176 +1,191 @@
 """A primal-dual interior-point method (IPOPT's algorithm, simplified) as one flat
-``lax.while_loop``: the fast path of :func:`jrider.solver.solve` (``method="interior"``).
+``lax.while_loop``: ``method="interior"``, and the first method of ``method="auto"``.
 
-Scaled problem, as the augmented Lagrangian sees it but for a factor 2 (see "Objective
-scale" below): f~ = 2 |r|^2 / J0 (J0 the cost at the projected start; the Solution's
+Scaled problem: f~ = 2 |r|^2 / J0 (J0 the cost at the projected start; the Solution's
 cost_scale is J0 / 2), h = 0, and every inequality, nonlinear and affine, stacked as
-c(x) = [g(x); A x - b] <= 0 with slacks s > 0, c + s = 0. For a barrier parameter mu the
-loop takes Newton steps on the perturbed KKT conditions
+c(x) = [g(x); A x - b] <= 0 with slacks s > 0, c + s = 0. The factor 2 is a choice
+between local optima: the barrier's weight against the objective decides which one the
+central path leads to, and c = 2 in f~ = c |r|^2 / J0 gave the lowest optima on
+log-uniform weightings of the trot (the dependence on c is not monotone).
+
+Newton step. For a barrier parameter mu the loop takes Newton steps on the perturbed KKT
+conditions
 
     grad f~ + Jhᵀ y + Jcᵀ z = 0,    h = 0,    c + s = 0,    s z = mu
 
 with the exact Hessian W of the Lagrangian (Gauss-Newton part plus the second order of
-[r; h; g] weighted by [2 r / J0; y; z_g], :meth:`jrider.solver.nlp.NLP.hessian`). s and z are
-eliminated (Sigma = z / s), leaving (W + Jcᵀ Sigma Jc + delta I) dx + Jhᵀ dy = rhs,
+[r; h; g] weighted by [2 r / J0; y; z_g], :meth:`jrider.solver.nlp.NLP.derivatives`). s and
+z are eliminated (Sigma = z / s), leaving (W + Jcᵀ Sigma Jc + delta I) dx + Jhᵀ dy = rhs,
 Jh dx = -h, solved by a Cholesky and a Schur complement on the equalities. delta is
 IPOPT's inertia correction (0 if K + rho JhᵀJh factors; otherwise grown x8 from
-delta_last / 3 until it does). The step length comes from IPOPT's filter line search on
-(theta, phi) = (|h|_1 + |c + s|_1, f~ - mu sum(log s)): a trial is accepted if it lowers
-one of them enough and no earlier iterate in the filter dominates it, or, near
-feasibility along a descent direction, if it satisfies Armijo on phi. A rejected full
-step first gets IPOPT's second-order correction. The fraction to the boundary keeps
-max(0.01, mu) of each s and z. mu falls by IPOPT's monotone rule (x0.2, or to mu^1.5)
-whenever the barrier problem's error is below 10 mu, and each fall empties the filter.
+delta_last / 3 until it does). The inertia test is on the null space of the equalities,
+as IPOPT's is: asking K itself to be positive definite adds corrections that the
+equalities make unnecessary, and the solve diverges. The inequality multipliers z move
+with the primal step length (min(alpha, alpha_z)), not by a separate full dual step:
+they weight the constraint Hessians, and after tiny first steps a full dual step makes
+them jump, the Hessian indefinite and the inertia correction huge.
 
-It stops when the scaled first-order residuals pass the augmented Lagrangian's strict
+Line search: IPOPT's filter line search on (theta, phi) = (|h|_1 + |c + s|_1,
+f~ - mu sum(log s)). A trial is accepted if it lowers one of them enough and no earlier
+iterate in the filter dominates it, or, near feasibility along a descent direction, if
+it satisfies Armijo on phi. A rejected full step first gets IPOPT's second-order
+correction. The fraction to the boundary keeps max(0.01, mu) of each s and z. mu falls
+by IPOPT's monotone rule (x0.2, or to mu^1.5) whenever the barrier problem's error is
+below 10 mu, and each fall empties the filter.
+
+Termination: the scaled first-order residuals pass the augmented Lagrangian's strict
 tests (stationarity, feasibility, |min(-c, z)| <= tol_complementarity), which is why mu
 goes down to 1e-6 of the tolerances: a weakly active constraint has s and z both about
 sqrt(mu). The tests are made with the iterate's multipliers and, at a feasible point
-where those fail, with least-squares multipliers of the active set it points to (z > s):
-near the end the barrier system is too ill-conditioned (Sigma ~ z^2 / mu) for its own
-multipliers to meet the stationarity test while x no longer moves (seventh session: 7
-of 16 log-uniform weightings at n_p = 8 stalled there; with the least-squares
-certificate 15 of 16 converge, in fewer iterations).
+where those fail, with least-squares multipliers of the active set it points to (z > s,
+:func:`_certify`): near the end the barrier system is too ill-conditioned
+(Sigma ~ z^2 / mu) for its own multipliers to meet the stationarity test while x no
+longer moves.
 
-Feasibility restoration (IPOPT's phase, in the augmented Lagrangian's form). When the
-line search finds no acceptable step, the iterate enters the filter and the loop switches
-to minimising the violation alone, v = |h|^2/2 + |g+|^2/2, by the augmented Lagrangian's
-Levenberg-Marquardt steps (the affine limits kept by its QP; exact curvature of v, but
-Gauss-Newton for the first _RESTO_GN steps of the second try below). It
-returns to the barrier problem as soon as a point, with slacks s = max(-c, mu/100),
-z = mu/s and y = 0, lowers theta to 1/100 of where the phase began and is acceptable to the
-filter. If it stops above ``infeasible_violation`` (1e-3, the augmented Lagrangian's
-threshold) at a stationary point of v, it tries once more from the start; a second stop
-is the INFEASIBLE verdict at the lesser violation of the two (local infeasibility, as
-IPOPT's). So the method decides by itself,
-and ``method="auto"`` calls the augmented Lagrangian only where it gives no verdict
-(STALLED: the restoration stopped between the tolerance and infeasible_violation;
-MAX_ITERATIONS).
+Feasibility restoration (IPOPT's phase, in the augmented Lagrangian's form;
+:func:`_restoration_step`). When the line search finds no acceptable step, the iterate
+enters the filter and the loop minimises the violation alone, v = |h|^2/2 + |g+|^2/2, by
+projected Levenberg-Marquardt steps (:mod:`jrider.solver.lm`, the affine limits kept by
+their QP). It returns to the barrier problem, with slacks s = max(-c, mu/100), z = mu/s
+and y = 0, once the violation |h|_1 + |c+|_1 is below 1/100 of theta where the phase
+began and the point is acceptable to the filter. (IPOPT's 0.9 returns to a point only
+just acceptable, whose steps the fraction to the boundary cuts short again; 1/1000 leaves
+the restored slacks too close to their bounds. The test is on the violation itself:
+theta at the returned slacks counts mu/100 for every constraint within mu/100 of active,
+a floor that a point with several active constraints never gets under.) Stopped above
+``infeasible_violation`` at a stationary point of v, or not returned after _RESTO_CRAWL
+steps (a crawl), the phase tries once more from the start; a second stationary stop is
+the INFEASIBLE verdict at the lesser violation of the two (local infeasibility, as
+IPOPT's). A stop between the tolerance and infeasible_violation is STALLED, not a
+verdict.
 
-Two ends that are not verdicts (ninth session). A first restoration try that has not
-returned after 100 steps is a crawl and starts again from the start, as a stationary one
-does. A loop that stops undecided (STALLED, MAX_ITERATIONS) within 1e-4 of feasible ends
-with the KKT-Newton polish (:mod:`jrider.solver.polish`) on the active set of the
-least-squares certificate at its last point; in particular a line search that fails at
-a feasible point, where fresh barrier multipliers only repeat the failure, now stops the
-loop instead of cycling between one barrier iteration and one restoration step until the
-cap. On the first 300 of 1024 log-uniform weightings at n_p = 8 the interior point alone
-decides 300 (CONVERGED, 18 296 iterations in all) instead of 294 (2 STALLED, 4
-MAX_ITERATIONS). Traced callers (jrider.sweep, solve under jit/vmap) keep the polish in
-their program (a lax.cond); the untraced solve runs the loop without it
+Undecided ends. A loop that stops STALLED or at MAX_ITERATIONS within _POLISH_FROM of
+feasible ends with the KKT-Newton polish (:mod:`jrider.solver.polish`) on the active set
+of the least-squares certificate at its last point. In particular a line search that
+fails at a feasible point, where fresh barrier multipliers would only repeat the
+failure, stops the loop (STALLED) for the polish instead of cycling between barrier and
+restoration steps. Traced callers (jrider.sweep, solve under jit or vmap) keep the polish
+in their program (a lax.cond); the untraced solve runs the loop without it
 (``interior_point(..., polish=False)``) and compiles and runs :func:`polish_end` only
-where :func:`needs_polish`, with bit-identical results (n_p = 8 member 105: same
-Solution, every leaf). Lowering + compile of the loop's program, side by side in one
-process (tenth session, 2-core CPU, median of 2, a machine about 2x slower than the
-ninth session's): n_p = 4, 64.2 s with the polish and 51.9 s without; the polish as its
-own program 14.6 s, compiled only by solves that need it, not by the CLI's default
-(INFEASIBLE).
-The return test uses the violation |h|_1 + |c+|_1 itself: theta at the returned slacks
-s = max(-c, mu/100) also counts mu/100 for every constraint within mu/100 of active, a
-floor that a point with several active constraints never gets under.
+where :func:`needs_polish`, with bit-identical results: the polish's compile is paid only
+by the solves that need it. ``method="auto"`` calls the augmented Lagrangian only where
+this method gives no verdict (neither CONVERGED nor INFEASIBLE).
 
-Measured on the trot from a = 0 (2-core CPU, eighth session): n_p = 8, 65 Newton
-iterations (no restoration), 6 barrier decreases, J = 976 905.05 (IPOPT from the same
-start: 59 iterations, 996 381), 0.3 s warm, about 20 s compile. n_p = 12 (90
-parameters): 101 iterations, then one restoration of 40 steps (before it existed, the
-method stalled there), 179 iterations in all, J = 982 327.53, about 2-3 s (IPOPT: 116
-iterations, 962 073, 4.8 s). Most of the first 101 are short steps: at mu = 0.1 the
-fraction to the boundary cuts every step to 1e-5-1e-2 while theta, mostly the
-equalities, hardly falls (IPOPT's own trace has such steps too). The
-thesis default (n_p = 4): INFEASIBLE after 170 iterations, violation 0.53, about 0.2 s
-(IPOPT: Infeasible_Problem_Detected at 1.04, 0.35 s).
-
-Why 1/100 and not IPOPT's 0.9: at 0.9 the barrier problem resumed from a point only just
-acceptable and its steps were cut short again for another hundred iterations (n_p = 12,
-default weights and 5 log-uniform weightings: 5 of 6 converged in 1940 iterations; at 1/100,
-6 of 6 in 1056; at 1/1000, the default weights hit the cap, the restored point's slacks
-being too close to their bounds for the barrier problem). The n_p = 8 trot and its 16
-log-uniform weightings take the same iterations either way.
-
-Objective scale (tenth session). The weight of the barrier against the objective decides
-which local optimum the central path leads to. IPOPT's gradient-based scaling makes its
-objective 22-365x larger than |r|^2 / J0 on the n_p = 8 trot, and IPOPT from a = 0
-reaches lower optima than this method did at |r|^2 / J0 (median +21 % on the first 32
-log-uniform weightings); given |r|^2 / J0 itself (nlp_scaling_method none,
-obj_scaling_factor 1/J0), IPOPT lands on the same higher optima (+22 % on 8 of them).
-Factor c in f~ = c |r|^2 / J0, interior point alone from a = 0, log-uniform weightings
-0-63 at n_p = 8 (objective against IPOPT's from the same start; iterations in all):
-
-    c = 1: 33/64 no higher than IPOPT, mean +2.6 %, 31 more than 5 % higher, 4368 its
-    c = 2: 52/64,                      mean -3.0 %, 11,                        4196 its
-    c = 3: 46/64,                      mean -1.8 %, 15,                        5063 its
-    c = 5: 42/64,                      mean -0.9 %, 17, 11 148 its (3 MAX_ITERATIONS, 1 STALLED)
-
-and on weightings 64-127, held out (IPOPT solved 55 of them and reported
-Infeasible_Problem_Detected on 9; this method converged on all 64 at either c):
-
-    c = 1: 29/55 no higher than IPOPT, mean +2.2 %,  25 more than 5 % higher, 3748 its (64)
-    c = 2: 39/55,                      mean -0.25 %, 15,                        3999 its (64)
-
-The defaults keep their optima (n_p = 4 INFEASIBLE at 0.528, 170 iterations; n_p = 8 J =
-976 905.05 in 50 iterations instead of 65; n_p = 12 J = 982 327.53 in 182 instead of
-184). IPOPT's own scaling (c of 22-365) gave other, mostly higher, optima here and 2-3x
-the iterations, and the dependence is not monotone (the ninth session: mu0 = 0.03 was
-worse than both 0.1 and 0.01), so c = 2 is a measured choice, not a rule.
-
-Two details that mattered on the trot. (1) The inequality multipliers z weight the
-constraint Hessians, and they move with the primal step length (min(alpha, alpha_z)):
-with IPOPT's separate full dual step they jumped after the tiny first steps from a = 0,
-the Hessian turned indefinite and the inertia correction grew to 1e13. (2) The inertia
-test is on the null space of the equalities (Cholesky of K + rho JhᵀJh), as IPOPT's is,
-not on the whole space: asking K itself to be positive definite added corrections that
-the 14 equalities make unnecessary, and the solve diverged.
+The loop is :func:`init`, then :func:`step` while :func:`running`, then
+:func:`postprocess`, over an :class:`IPState` and a :class:`Context`. Set ``_DEBUG =
+True`` before the solve to print every iteration.
 """
 from __future__ import annotations
 
-from typing import NamedTuple
+import dataclasses
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jrider.solver.inner import ALData, gain_ratio, max_step, nielsen_update, phi_value, propose, second_order_weights
+from jrider.solver.common import Sizes, feasibility, max_step, sizes
+from jrider.solver.lm import ALData, Proposal, gain_ratio, nielsen_update, phi_value, propose, second_order_weights
 from jrider.solver.nlp import NLP
 from jrider.solver.options import SolverOptions
-from jrider.solver.outer import feasibility, project_start, sizes
 from jrider.solver.polish import kkt_polish
+from jrider.solver.qp import project_start
 from jrider.solver.result import KKT, Solution, Status
 
 _DEBUG = False
 _FILTER = 64      # filter entries kept
 _MU0 = 0.1        # first barrier parameter (IPOPT's)
 _PUSH = 1e-2      # slacks start at least this far inside, relative (IPOPT's bound_push)
-_RESTORED = 1e-2  # the restoration returns once theta is below this times its start
+_RESTORED = 1e-2  # the restoration returns once the violation is below this times its start
 _RESTO_CRAWL = 100  # steps of a first restoration try before it starts again from the start
 _RESTO_GN = 20    # Gauss-Newton steps of the second restoration try before exact curvature
 _POLISH_FROM = 1e-4  # an undecided end this close to feasible is polished (kkt_polish)
-_OBJECTIVE_SCALE = 2.0  # f~ = 2 |r|^2 / J0: the barrier's weight against the objective (module doc)
+_OBJECTIVE_SCALE = 2.0  # f~ = 2 |r|^2 / J0: the barrier's weight against the objective
+_KAPPA_SIGMA = 1e10  # z stays within [1/kappa, kappa] of mu / s (IPOPT's kappa_sigma)
 
 
-class IPState(NamedTuple):
+# ----------------------------------------------------------------- the problem ---
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Context:
+    """The problem as the interior point's functions see it, fixed for one solve."""
+
+    nlp: NLP
+    p: Any                    # the NLP's parameter pytree
+    opt: SolverOptions
+    sz: Sizes
+    A_np: np.ndarray | None   # (nl, n) static affine limits A a <= b, None if nl = 0
+    A: jax.Array              # (nl, n), the same
+    b: jax.Array              # (nl,)
+    no_al: ALData             # the restoration's step data: the violation alone
+
+    @property
+    def nc(self) -> int:
+        """Inequalities in c = [g; A x - b]."""
+        return self.sz.ni + self.sz.nl
+
+    @property
+    def mu_min(self) -> float:
+        return 1e-6 * min(self.opt.tol_complementarity, self.opt.tol_feasibility)
+
+    def stack(self, a):
+        """[r; h; g] (m+ne+ni,) at a."""
+        return self.nlp.stack(a, self.p)
+
+    def stack_rare(self, a):
+        """[r; h; g] for evaluations outside the iteration's main path: each call site
+        compiles on its own, and the compact form compiles in a fraction of the time."""
+        return self.nlp.stack_compact(a, self.p)
+
+
+def context(nlp: NLP, p, opt: SolverOptions) -> Context:
+    dt = jnp.float64
+    sz = sizes(nlp, p)
+    A_np = None if sz.nl == 0 else np.asarray(nlp.linear_A, np.float64)
+    A = jnp.zeros((0, sz.n), dt) if sz.nl == 0 else jnp.asarray(A_np)
+    b = jnp.zeros((0,), dt) if sz.nl == 0 else jnp.ravel(jnp.asarray(nlp.linear_b(p), dt))
+    no_al = ALData(jnp.zeros((sz.ne,), dt), jnp.zeros((sz.ni,), dt), jnp.ones((sz.ne,), dt),
+                   jnp.ones((sz.ni,), dt), jnp.asarray(0.0, dt), b)
+    return Context(nlp=nlp, p=p, opt=opt, sz=sz, A_np=A_np, A=A, b=b, no_al=no_al)
+
+
+# ------------------------------------------------------------------- the state ---
+
+class Iterate(NamedTuple):
+    """The primal-dual point (multipliers of the scaled problem)."""
+
     x: jax.Array        # (n,)
     s: jax.Array        # (nc,) slacks of c(x) + s = 0, > 0
-    y: jax.Array        # (ne,) equality multipliers (scaled problem)
+    y: jax.Array        # (ne,) equality multipliers
     z: jax.Array        # (nc,) inequality multipliers, > 0
+
+
+class Barrier(NamedTuple):
     mu: jax.Array       # barrier parameter
-    filt: jax.Array     # (K, 2) filter entries (theta, barrier objective); +inf: empty
+    filt: jax.Array     # (_FILTER, 2) filter entries (theta, barrier objective); +inf: empty
     filt_k: jax.Array   # next filter slot (a ring: the oldest entry goes first)
-    theta_lim: jax.Array  # (theta_min, theta_max) of the filter, from theta at the start
+    theta_lim: jax.Array  # (2,) (theta_min, theta_max) of the filter, from theta at the start
     delta: jax.Array    # last inertia correction (0 if none was needed)
-    resto: jax.Array    # in the feasibility restoration phase
-    theta_r: jax.Array  # theta where the restoration began
-    tau_r: jax.Array    # relative LM damping of the restoration (-1: initial)
-    resto_try: jax.Array  # 0: from where the line search failed; 1: from the start
-    resto_it0: jax.Array  # iteration at which the current try began
+
+
+class Restoration(NamedTuple):
+    active: jax.Array   # the loop is in the feasibility restoration phase
+    theta_start: jax.Array  # theta where the phase began
+    tau: jax.Array      # relative LM damping (-1: initial)
+    attempt: jax.Array  # 0: from where the line search failed; 1: from the start
+    it0: jax.Array      # iteration at which the current attempt began
     x_start: jax.Array  # (n,) the projected start
     best_x: jax.Array   # (n,) least-violation point of the restorations
     best_feas: jax.Array
-    infeasible: jax.Array  # both restorations stopped at stationary points of the violation
-    inv_J0: jax.Array
-    it: jax.Array       # Newton iterations
+    infeasible: jax.Array  # both attempts stopped at stationary points of the violation
+
+
+class Bookkeeping(NamedTuple):
+    inv_J0: jax.Array   # _OBJECTIVE_SCALE / J0
+    it: jax.Array       # Newton and restoration iterations
     n_mu: jax.Array     # barrier decreases
     converged: jax.Array
-    failed: jax.Array   # line search or factorisation failure, non-finite values
+    failed: jax.Array   # the loop stops undecided (or INFEASIBLE, NON_FINITE)
     finite: jax.Array   # the values at x are finite
     # first-order residuals at x (the strict tests), for the Solution
     stat: jax.Array
@@ -178,14 +193,654 @@ class IPState(NamedTuple):
     comp: jax.Array
 
 
+class IPState(NamedTuple):
+    iterate: Iterate
+    barrier: Barrier
+    resto: Restoration
+    book: Bookkeeping
+
+
 class LoopEnd(NamedTuple):
     """What the end-of-loop polish reads of the loop's last state."""
+
+    iterate: Iterate
+    inv_J0: jax.Array
+
+
+class Residuals(NamedTuple):
+    """The scaled problem's values and first-order residuals at an iterate."""
+
+    r: jax.Array        # (m,)
+    h: jax.Array        # (ne,)
+    c: jax.Array        # (nc,) [g; A x - b]
+    Jr: jax.Array       # (m, n)
+    Jh: jax.Array       # (ne, n)
+    Jc: jax.Array       # (nc, n)
+    grad_f: jax.Array   # (n,) gradient of f~
+    r_d: jax.Array      # (n,) gradient of the Lagrangian
+    stat: jax.Array     # the strict tests
+    feas: jax.Array
+    comp: jax.Array
+
+
+# ------------------------------------------------------------------ measures ---
+
+def _split(ctx: Context, F, x):
+    """(r, h, c = [g; A x - b]) of F = [r; h; g] at x."""
+    m, ne = ctx.sz.m, ctx.sz.ne
+    r, h, g = F[:m], F[m:m + ne], F[m + ne:]
+    c = jnp.concatenate([g, ctx.A @ x - ctx.b])
+    return r, h, c
+
+
+def _measures(ctx: Context, F, x, s, mu, inv_J0):
+    """(theta, barrier objective): the filter's two measures at (x, s)."""
+    r, h, c = _split(ctx, F, x)
+    theta = jnp.sum(jnp.abs(h)) + jnp.sum(jnp.abs(c + s))
+    return theta, inv_J0 * jnp.sum(r * r) - mu * jnp.sum(jnp.log(s))
+
+
+def _dominated(filt, th, ph):
+    """Whether an earlier iterate in the filter (K, 2) dominates (theta, phi)."""
+    return jnp.any((th >= filt[:, 0]) & (ph >= filt[:, 1]))
+
+
+def _dual_tests(grad_f, r_d, c, z):
+    """(stationarity, complementarity) of the strict tests, for the multipliers z that
+    give the Lagrangian's gradient r_d."""
+    scale = jnp.maximum(1.0, jnp.max(jnp.abs(grad_f), initial=0.0))
+    stat = jnp.max(jnp.abs(r_d), initial=0.0) / scale
+    return stat, jnp.max(jnp.abs(jnp.minimum(-c, z)), initial=0.0)
+
+
+def _residuals(ctx: Context, F, JF, x, s, y, z, inv_J0) -> Residuals:
+    m, ne = ctx.sz.m, ctx.sz.ne
+    r, h, c = _split(ctx, F, x)
+    Jr, Jh = JF[:m], JF[m:m + ne]
+    Jc = jnp.concatenate([JF[m + ne:], ctx.A])
+    grad_f = 2.0 * inv_J0 * (Jr.T @ r)
+    r_d = grad_f + Jh.T @ y + Jc.T @ z
+    stat, comp = _dual_tests(grad_f, r_d, c, z)
+    feas = feasibility(F, x, ctx.A, ctx.b, ctx.sz)
+    return Residuals(r=r, h=h, c=c, Jr=Jr, Jh=Jh, Jc=Jc, grad_f=grad_f, r_d=r_d, stat=stat,
+                     feas=feas, comp=comp)
+
+
+def _barrier_error(stat, h, c, s, z, mu):
+    prim = jnp.maximum(jnp.max(jnp.abs(h), initial=0.0),
+                       jnp.max(jnp.abs(c + s), initial=0.0))
+    return jnp.maximum(jnp.maximum(stat, prim), jnp.max(jnp.abs(s * z - mu), initial=0.0))
+
+
+class Certificate(NamedTuple):
+    passed: jax.Array   # the strict tests hold with these multipliers
+    y: jax.Array        # (ne,)
+    z: jax.Array        # (nc,)
+    stat: jax.Array
+    comp: jax.Array
+
+
+def _certify(ctx: Context, res: Residuals, s, z) -> Certificate:
+    """The strict tests with least-squares multipliers on the active set the iterate
+    points to (z > s; the min(nc, n) with the largest z / s), the others zero. Near the
+    end s ~ mu / z makes the barrier system too ill-conditioned for its own multipliers
+    to meet the stationarity test while x no longer moves; the active set's
+    least-squares problem is well conditioned, and x is certified as it stands."""
+    ne, opt = ctx.sz.ne, ctx.opt
+    score = jnp.where(z > s, z / s, 0.0)
+    top, idx = jax.lax.top_k(score, min(ctx.nc, ctx.sz.n))
+    on = top > 0
+    M = jnp.concatenate([res.Jh, res.Jc[idx] * on[:, None]]).T          # (n, ne + k)
+    lam = jnp.linalg.lstsq(M, -res.grad_f)[0]
+    y_ls = lam[:ne]
+    z_ls = jnp.zeros((ctx.nc,), jnp.float64).at[idx].set(jnp.where(on, lam[ne:], 0.0))
+    stat_ls, comp_ls = _dual_tests(res.grad_f, res.grad_f + res.Jh.T @ y_ls + res.Jc.T @ z_ls,
+                                   res.c, z_ls)
+    ok = ((stat_ls <= opt.tol_stationarity) & (comp_ls <= opt.tol_complementarity)
+          & jnp.all(jnp.isfinite(lam)))
+    if _DEBUG:
+        jax.debug.print("certify: stat {a} comp {b} n_on {c} stat_ip {d} comp_ip {e} minz {f}",
+                        a=stat_ls, b=comp_ls, c=jnp.sum(on), d=res.stat, e=res.comp,
+                        f=jnp.min(lam[ne:]))
+    return Certificate(passed=ok, y=y_ls, z=z_ls, stat=stat_ls, comp=comp_ls)
+
+
+# -------------------------------------------------------------------- the loop ---
+
+def init(ctx: Context, x0) -> IPState:
+    """The state at x0 (n,) projected onto A a <= b (inconsistent limits: the loop does
+    not start, INFEASIBLE), slacks pushed into the interior and z centred (s z = mu0)."""
+    dt = jnp.float64
+    x0, lin_ok = project_start(x0, ctx.A_np, ctx.b, ctx.sz, ctx.opt)
+    F = ctx.stack_rare(x0)
+    r, h, c = _split(ctx, F, x0)
+    J = jnp.sum(r * r)
+    inv_J0 = _OBJECTIVE_SCALE / jnp.where(J > 0, J, 1.0)
+    s0 = jnp.maximum(-c, _PUSH * jnp.maximum(1.0, jnp.abs(c)))
+    z0 = _MU0 / s0
+    inf = jnp.asarray(jnp.inf, dt)
+    ok = jnp.all(jnp.isfinite(F))
+    theta0 = jnp.sum(jnp.abs(h)) + jnp.sum(jnp.abs(c + s0))
+    lim = jnp.stack([1e-4, 1e4]) * jnp.maximum(1.0, theta0)
+    i0 = jnp.asarray(0)
+    return IPState(
+        iterate=Iterate(x=x0, s=s0, y=jnp.zeros((ctx.sz.ne,), dt), z=z0),
+        barrier=Barrier(mu=jnp.asarray(_MU0, dt), filt=jnp.full((_FILTER, 2), jnp.inf, dt),
+                        filt_k=i0, theta_lim=lim, delta=jnp.asarray(0.0, dt)),
+        resto=Restoration(active=jnp.asarray(False), theta_start=inf,
+                          tau=jnp.asarray(-1.0, dt), attempt=i0, it0=i0, x_start=x0,
+                          best_x=x0, best_feas=inf, infeasible=~lin_ok),
+        book=Bookkeeping(inv_J0=inv_J0, it=i0, n_mu=i0, converged=jnp.asarray(False),
+                         failed=~ok | ~lin_ok, finite=ok, stat=inf,
+                         feas=jnp.where(lin_ok, inf, feasibility(F, x0, ctx.A, ctx.b, ctx.sz)),
+                         comp=inf))
+
+
+def running(ctx: Context, st: IPState):
+    """Whether the loop goes on: neither converged nor stopped, under the cap."""
+    return ~st.book.converged & ~st.book.failed & (st.book.it < ctx.opt.interior_max_iter)
+
+
+def _hessian_weights(ctx: Context, st: IPState, gauss_newton, F):
+    """(w, d) of nlp.derivatives: w weights the second order, of the Lagrangian or
+    (restoring) of the violation; d the Gram part JFᵀ diag(d) JF, which the barrier
+    iteration's matrix takes: 2/J0 on the residuals, z/s on the nonlinear inequalities
+    (none for the restoration, which builds its own)."""
+    m, ne, ni = ctx.sz.m, ctx.sz.ne, ctx.sz.ni
+    it, inv_J0, resto = st.iterate, st.book.inv_J0, st.resto.active
+    w = jnp.where(resto, second_order_weights(F, ctx.no_al, m, ne),
+                  jnp.concatenate([2.0 * inv_J0 * F[:m], it.y, it.z[:ni]]))
+    w = jnp.where(gauss_newton, 0.0, w)
+    d = jnp.concatenate([jnp.full((m,), 2.0 * inv_J0), jnp.zeros((ne,), jnp.float64),
+                         it.z[:ni] / it.s[:ni]])
+    return jax.lax.stop_gradient(w), jnp.where(resto, 0.0, d)
+
+
+def step(ctx: Context, st: IPState) -> IPState:
+    """One iteration: a barrier Newton step, or a restoration step. The derivatives are
+    evaluated at one call site for both phases (each call site compiles on its own)."""
+    rs = st.resto
+    # the second restoration attempt's first _RESTO_GN steps are Gauss-Newton
+    gauss_newton = rs.active & (rs.attempt == 1) & (st.book.it - rs.it0 < _RESTO_GN)
+    F, JF, H = ctx.nlp.derivatives(st.iterate.x, ctx.p,
+                                   lambda F: _hessian_weights(ctx, st, gauss_newton, F))
+    finite = jnp.all(jnp.isfinite(F)) & jnp.all(jnp.isfinite(JF))
+    return jax.lax.cond(rs.active, lambda: _restoration_step(ctx, st, F, JF, finite, H),
+                        lambda: _barrier_step(ctx, st, F, JF, finite, H))
+
+
+def _status(st: IPState):
+    b = st.book
+    return jnp.where(b.converged, int(Status.CONVERGED),
+                     jnp.where(~b.finite, int(Status.NON_FINITE),
+                     jnp.where(st.resto.infeasible, int(Status.INFEASIBLE),
+                               jnp.where(b.failed, int(Status.STALLED),
+                                         int(Status.MAX_ITERATIONS)))))
+
+
+def postprocess(ctx: Context, st: IPState) -> tuple[Solution, LoopEnd]:
+    """(Solution, LoopEnd) of the loop's last state. The first-order residuals are the
+    loop's last: at x when it stopped on its test, one step behind after the cap."""
+    ni, opt, it, bk = ctx.sz.ni, ctx.opt, st.iterate, st.book
+    F = ctx.stack_rare(it.x)
+    r, h, c = _split(ctx, F, it.x)
+    J0 = 1.0 / bk.inv_J0
+    sol = Solution(
+        params=it.x, objective=jnp.sum(r * r), residual=r,
+        multipliers_eq=J0 * it.y, multipliers_ineq=J0 * it.z[:ni],
+        multipliers_linear=J0 * it.z[ni:],
+        max_violation=jnp.maximum(bk.feas, 0.0), kkt=KKT(bk.stat, bk.feas, bk.comp),
+        active_ineq=(c[:ni] >= -opt.active_tol) | (it.z[:ni] > it.s[:ni]),
+        active_linear=(c[ni:] >= -opt.active_tol) | (it.z[ni:] > it.s[ni:]),
+        cost_scale=J0, outer_iterations=bk.n_mu, inner_iterations=bk.it, status=_status(st))
+    return sol, LoopEnd(iterate=it, inv_J0=bk.inv_J0)
+
+
+# ------------------------------------------------------- the barrier iteration ---
+
+def _barrier_step(ctx: Context, st: IPState, F, JF, finite, H) -> IPState:
+    """The strict tests at the iterate (with its multipliers, then, at a feasible point,
+    with the least-squares certificate's), and unless they pass, one Newton step."""
+    opt, it = ctx.opt, st.iterate
+    res = _residuals(ctx, F, JF, it.x, it.s, it.y, it.z, st.book.inv_J0)
+    stat, feas, comp = res.stat, res.feas, res.comp
+    conv = ((stat <= opt.tol_stationarity) & (feas <= opt.tol_feasibility)
+            & (comp <= opt.tol_complementarity))
+    here = st._replace(book=st.book._replace(
+        stat=stat, feas=feas, comp=comp, converged=conv & finite, failed=~finite,
+        finite=finite))
+    if ctx.nc:
+        fail = lambda: Certificate(passed=jnp.asarray(False), y=it.y, z=it.z, stat=stat,
+                                   comp=comp)
+        cert = jax.lax.cond(~conv & finite & (feas <= opt.tol_feasibility),
+                            lambda: _certify(ctx, res, it.s, it.z), fail)
+        certified = here._replace(
+            iterate=here.iterate._replace(y=cert.y, z=jnp.maximum(cert.z, 0.0)),
+            book=here.book._replace(stat=cert.stat, comp=cert.comp,
+                                    converged=jnp.asarray(True)))
+        here = jax.tree.map(lambda a, o: jnp.where(cert.passed, a, o), certified, here)
+        conv = conv | cert.passed
+    return jax.lax.cond(conv | ~finite, lambda: here,
+                        lambda: _newton_step(ctx, here, F, res, H))
+
+
+def _lower_barrier(ctx: Context, mu, n_mu, res: Residuals, s, z):
+    """(mu, n_mu): IPOPT's monotone rule, several decreases in one iteration if the
+    barrier problem's error allows."""
+    for _ in range(4):
+        dec = (_barrier_error(res.stat, res.h, res.c, s, z, mu) <= 10.0 * mu) & (mu > ctx.mu_min)
+        mu = jnp.where(dec, jnp.maximum(ctx.mu_min, jnp.minimum(0.2 * mu, mu ** 1.5)), mu)
+        n_mu = n_mu + dec
+    return mu, n_mu
+
+
+def _barrier_matrix(ctx: Context, res: Residuals, H, s, z):
+    """(K (n, n), rho, w_scale): K = W + Jcᵀ Sigma Jc (+ rho JhᵀJh), where H = W +
+    Jgᵀ Sigma_g Jg came from nlp.derivatives (the affine rows' part is added here);
+    w_scale = max(1, max |diag W|)."""
+    ne, ni, A = ctx.sz.ne, ctx.sz.ni, ctx.A
+    H = 0.5 * (H + H.T)
+    Sigma = z / s
+    K = H + A.T @ (Sigma[ni:, None] * A)
+    diag_W = jnp.diag(H) - jnp.sum(Sigma[:ni, None] * res.Jc[:ni] ** 2, axis=0)
+    rho = None
+    if ne:
+        # K + rho JhᵀJh is positive definite iff K is on the null space of Jh (for rho
+        # large enough): the inertia IPOPT asks for, tested by one Cholesky; the
+        # Newton step is the same (rhs shifted by -rho Jhᵀ h, as Jh dx = -h)
+        JhJh = res.Jh.T @ res.Jh
+        rho = 1e2 * jnp.maximum(jnp.max(jnp.abs(jnp.diag(K))), 1.0) / jnp.maximum(
+            jnp.max(jnp.diag(JhJh)), 1e-300)
+        K = K + rho * JhJh
+    w_scale = jnp.maximum(jnp.max(jnp.abs(diag_W)), 1.0)
+    return K, rho, w_scale
+
+
+def _factor(ctx: Context, K, delta_last, w_scale):
+    """(Cholesky of K + delta I, delta, ok): IPOPT's inertia-correction schedule. A
+    factor with a squared pivot below 1e-10 w_scale (the Hessian's largest diagonal
+    entry, at least 1) counts as failed: a numerically singular K gives no usable step.
+    (Not relative to K's own diagonal, whose barrier terms z/s grow without bound as
+    mu -> 0 while the null-space curvature stays that of the Hessian.)"""
+    dt = jnp.float64
+    eye = jnp.eye(ctx.sz.n, dtype=dt)
+    big = jnp.maximum(jnp.max(jnp.abs(jnp.diag(K))), 1e-300)
+
+    def chol(d):
+        L = jnp.linalg.cholesky(K + d * eye)
+        ok = jnp.all(jnp.isfinite(L)) & (jnp.min(jnp.diag(L)) ** 2 > 1e-10 * w_scale)
+        return L, ok
+
+    L0, ok0 = chol(0.0)
+    d_first = jnp.where(delta_last > 0, jnp.maximum(1e-20, delta_last / 3.0),
+                        1e-4 * jnp.minimum(big, 1.0))
+    grow = jnp.where(delta_last > 0, 8.0, 100.0)
+
+    def cond(c):
+        return ~c[2] & (c[1] < 1e40 * big)
+
+    def body(c):
+        _, d, _ = c
+        d = d * grow
+        L, ok = chol(d)
+        return L, d, ok
+
+    def search():
+        L1, ok1 = chol(d_first)
+        return jax.lax.while_loop(cond, body, (L1, d_first, ok1))
+
+    return jax.lax.cond(ok0, lambda: (L0, jnp.asarray(0.0, dt), ok0), search)
+
+
+class NewtonSystem(NamedTuple):
+    """The factored barrier Newton system at an iterate."""
+
+    L: jax.Array        # (n, n) Cholesky factor of K + delta I
+    KiJ: jax.Array      # (n, ne) K^-1 Jhᵀ
+    schur: jax.Array    # (ne, ne) Jh K^-1 Jhᵀ (+ 1e-12 I)
+    rho: Any            # the shift rho of K + rho JhᵀJh (None without equalities)
+    Jh: jax.Array
+    Jc: jax.Array
+    r_d: jax.Array      # (n,) gradient of the Lagrangian
+    r_c: jax.Array      # (nc,) mu - s z
+    s: jax.Array
+    z: jax.Array
+
+
+class Direction(NamedTuple):
+    dx: jax.Array
+    dy: jax.Array
+    ds: jax.Array
+    dz: jax.Array
+
+
+def _system(ctx: Context, L, res: Residuals, rho, r_c, s, z) -> NewtonSystem:
+    ne, n, dt = ctx.sz.ne, ctx.sz.n, jnp.float64
+    if not ne:
+        KiJ, schur = jnp.zeros((n, 0), dt), jnp.zeros((0, 0), dt)
+    else:
+        KiJ = jax.scipy.linalg.cho_solve((L, True), res.Jh.T)          # (n, ne)
+        schur = res.Jh @ KiJ + 1e-12 * jnp.eye(ne, dtype=dt)
+    return NewtonSystem(L=L, KiJ=KiJ, schur=schur, rho=rho, Jh=res.Jh, Jc=res.Jc,
+                        r_d=res.r_d, r_c=r_c, s=s, z=z)
+
+
+def _direction(ctx: Context, sy: NewtonSystem, r_p, h) -> Direction:
+    """The Newton direction for primal residuals (r_p = c + s (nc,), h (ne,))."""
+    solve_K = lambda v: jax.scipy.linalg.cho_solve((sy.L, True), v)
+    rhs = -sy.r_d - sy.Jc.T @ ((sy.r_c + sy.z * r_p) / sy.s)
+    if ctx.sz.ne:
+        u = solve_K(rhs - sy.rho * (sy.Jh.T @ h))
+        dy = jnp.linalg.solve(sy.schur, sy.Jh @ u + h)
+        dx = u - sy.KiJ @ dy
+    else:
+        dy = jnp.zeros((0,), jnp.float64)
+        dx = solve_K(rhs)
+    ds = -r_p - sy.Jc @ dx
+    return Direction(dx=dx, dy=dy, ds=ds, dz=(sy.r_c - sy.z * ds) / sy.s)
+
+
+def _newton_step(ctx: Context, st: IPState, F, res: Residuals, H) -> IPState:
+    """One Newton iteration from the iterate, where F, the residuals and H = W +
+    Jgᵀ Sigma_g Jg are evaluated (W the Lagrangian's Hessian, Gauss-Newton part
+    included; Sigma_g = z / s of the nonlinear inequalities g)."""
+    it, bar = st.iterate, st.barrier
+    s, z = it.s, it.z
+    mu, n_mu = _lower_barrier(ctx, bar.mu, st.book.n_mu, res, s, z)
+    tau = jnp.maximum(0.99, 1.0 - mu)
+    K, rho, w_scale = _barrier_matrix(ctx, res, H, s, z)
+    L, delta, fac_ok = _factor(ctx, K, bar.delta, w_scale)
+    r_p = res.c + s
+    r_c = mu - s * z
+    sy = _system(ctx, L, res, rho, r_c, s, z)
+    d = _direction(ctx, sy, r_p, res.h)
+    a_max = max_step(s, d.ds, tau)
+    a_z = max_step(z, d.dz, tau)
+    ls = _search_data(ctx, st, F, res, d, mu, n_mu)
+    found = _line_search(ctx, ls, sy, it, r_p, res.h, tau, a_max)
+    return _take_step(ctx, st, ls, found, d, a_z, delta, fac_ok, res)
+
+
+# ------------------------------------------------------------- the line search ---
+
+class LineSearch(NamedTuple):
+    """What the filter line search along a direction compares against."""
+
+    x: jax.Array
+    s: jax.Array
+    d: Direction
+    mu: jax.Array       # the barrier parameter of this iteration
+    n_mu: jax.Array
+    inv_J0: jax.Array
+    filt: jax.Array     # the filter (emptied if mu fell)
+    theta0: jax.Array   # the measures at the iterate
+    phib0: jax.Array
+    dphi: jax.Array     # directional derivative of the barrier objective
+    theta_min: jax.Array
+    theta_max: jax.Array
+    switching: jax.Array  # a descent direction of the barrier objective
+
+
+class Correction(NamedTuple):
+    """The second-order correction's point, and whether the filter accepts it."""
+
+    ok: jax.Array
+    f_type: jax.Array
     x: jax.Array
     s: jax.Array
     y: jax.Array
     z: jax.Array
-    inv_J0: jax.Array
 
+
+class Search(NamedTuple):
+    alpha: jax.Array
+    ok: jax.Array       # acceptable
+    f_type: jax.Array   # accepted by Armijo on the barrier objective (not entering the filter)
+
+
+class Found(NamedTuple):
+    search: Search      # the backtracking's end
+    soc: Correction
+    theta1: jax.Array   # the measures of the full step, for the debug print
+    phi1: jax.Array
+
+
+def _search_data(ctx: Context, st: IPState, F, res: Residuals, d: Direction, mu,
+                 n_mu) -> LineSearch:
+    """The filter line search (Waechter & Biegler 2006): a trial is acceptable if it
+    lowers the violation theta or the barrier objective enough and is not dominated by
+    an earlier iterate; near feasibility with a descent direction, Armijo on the
+    barrier objective instead ("f-type" steps, which do not enter the filter)."""
+    it, bar = st.iterate, st.barrier
+    filt = jnp.where(n_mu > st.book.n_mu, jnp.inf, bar.filt)       # new mu: empty filter
+    theta0, phib0 = _measures(ctx, F, it.x, it.s, mu, st.book.inv_J0)
+    dphi = res.grad_f @ d.dx - mu * jnp.sum(d.ds / it.s)
+    theta_min, theta_max = bar.theta_lim[0], bar.theta_lim[1]
+    return LineSearch(x=it.x, s=it.s, d=d, mu=mu, n_mu=n_mu, inv_J0=st.book.inv_J0,
+                      filt=filt, theta0=theta0, phib0=phib0, dphi=dphi, theta_min=theta_min,
+                      theta_max=theta_max, switching=(dphi < 0))
+
+
+def _acceptable(ls: LineSearch, alpha, th, ph):
+    """(acceptable, f-type) of a trial with measures (th, ph) at step length alpha."""
+    f_type = ls.switching & (alpha * (-ls.dphi) ** 2.3 > ls.theta0 ** 1.1) & (ls.theta0 <= ls.theta_min)
+    armijo = ph <= ls.phib0 + 1e-4 * alpha * ls.dphi
+    suff = (th <= (1.0 - 1e-5) * ls.theta0) | (ph <= ls.phib0 - 1e-8 * ls.theta0)
+    ok = (jnp.where(f_type, armijo, suff) & ~_dominated(ls.filt, th, ph) & (th <= ls.theta_max)
+          & jnp.isfinite(th) & jnp.isfinite(ph))
+    return ok, f_type
+
+
+def _trial(ctx: Context, ls: LineSearch, alpha):
+    """(F, x, s, theta, phi) at step length alpha."""
+    xt, stt = ls.x + alpha * ls.d.dx, ls.s + alpha * ls.d.ds
+    Ft = ctx.stack(xt)
+    th, ph = _measures(ctx, Ft, xt, stt, ls.mu, ls.inv_J0)
+    return Ft, xt, stt, th, ph
+
+
+def _second_order_correction(ctx: Context, ls: LineSearch, sy: NewtonSystem, it: Iterate,
+                             trial, r_p, h, tau, a_max) -> Correction:
+    """IPOPT's second-order correction of a rejected full step: the same system, the
+    constraint residuals replaced by their values at the trial point (the curvature a
+    linearisation misses, the Maratos effect)."""
+    F1, xt, stt = trial
+    _, h1, c1 = _split(ctx, F1, xt)
+    d2 = _direction(ctx, sy, a_max * r_p + (c1 + stt), a_max * h + h1)
+    a2 = max_step(it.s, d2.ds, tau)
+    x2, s2 = it.x + a2 * d2.dx, it.s + a2 * d2.ds
+    th2, ph2 = _measures(ctx, ctx.stack(x2), x2, s2, ls.mu, ls.inv_J0)
+    ok2, ft2 = _acceptable(ls, a_max, th2, ph2)
+    return Correction(ok=ok2, f_type=ft2, x=x2, s=s2, y=it.y + a2 * d2.dy,
+                      z=it.z + max_step(it.z, d2.dz, tau) * d2.dz)
+
+
+def _line_search(ctx: Context, ls: LineSearch, sy: NewtonSystem, it: Iterate, r_p, h, tau,
+                 a_max) -> Found:
+    """The full step to the boundary, its second-order correction if rejected, then
+    halving down to 1e-12."""
+    F1, xt, stt, th1, ph1 = _trial(ctx, ls, a_max)
+    full, ftype1 = _acceptable(ls, a_max, th1, ph1)
+    no_soc = lambda: Correction(ok=jnp.asarray(False), f_type=jnp.asarray(False), x=it.x,
+                                s=it.s, y=it.y, z=it.z)
+    soc = jax.lax.cond(full | (th1 < ls.theta0), no_soc,
+                       lambda: _second_order_correction(ctx, ls, sy, it, (F1, xt, stt), r_p,
+                                                        h, tau, a_max))
+
+    def halve(c: Search) -> Search:
+        alpha = 0.5 * c.alpha
+        _, _, _, th, ph = _trial(ctx, ls, alpha)
+        return Search(alpha, *_acceptable(ls, alpha, th, ph))
+
+    search = jax.lax.while_loop(lambda c: ~c.ok & (c.alpha > 1e-12), halve,
+                                Search(a_max, full | soc.ok, jnp.where(soc.ok, soc.f_type, ftype1)))
+    return Found(search=search, soc=soc, theta1=th1, phi1=ph1)
+
+
+def _take_step(ctx: Context, st: IPState, ls: LineSearch, found: Found, d: Direction, a_z,
+               delta, fac_ok, res: Residuals) -> IPState:
+    """The accepted step (theta-type steps enter the filter); without one, the
+    restoration phase, from here, with this iterate in the filter (IPOPT's), at the
+    barrier parameter of this iteration."""
+    it, bar, mu = st.iterate, st.barrier, ls.mu
+    (alpha, ok, f_type), soc = found.search, found.soc
+    filt = jnp.where(f_type, ls.filt, ls.filt.at[bar.filt_k].set(
+        jnp.stack([(1.0 - 1e-5) * ls.theta0, ls.phib0 - 1e-8 * ls.theta0])))
+    filt_k = jnp.where(f_type, bar.filt_k, (bar.filt_k + 1) % filt.shape[0])
+    ls_ok = ok & fac_ok
+    if _DEBUG:
+        jax.debug.print("mu {m} |dx| {a} az {c} theta {d} th1 {e} phib {f} ph1 {g} "
+                        "dphi {h} soc {i} ftype {j} alpha {k} ok {l}",
+                        m=mu, a=jnp.max(jnp.abs(d.dx)), c=a_z, d=ls.theta0, e=found.theta1,
+                        f=ls.phib0, g=found.phi1, h=ls.dphi, i=soc.ok, j=f_type, k=alpha,
+                        l=ls_ok)
+    x_n = jnp.where(soc.ok, soc.x, it.x + alpha * d.dx)
+    s_n = jnp.where(soc.ok, soc.s, it.s + alpha * d.ds)
+    z_n = jnp.where(soc.ok, soc.z, it.z + jnp.minimum(alpha, a_z) * d.dz)
+    z_n = jnp.clip(z_n, mu / (_KAPPA_SIGMA * s_n), _KAPPA_SIGMA * mu / s_n)
+    # y is free (no fraction to the boundary): opt.interior_dual_step "full" moves it
+    # by the whole Newton step, IPOPT's alpha_for_y=full (SolverOptions)
+    alpha_y = 1.0 if ctx.opt.interior_dual_step == "full" else alpha
+    y_n = jnp.where(soc.ok, soc.y, it.y + alpha_y * d.dy)
+    book = st.book._replace(n_mu=ls.n_mu, stat=res.stat, feas=res.feas, comp=res.comp)
+    new = st._replace(iterate=Iterate(x=x_n, s=s_n, y=y_n, z=z_n),
+                      barrier=bar._replace(mu=mu, filt=filt, filt_k=filt_k, delta=delta),
+                      book=book._replace(it=st.book.it + 1))
+    fail_filt = bar.filt.at[bar.filt_k].set(jnp.stack([ls.theta0, ls.phib0]))
+    fail_k = (bar.filt_k + 1) % filt.shape[0]
+    n_it, it0 = st.book.it + 1, st.book.it + 1
+    enter = st._replace(
+        barrier=bar._replace(mu=mu, filt=fail_filt, filt_k=fail_k),
+        resto=st.resto._replace(active=jnp.asarray(True), theta_start=ls.theta0,
+                                tau=jnp.asarray(-1.0, jnp.float64), it0=it0),
+        book=book._replace(it=n_it))
+    return jax.tree.map(lambda a, o: jnp.where(ls_ok, a, o), new, enter)
+
+
+# ---------------------------------------------------- the feasibility restoration ---
+
+class LMTrial(NamedTuple):
+    """A restoration step tried at damping tau."""
+
+    tau: jax.Array
+    nielsen: jax.Array
+    pr: Proposal
+    xt: jax.Array       # (n,) the trial point
+    Ft: jax.Array       # [r; h; g] there
+    vt: jax.Array       # the violation v there
+    gain: jax.Array
+    ok: jax.Array       # accepted
+
+
+def _restoration_attempt(ctx: Context, x, F, JF, S, tau, nielsen) -> LMTrial:
+    """The LM step at damping tau on v (no objective, no multipliers, unit penalties),
+    the affine limits kept by its QP; S: the second-order part of v's curvature (zero
+    for Gauss-Newton steps)."""
+    sz, opt = ctx.sz, ctx.opt
+    pr = propose(x, F, JF, tau, ctx.no_al, A=ctx.A_np, m=sz.m, ne=sz.ne,
+                 qp_max_iter=opt.qp_max_iter, qp_tol=opt.qp_tol,
+                 ni=sz.ni, kinks_in_qp=True, ineq_pairs=ctx.nlp.inequality_pairs,
+                 curvature=lambda x, F: S)
+    xt = x + jnp.where(jnp.isfinite(pr.d), pr.d, 0.0)
+    Ft = ctx.stack_rare(xt)
+    vt = phi_value(Ft, ctx.no_al, sz.m, sz.ne)
+    gain, pred = gain_ratio(pr, vt)
+    lin_viol = lambda x: jnp.max(ctx.A @ x - ctx.b, initial=0.0)
+    ok = jnp.all(jnp.isfinite(pr.d)) & jnp.isfinite(vt) & (
+        ((pred > 0) & (gain > 1e-4))
+        # a step onto the affine limits (the barrier iterates need not keep them) is
+        # taken even where it raises v: the phase works inside them
+        | ((lin_viol(x) > opt.tol_feasibility) & (lin_viol(xt) <= opt.tol_feasibility)))
+    return LMTrial(tau=tau, nielsen=nielsen, pr=pr, xt=xt, Ft=Ft, vt=vt, gain=gain, ok=ok)
+
+
+def _restoration_lm(ctx: Context, st: IPState, F, JF, S) -> LMTrial:
+    """The accepted restoration step, its damping grown from the last one by Nielsen's
+    rule until v falls (or the damping reaches 1e16)."""
+    x = st.iterate.x
+
+    def grow(tr: LMTrial) -> LMTrial:
+        tau, nielsen = nielsen_update(tr.tau, tr.nielsen, False, 0.0)
+        return _restoration_attempt(ctx, x, F, JF, S, tau, nielsen)
+
+    tau0 = jnp.where(st.resto.tau > 0, st.resto.tau, ctx.opt.damping_init)
+    return jax.lax.while_loop(lambda tr: ~tr.ok & (tr.tau < 1e16), grow,
+                              _restoration_attempt(ctx, x, F, JF, S, tau0,
+                                                   jnp.asarray(2.0, jnp.float64)))
+
+
+def _restoration_step(ctx: Context, st: IPState, F, JF, finite, S) -> IPState:
+    """One step of the feasibility restoration on v = |h|^2/2 + |g+|^2/2 (module
+    docstring). S: the second-order part of v's curvature, made positive definite by
+    :func:`jrider.solver.lm.propose` (zero for the second attempt's first _RESTO_GN
+    steps). Newton from where the line search failed: at an infeasible point, where
+    [h; g+] stays large, it converges where Gauss-Newton crawls. Gauss-Newton first
+    from the start: from a = 0 Newton ends at a local minimum of v where Gauss-Newton
+    reaches v = 0; Newton after that, since Gauss-Newton converges only linearly to a
+    stationary point of v > 0, and a verdict needs one."""
+    opt, mu, rs, bk = ctx.opt, st.barrier.mu, st.resto, st.book
+    tr = _restoration_lm(ctx, st, F, JF, S)
+    tau_n, _ = nielsen_update(tr.tau, tr.nielsen, True, tr.gain)
+    v = tr.pr.phi
+    x_n = jnp.where(tr.ok, tr.xt, st.iterate.x)
+    F_n = jnp.where(tr.ok, tr.Ft, F)
+    _, h_n, c_n = _split(ctx, F_n, x_n)
+    s_n = jnp.maximum(-c_n, 1e-2 * mu)
+    th, ph = _measures(ctx, F_n, x_n, s_n, mu, bk.inv_J0)
+    # the violation itself, for the return test (module docstring)
+    th_v = jnp.sum(jnp.abs(h_n)) + jnp.sum(jnp.maximum(c_n, 0.0))
+    feas_n = feasibility(F_n, x_n, ctx.A, ctx.b, ctx.sz)
+    # stationary: no step lowers v by more than rounding, or v's projected gradient
+    # (the QP's affine multipliers included) vanishes
+    stationary = finite & ((~tr.ok) | (v - tr.vt <= 1e-12 * v) | (tr.pr.stat <= opt.tol_stationarity))
+    stuck = stationary & (feas_n > opt.infeasible_violation)
+    # stopped at or below infeasible_violation but above the tolerance: a precision
+    # limit or a shallow local minimum of v, not a verdict: STALLED
+    undecided = stationary & (feas_n <= opt.infeasible_violation) & (feas_n > opt.tol_feasibility)
+    # Entered at a feasible point, where the line search failed because the barrier
+    # problem's own multipliers no longer give a usable step (x nearly stationary),
+    # fresh multipliers would only repeat the failure: the loop ends STALLED, and the
+    # polish tries to certify the point. Entered infeasible and feasible now, it returns
+    # to the barrier problem, acceptable or not.
+    feasible_here = stationary & (feas_n <= opt.tol_feasibility)
+    done_feasible = feasible_here & (bk.feas <= opt.tol_feasibility)
+    back = finite & ~done_feasible & (
+        (tr.ok & (th_v <= _RESTORED * rs.theta_start) & ~_dominated(st.barrier.filt, th, ph))
+        | feasible_here)
+    better = feas_n < rs.best_feas
+    best_x = jnp.where(better, x_n, rs.best_x)
+    best_feas = jnp.minimum(feas_n, rs.best_feas)
+    # a first attempt that has not returned after _RESTO_CRAWL steps crawls (damping
+    # ~1e8, v falling by ~1e-11 of itself per step): it goes on from the start, as a
+    # stationary one would. Not the second attempt: a verdict needs a stationary point.
+    crawl = (rs.attempt == 0) & (bk.it + 1 - rs.it0 >= _RESTO_CRAWL)
+    again = (stuck | crawl) & (rs.attempt == 0) & ~back
+    verdict = stuck & (rs.attempt == 1)
+    if _DEBUG:
+        jax.debug.print("resto {t}: v {a} vt {b} tau {c} gain {d} th {e} theta_r {f} back {g} "
+                        "stuck {h} stat {i}", t=rs.attempt, a=v, b=tr.vt, c=tr.tau, d=tr.gain,
+                        e=th, f=rs.theta_start, g=back, h=stuck, i=tr.pr.stat)
+    x = jnp.where(again, rs.x_start, jnp.where(verdict, best_x, x_n))
+    tau = jnp.where(again, -1.0, tau_n)
+    n_it = bk.it + 1
+    it0 = jnp.where(again, bk.it + 1, rs.it0)
+    attempt = rs.attempt + again
+    failed = verdict | undecided | done_feasible | ~finite
+    feas = jnp.where(verdict, best_feas, jnp.where(done_feasible, feas_n, bk.feas))
+    out = st._replace(
+        iterate=st.iterate._replace(x=x),
+        resto=rs._replace(tau=tau, attempt=attempt, it0=it0, best_x=best_x,
+                          best_feas=best_feas, infeasible=verdict),
+        book=bk._replace(it=n_it, failed=failed, finite=finite, feas=feas))
+    returned = out._replace(
+        iterate=out.iterate._replace(s=s_n, z=jnp.clip(mu / s_n, 0.0, 1e3),
+                                     y=jnp.zeros_like(st.iterate.y)),
+        barrier=out.barrier._replace(delta=jnp.asarray(0.0, jnp.float64)),
+        resto=out.resto._replace(active=jnp.asarray(False), attempt=jnp.asarray(0)))
+    return jax.tree.map(lambda a, o: jnp.where(back, a, o), returned, out)
+
+
+# -------------------------------------------------------------------- the ends ---
 
 def needs_polish(status, max_violation, opt: SolverOptions):
     """Whether a loop's end is polished: undecided (STALLED, MAX_ITERATIONS) within
@@ -194,503 +849,40 @@ def needs_polish(status, max_violation, opt: SolverOptions):
     return undecided & (max_violation <= _POLISH_FROM) & (opt.kkt_newton_steps > 0)
 
 
+def _polish(ctx: Context, end: LoopEnd, sol: Solution) -> Solution:
+    """The KKT-Newton polish (:func:`jrider.solver.polish.kkt_polish`) of a loop that
+    stopped undecided at a nearly feasible point, on the active set and with the
+    multipliers of the least-squares certificate there: CONVERGED if Newton's method
+    meets the strict tests, the solution unchanged otherwise (then "auto" asks the
+    augmented Lagrangian)."""
+    ni, it = ctx.sz.ni, end.iterate
+    F, JF = ctx.nlp.stack_and_jacobian_compact(it.x, ctx.p)
+    res = _residuals(ctx, F, JF, it.x, it.s, it.y, it.z, end.inv_J0)
+    cert = _certify(ctx, res, it.s, it.z)
+    J0 = sol.cost_scale
+    on = cert.z != 0
+    cand = sol._replace(multipliers_eq=J0 * cert.y, multipliers_ineq=J0 * cert.z[:ni],
+                        multipliers_linear=J0 * cert.z[ni:], active_ineq=on[:ni],
+                        active_linear=on[ni:])
+    return kkt_polish(ctx.nlp, cand, ctx.p, ctx.opt)
+
+
 def interior_point(nlp: NLP, x0, p, opt: SolverOptions, *, polish: bool = True):
-    """The traced interior-point solve from x0 (projected onto A a <= b) at params p: a
-    Solution. polish=False: (Solution, LoopEnd) without the end-of-loop polish, for a
-    caller that decides on the host whether to run :func:`polish_end` (its compile is
+    """The traced interior-point solve from x0 (n,) (projected onto A a <= b) at params
+    p: a Solution. polish=False: (Solution, LoopEnd) without the end-of-loop polish, for
+    a caller that decides on the host whether to run :func:`polish_end` (its compile is
     then paid only by the solves that need it)."""
-    start, body, cond, finish, polish_fn = _machine(nlp, p, opt)
-    sol, end = finish(jax.lax.while_loop(cond, body, start(x0)))
+    ctx = context(nlp, p, opt)
+    last = jax.lax.while_loop(lambda st: running(ctx, st), lambda st: step(ctx, st),
+                              init(ctx, x0))
+    sol, end = postprocess(ctx, last)
     if not polish:
         return sol, end
     return jax.lax.cond(needs_polish(sol.status, sol.max_violation, opt),
-                        lambda: polish_fn(end, sol), lambda: sol)
+                        lambda: _polish(ctx, end, sol), lambda: sol)
 
 
 def polish_end(nlp: NLP, end: LoopEnd, sol: Solution, p, opt: SolverOptions) -> Solution:
     """The end-of-loop polish of ``interior_point(..., polish=False)``'s result, for a
     Solution that :func:`needs_polish`; what ``interior_point`` does in its program."""
-    return _machine(nlp, p, opt)[4](end, sol)
-
-
-def _machine(nlp: NLP, p, opt: SolverOptions):
-    """(start(x0) -> IPState, body, cond, finish(IPState) -> (Solution, LoopEnd),
-    polish(LoopEnd, Solution) -> Solution)."""
-    dt = jnp.float64
-    sz = sizes(nlp, p)
-    n, m, ne, ni, nl = sz
-    nc = ni + nl
-    A_np = None if nl == 0 else np.asarray(nlp.linear_A, np.float64)
-    A = jnp.zeros((0, n), dt) if nl == 0 else jnp.asarray(A_np)
-    b = jnp.zeros((0,), dt) if nl == 0 else jnp.ravel(jnp.asarray(nlp.linear_b(p), dt))
-    F_fn = lambda a: nlp.stack(a, p)
-    # evaluations outside the iteration's main path: the compact form (each call site is
-    # compiled separately; the compact form compiles in a fraction of the time)
-    F_rare = lambda a: nlp.stack_compact(a, p)
-    tol_s, tol_f, tol_c = opt.tol_stationarity, opt.tol_feasibility, opt.tol_complementarity
-    mu_min = 1e-6 * min(tol_c, tol_f)
-    kappa_sigma = 1e10
-
-    def split(F, x):
-        r, h, g = F[:m], F[m:m + ne], F[m + ne:]
-        c = jnp.concatenate([g, A @ x - b])
-        return r, h, c
-
-    def measures(F, x, s, mu, inv_J0):
-        """(theta, barrier objective): the filter's two measures at (x, s)."""
-        r, h, c = split(F, x)
-        theta = jnp.sum(jnp.abs(h)) + jnp.sum(jnp.abs(c + s))
-        return theta, inv_J0 * jnp.sum(r * r) - mu * jnp.sum(jnp.log(s))
-
-    def dominated(filt, th, ph):
-        """Whether an earlier iterate in the filter (K, 2) dominates (theta, phi)."""
-        return jnp.any((th >= filt[:, 0]) & (ph >= filt[:, 1]))
-
-    def dual_tests(grad_f, r_d, c, z):
-        """(stationarity, complementarity) of the strict tests, for the multipliers z
-        that give the Lagrangian's gradient r_d."""
-        scale = jnp.maximum(1.0, jnp.max(jnp.abs(grad_f), initial=0.0))
-        stat = jnp.max(jnp.abs(r_d), initial=0.0) / scale
-        return stat, jnp.max(jnp.abs(jnp.minimum(-c, z)), initial=0.0)
-
-    def residuals(F, JF, x, s, y, z, inv_J0):
-        r, h, c = split(F, x)
-        Jr, Jh = JF[:m], JF[m:m + ne]
-        Jc = jnp.concatenate([JF[m + ne:], A])
-        grad_f = 2.0 * inv_J0 * (Jr.T @ r)
-        r_d = grad_f + Jh.T @ y + Jc.T @ z
-        stat, comp = dual_tests(grad_f, r_d, c, z)
-        feas = feasibility(F, x, A, b, sz)
-        return r, h, c, Jr, Jh, Jc, grad_f, r_d, stat, feas, comp
-
-    def barrier_error(stat, h, c, s, z, mu):
-        prim = jnp.maximum(jnp.max(jnp.abs(h), initial=0.0),
-                           jnp.max(jnp.abs(c + s), initial=0.0))
-        return jnp.maximum(jnp.maximum(stat, prim), jnp.max(jnp.abs(s * z - mu), initial=0.0))
-
-    def start(x0):
-        x0, lin_ok = project_start(x0, A_np, b, sz, opt)     # False: A a <= b inconsistent
-        F = F_rare(x0)
-        r, h, c = split(F, x0)
-        J = jnp.sum(r * r)
-        inv_J0 = _OBJECTIVE_SCALE / jnp.where(J > 0, J, 1.0)
-        # slacks pushed into the interior as IPOPT does (bound_push 1e-2)
-        s0 = jnp.maximum(-c, _PUSH * jnp.maximum(1.0, jnp.abs(c)))
-        z0 = _MU0 / s0          # centred: s z = mu0
-        inf = jnp.asarray(jnp.inf, dt)
-        ok = jnp.all(jnp.isfinite(F))
-        theta0 = jnp.sum(jnp.abs(h)) + jnp.sum(jnp.abs(c + s0))
-        lim = jnp.stack([1e-4, 1e4]) * jnp.maximum(1.0, theta0)
-        return IPState(x0, s0, jnp.zeros((ne,), dt), z0, jnp.asarray(_MU0, dt),
-                       jnp.full((_FILTER, 2), jnp.inf, dt), jnp.asarray(0), lim,
-                       jnp.asarray(0.0, dt), jnp.asarray(False), inf, jnp.asarray(-1.0, dt),
-                       jnp.asarray(0), jnp.asarray(0), x0, x0, inf, ~lin_ok, inv_J0,
-                       jnp.asarray(0), jnp.asarray(0), jnp.asarray(False), ~ok | ~lin_ok, ok, inf,
-                       jnp.where(lin_ok, inf, feasibility(F, x0, A, b, sz)), inf)
-
-    def factor(K, delta_last, w_scale):
-        """(Cholesky of K + delta I, delta, ok): IPOPT's inertia-correction schedule. A
-        factor with a squared pivot below 1e-10 w_scale (the Hessian's largest diagonal
-        entry, at least 1) counts as failed: a numerically singular K gives no usable
-        step. (Not relative to K's own diagonal, whose barrier terms z/s grow without bound
-        as mu -> 0 while the null-space curvature stays that of the Hessian.)"""
-        eye = jnp.eye(n, dtype=dt)
-        big = jnp.maximum(jnp.max(jnp.abs(jnp.diag(K))), 1e-300)
-
-        def chol(d):
-            L = jnp.linalg.cholesky(K + d * eye)
-            ok = jnp.all(jnp.isfinite(L)) & (jnp.min(jnp.diag(L)) ** 2 > 1e-10 * w_scale)
-            return L, ok
-
-        L0, ok0 = chol(0.0)
-        d_first = jnp.where(delta_last > 0, jnp.maximum(1e-20, delta_last / 3.0),
-                            1e-4 * jnp.minimum(big, 1.0))
-        grow = jnp.where(delta_last > 0, 8.0, 100.0)
-
-        def cond(c):
-            return ~c[2] & (c[1] < 1e40 * big)
-
-        def body(c):
-            _, d, _ = c
-            d = d * grow
-            L, ok = chol(d)
-            return L, d, ok
-
-        def search():
-            L1, ok1 = chol(d_first)
-            return jax.lax.while_loop(cond, body, (L1, d_first, ok1))
-
-        return jax.lax.cond(ok0, lambda: (L0, jnp.asarray(0.0, dt), ok0), search)
-
-    def step(st: IPState, F, res, H):
-        """One Newton iteration from st.x, where F, the residuals ``res`` and H = W +
-        Jgᵀ Sigma_g Jg are (W the Lagrangian's Hessian, Gauss-Newton part included;
-        Sigma_g = z / s of the nonlinear inequalities g)."""
-        x, s, y, z, mu = st.x, st.s, st.y, st.z, st.mu
-        r, h, c, Jr, Jh, Jc, grad_f, r_d, stat, feas, comp = res
-        # barrier decreases (several in one iteration if the error allows)
-        n_mu = st.n_mu
-        for _ in range(4):
-            dec = (barrier_error(stat, h, c, s, z, mu) <= 10.0 * mu) & (mu > mu_min)
-            mu = jnp.where(dec, jnp.maximum(mu_min, jnp.minimum(0.2 * mu, mu ** 1.5)), mu)
-            n_mu = n_mu + dec
-        tau = jnp.maximum(0.99, 1.0 - mu)
-        H = 0.5 * (H + H.T)
-        Sigma = z / s
-        # W + Jcᵀ Sigma Jc: the g rows' part came with H (from nlp.derivatives), the
-        # affine rows' is added here
-        K = H + A.T @ (Sigma[ni:, None] * A)
-        diag_W = jnp.diag(H) - jnp.sum(Sigma[:ni, None] * Jc[:ni] ** 2, axis=0)
-        if ne:
-            # K + rho JhᵀJh is positive definite iff K is on the null space of Jh (for rho
-            # large enough): the inertia IPOPT asks for, tested by one Cholesky; the
-            # Newton step is the same (rhs shifted by -rho Jhᵀ h, as Jh dx = -h)
-            JhJh = Jh.T @ Jh
-            rho = 1e2 * jnp.maximum(jnp.max(jnp.abs(jnp.diag(K))), 1.0) / jnp.maximum(
-                jnp.max(jnp.diag(JhJh)), 1e-300)
-            K = K + rho * JhJh
-        w_scale = jnp.maximum(jnp.max(jnp.abs(diag_W)), 1.0)
-        L, delta, fac_ok = factor(K, st.delta, w_scale)
-        r_p = c + s
-        r_c = mu - s * z
-
-        def system(L):
-            """(L, K^-1 Jhᵀ, Schur complement on the equalities) for a factor L of K."""
-            if not ne:
-                return L, jnp.zeros((n, 0), dt), jnp.zeros((0, 0), dt)
-            KiJ = jax.scipy.linalg.cho_solve((L, True), Jh.T)          # (n, ne)
-            return L, KiJ, Jh @ KiJ + 1e-12 * jnp.eye(ne, dtype=dt)
-
-        def direction(sysm, r_p, h):
-            """(dx, dy, ds, dz) of the Newton system for primal residuals (r_p, h)."""
-            L, KiJ, Mschur = sysm
-            solve_K = lambda v: jax.scipy.linalg.cho_solve((L, True), v)
-            rhs = -r_d - Jc.T @ ((r_c + z * r_p) / s)
-            if ne:
-                u = solve_K(rhs - rho * (Jh.T @ h))
-                dy = jnp.linalg.solve(Mschur, Jh @ u + h)
-                dx = u - KiJ @ dy
-            else:
-                dy = jnp.zeros((0,), dt)
-                dx = solve_K(rhs)
-            ds = -r_p - Jc @ dx
-            return dx, dy, ds, (r_c - z * ds) / s
-
-        sysm = system(L)
-        dx, dy, ds, dz = direction(sysm, r_p, h)
-        a_max = max_step(s, ds, tau)
-        a_z = max_step(z, dz, tau)
-        # filter line search (Waechter & Biegler 2006): a trial is acceptable if it lowers
-        # the violation theta or the barrier objective enough and is not dominated by an
-        # earlier iterate; near feasibility with a descent direction, Armijo on the
-        # barrier objective instead ("f-type" steps, which do not enter the filter)
-        filt = jnp.where(n_mu > st.n_mu, jnp.inf, st.filt)       # new mu: empty filter
-        theta0, phib0 = measures(F, x, s, mu, st.inv_J0)
-        dphi = grad_f @ dx - mu * jnp.sum(ds / s)
-        theta_min, theta_max = st.theta_lim[0], st.theta_lim[1]
-        switching = (dphi < 0)
-
-        def acceptable(alpha, th, ph):
-            f_type = switching & (alpha * (-dphi) ** 2.3 > theta0 ** 1.1) & (theta0 <= theta_min)
-            armijo = ph <= phib0 + 1e-4 * alpha * dphi
-            suff = (th <= (1.0 - 1e-5) * theta0) | (ph <= phib0 - 1e-8 * theta0)
-            ok = (jnp.where(f_type, armijo, suff) & ~dominated(filt, th, ph) & (th <= theta_max)
-                  & jnp.isfinite(th) & jnp.isfinite(ph))
-            return ok, f_type
-
-        def trial(alpha):
-            xt, stt = x + alpha * dx, s + alpha * ds
-            Ft = F_fn(xt)
-            th, ph = measures(Ft, xt, stt, mu, st.inv_J0)
-            return Ft, xt, stt, th, ph
-
-        F1, xt, stt, th1, ph1 = trial(a_max)
-        full, ftype1 = acceptable(a_max, th1, ph1)
-
-        def soc():
-            """IPOPT's second-order correction of a rejected full step: the same system,
-            the constraint residuals replaced by their values at the trial point (the
-            curvature a linearisation misses, the Maratos effect)."""
-            _, h1, c1 = split(F1, xt)
-            dx2, dy2, ds2, dz2 = direction(sysm, a_max * r_p + (c1 + stt), a_max * h + h1)
-            a2 = max_step(s, ds2, tau)
-            x2, s2 = x + a2 * dx2, s + a2 * ds2
-            th2, ph2 = measures(F_fn(x2), x2, s2, mu, st.inv_J0)
-            ok2, ft2 = acceptable(a_max, th2, ph2)
-            return ok2, ft2, x2, s2, y + a2 * dy2, z + max_step(z, dz2, tau) * dz2
-
-        no_soc = lambda: (jnp.asarray(False), jnp.asarray(False), x, s, y, z)
-        soc_ok, ftype2, x_soc, s_soc, y_soc, z_soc = jax.lax.cond(
-            full | (th1 < theta0), no_soc, soc)
-
-        def ls_cond(c):
-            alpha, ok, _ = c
-            return ~ok & (alpha > 1e-12)
-
-        def ls_body(c):
-            alpha = 0.5 * c[0]
-            _, _, _, th, ph = trial(alpha)
-            return (alpha,) + acceptable(alpha, th, ph)
-
-        alpha, ok, f_type = jax.lax.while_loop(
-            ls_cond, ls_body, (a_max, full | soc_ok, jnp.where(soc_ok, ftype2, ftype1)))
-        # theta-type steps enter the filter
-        filt = jnp.where(f_type, filt, filt.at[st.filt_k].set(
-            jnp.stack([(1.0 - 1e-5) * theta0, phib0 - 1e-8 * theta0])))
-        filt_k = jnp.where(f_type, st.filt_k, (st.filt_k + 1) % filt.shape[0])
-        ls_ok = ok & fac_ok
-        if _DEBUG:
-            jax.debug.print("mu {m} |dx| {a} amax {b} az {c} theta {d} th1 {e} phib {f} ph1 {g} "
-                            "dphi {h} soc {i} ftype {j} alpha {k} ok {l}",
-                            m=mu, a=jnp.max(jnp.abs(dx)), b=a_max, c=a_z, d=theta0, e=th1, f=phib0,
-                            g=ph1, h=dphi, i=soc_ok, j=f_type, k=alpha, l=ls_ok)
-        x_n = jnp.where(soc_ok, x_soc, x + alpha * dx)
-        s_n = jnp.where(soc_ok, s_soc, s + alpha * ds)
-        z_n = jnp.where(soc_ok, z_soc, z + jnp.minimum(alpha, a_z) * dz)
-        z_n = jnp.clip(z_n, mu / (kappa_sigma * s_n), kappa_sigma * mu / s_n)
-        # y is free (no fraction to the boundary): opt.interior_dual_step "full" moves it
-        # by the whole Newton step, IPOPT's alpha_for_y=full (more robust from random
-        # starts, other optima from a = 0: SolverOptions)
-        alpha_y = 1.0 if opt.interior_dual_step == "full" else alpha
-        y_n = jnp.where(soc_ok, y_soc, y + alpha_y * dy)
-        new = st._replace(x=x_n, s=s_n, y=y_n, z=z_n, mu=mu, filt=filt, filt_k=filt_k,
-                          delta=delta,
-                          it=st.it + 1, n_mu=n_mu, stat=stat, feas=feas, comp=comp)
-        # no acceptable step: the restoration phase, from here, with this iterate in the
-        # filter (IPOPT's), at the barrier parameter of this iteration
-        fail_filt = st.filt.at[st.filt_k].set(jnp.stack([theta0, phib0]))
-        enter = st._replace(mu=mu, n_mu=n_mu, resto=jnp.asarray(True), theta_r=theta0,
-                            tau_r=jnp.asarray(-1.0, dt), filt=fail_filt,
-                            filt_k=(st.filt_k + 1) % filt.shape[0],
-                            stat=stat, feas=feas, comp=comp, it=st.it + 1,
-                            resto_it0=st.it + 1)
-        return jax.tree.map(lambda a, o: jnp.where(ls_ok, a, o), new, enter)
-
-    k_act = min(nc, n)
-
-    def certify(res, s, z):
-        """(passed, y, z, stat, comp): the strict tests with least-squares multipliers on
-        the active set the iterate points to (z > s; the k_act = min(nc, n) with the
-        largest z / s), the others zero. Near the end s ~ mu / z makes the barrier
-        system too ill-conditioned for its own multipliers to meet the stationarity test
-        (they stall at ~1e-7 on the trot while x no longer moves); the active set's
-        least-squares problem is well conditioned, and x is certified as it stands."""
-        r, h, c, Jr, Jh, Jc, grad_f, r_d, stat, feas, comp = res
-        score = jnp.where(z > s, z / s, 0.0)
-        top, idx = jax.lax.top_k(score, k_act)
-        on = top > 0
-        M = jnp.concatenate([Jh, Jc[idx] * on[:, None]]).T          # (n, ne + k_act)
-        lam = jnp.linalg.lstsq(M, -grad_f)[0]
-        y_ls = lam[:ne]
-        z_ls = jnp.zeros((nc,), dt).at[idx].set(jnp.where(on, lam[ne:], 0.0))
-        stat_ls, comp_ls = dual_tests(grad_f, grad_f + Jh.T @ y_ls + Jc.T @ z_ls, c, z_ls)
-        ok = (stat_ls <= tol_s) & (comp_ls <= tol_c) & jnp.all(jnp.isfinite(lam))
-        if _DEBUG:
-            jax.debug.print("certify: stat {a} comp {b} n_on {c} stat_ip {d} comp_ip {e} minz {f}",
-                            a=stat_ls, b=comp_ls, c=jnp.sum(on), d=stat, e=comp, f=jnp.min(lam[ne:]))
-        return ok, y_ls, z_ls, stat_ls, comp_ls
-
-    no_al = ALData(jnp.zeros((ne,), dt), jnp.zeros((ni,), dt), jnp.ones((ne,), dt),
-                   jnp.ones((ni,), dt), jnp.asarray(0.0, dt), b)
-
-    def restore(st: IPState, F, JF, finite, S):
-        """One step of the feasibility restoration: the augmented Lagrangian's
-        Levenberg-Marquardt step (:func:`jrider.solver.inner.propose`: Newton on the first
-        try; on the second, Gauss-Newton for _RESTO_GN steps, then Newton) on the
-        violation alone, v = |h|^2/2 +
-        |g+|^2/2 (no objective, no multipliers, unit penalties), the affine limits kept by
-        its QP; its damping grown until v falls. The phase returns
-        to the barrier problem when the point, with slacks s = max(-c, mu/100), has
-        theta <= _RESTORED theta_r (theta where it began) and is acceptable to the filter.
-        Stopped above ``infeasible_violation`` at a stationary point of v (or where no
-        step lowers v by more than rounding), it tries once more from the start, as the
-        augmented Lagrangian does; if that also stops, the verdict is INFEASIBLE at the
-        least-violation point of the two (local infeasibility)."""
-        x, mu = st.x, st.mu
-        lin_viol = lambda x: jnp.max(A @ x - b, initial=0.0)
-        # From where the line search failed: Newton on v (S: its exact curvature's
-        # second-order part, made positive definite by propose), which at an infeasible
-        # point, where [h; g+] stays large, converges where Gauss-Newton crawls. From the
-        # start: Gauss-Newton, as the augmented Lagrangian's restoration. Newton from a = 0
-        # ends at the same local minimum of v (0.027) for every weighting of the n_p = 8
-        # trot, Gauss-Newton at v = 0: with Newton in both tries, 5 of the first 300 of
-        # 1024 log-uniform weightings were declared INFEASIBLE (the seventh session's
-        # augmented Lagrangian converged all 1024); with this, none. But Gauss-Newton
-        # converges only linearly to a stationary point of v > 0, and a verdict needs
-        # one: on the thesis default (n_p = 4) the second try took 136 steps to stop.
-        # So it takes Newton's steps after its first _RESTO_GN, away from a = 0 (twelfth
-        # session): 29 steps there, 154 -> 47 iterations in all, the same verdict and
-        # violation on 64 of 64 log-uniform weightings (9 856 -> 3 008 iterations); at
-        # n_p = 8, 1024 of 1024 weightings end as before, and with every restoration
-        # forced into the second try after one step (_RESTO_CRAWL = 1), 254 of 256 end
-        # as before and none is INFEASIBLE (one MAX_ITERATIONS instead of STALLED, one
-        # converged 2 % lower).
-        curvature = lambda x, F: S          # zero for Gauss-Newton steps (see body)
-        prop = lambda tau: propose(x, F, JF, tau, no_al, A=A_np, m=m, ne=ne,
-                                   qp_max_iter=opt.qp_max_iter, qp_tol=opt.qp_tol,
-                                   ni=ni, kinks_in_qp=True, ineq_pairs=nlp.inequality_pairs,
-                                   curvature=curvature)
-
-        def attempt(tau):
-            pr = prop(tau)
-            xt = x + jnp.where(jnp.isfinite(pr.d), pr.d, 0.0)
-            Ft = F_rare(xt)
-            vt = phi_value(Ft, no_al, m, ne)
-            gain, pred = gain_ratio(pr, vt)
-            ok = jnp.all(jnp.isfinite(pr.d)) & jnp.isfinite(vt) & (
-                ((pred > 0) & (gain > 1e-4))
-                # a step onto the affine limits (the barrier iterates need not keep them)
-                # is taken even where it raises v: the phase works inside them
-                | ((lin_viol(x) > tol_f) & (lin_viol(xt) <= tol_f)))
-            return pr, xt, Ft, vt, gain, ok
-
-        def lm_cond(cr):
-            return ~cr[-1] & (cr[0] < 1e16)
-
-        def lm_body(cr):
-            tau, nielsen = nielsen_update(cr[0], cr[1], False, 0.0)
-            return (tau, nielsen) + attempt(tau)
-
-        tau0 = jnp.where(st.tau_r > 0, st.tau_r, opt.damping_init)
-        tau, nielsen, pr, xt, Ft, vt, gain, ok = jax.lax.while_loop(
-            lm_cond, lm_body, (tau0, jnp.asarray(2.0, dt)) + attempt(tau0))
-        tau_n, _ = nielsen_update(tau, nielsen, True, gain)
-        v = pr.phi
-        x_n = jnp.where(ok, xt, x)
-        F_n = jnp.where(ok, Ft, F)
-        _, h_n, c_n = split(F_n, x_n)
-        s_n = jnp.maximum(-c_n, 1e-2 * mu)
-        th, ph = measures(F_n, x_n, s_n, mu, st.inv_J0)
-        # the violation itself, for the return test: theta at s_n also counts c + s_n =
-        # mu/100 for every constraint within mu/100 of active, a floor that a point with
-        # several active constraints never gets under (n_p = 8 weighting 38: theta 2.7e-3
-        # at |h| ~ 5e-8, against 6.5e-4 to return; the phase then stalled)
-        th_v = jnp.sum(jnp.abs(h_n)) + jnp.sum(jnp.maximum(c_n, 0.0))
-        feas_n = feasibility(F_n, x_n, A, b, sz)
-        # stationary: no step lowers v by more than rounding, or v's projected gradient
-        # (the QP's affine multipliers included) vanishes
-        stationary = finite & ((~ok) | (v - vt <= 1e-12 * v) | (pr.stat <= tol_s))
-        stuck = stationary & (feas_n > opt.infeasible_violation)
-        # stopped at or below infeasible_violation but above the tolerance: a precision
-        # limit (v ~ 1e-16 is rounding) or a shallow local minimum of v, not a verdict (as
-        # in the augmented Lagrangian): STALLED, and "auto" asks the augmented Lagrangian
-        undecided = stationary & (feas_n <= opt.infeasible_violation) & (feas_n > tol_f)
-        # Entered at a feasible point, where the line search failed because the barrier
-        # problem's own multipliers no longer give a usable step (x nearly stationary):
-        # returning with fresh multipliers only repeated the failure (n_p = 8, 3 of the
-        # first 300 log-uniform weightings: one barrier iteration and one restoration
-        # step in turn until the cap). It ends the loop as STALLED, and the KKT-Newton
-        # polish (interior_point) tries to certify the point. Entered infeasible and
-        # feasible now, it returns to the barrier problem, acceptable or not.
-        feasible_here = stationary & (feas_n <= tol_f)
-        done_feasible = feasible_here & (st.feas <= tol_f)
-        back = finite & ~done_feasible & (
-            (ok & (th_v <= _RESTORED * st.theta_r) & ~dominated(st.filt, th, ph)) | feasible_here)
-        better = feas_n < st.best_feas
-        best_x = jnp.where(better, x_n, st.best_x)
-        best_feas = jnp.minimum(feas_n, st.best_feas)
-        # A first try that has not returned after _RESTO_CRAWL steps crawls (damping ~1e8,
-        # v falling by 1e-11 of itself per step: n_p = 8 weightings 38 and 202, 250-380
-        # steps): it goes on from the start, as a stationary one would. Not the second
-        # try: a verdict needs a stationary point.
-        crawl = (st.resto_try == 0) & (st.it + 1 - st.resto_it0 >= _RESTO_CRAWL)
-        again = (stuck | crawl) & (st.resto_try == 0) & ~back
-        verdict = stuck & (st.resto_try == 1)
-        if _DEBUG:
-            jax.debug.print("resto {t}: v {a} vt {b} tau {c} gain {d} th {e} theta_r {f} back {g} "
-                            "stuck {h} stat {i}", t=st.resto_try, a=v, b=vt, c=tau, d=gain, e=th,
-                            f=st.theta_r, g=back, h=stuck, i=pr.stat)
-        out = st._replace(x=jnp.where(again, st.x_start, jnp.where(verdict, best_x, x_n)),
-                          tau_r=jnp.where(again, -1.0, tau_n), it=st.it + 1,
-                          resto_it0=jnp.where(again, st.it + 1, st.resto_it0),
-                          resto_try=st.resto_try + again, best_x=best_x, best_feas=best_feas,
-                          infeasible=verdict,
-                          failed=verdict | undecided | done_feasible | ~finite,
-                          finite=finite,
-                          feas=jnp.where(verdict, best_feas, jnp.where(done_feasible, feas_n, st.feas)))
-        returned = out._replace(s=s_n, z=jnp.clip(mu / s_n, 0.0, 1e3), y=jnp.zeros_like(st.y),
-                                resto=jnp.asarray(False), resto_try=jnp.asarray(0),
-                                delta=jnp.asarray(0.0, dt))
-        return jax.tree.map(lambda a, o: jnp.where(back, a, o), returned, out)
-
-    def body(st: IPState) -> IPState:
-        # (the second restoration try's first _RESTO_GN steps are Gauss-Newton: no
-        # second-order part)
-        gauss_newton = st.resto & (st.resto_try == 1) & (st.it - st.resto_it0 < _RESTO_GN)
-
-        def weights(F):
-            """(w, d) of nlp.derivatives: w weights the second order, of the Lagrangian or
-            (restoring) of the violation; d the Gram part JFᵀ diag(d) JF, which the
-            barrier iteration's matrix takes: 2/J0 on the residuals, z/s on the
-            nonlinear inequalities (none for the restoration, which builds its own)."""
-            w = jnp.where(st.resto, second_order_weights(F, no_al, m, ne),
-                          jnp.concatenate([2.0 * st.inv_J0 * F[:m], st.y, st.z[:ni]]))
-            w = jnp.where(gauss_newton, 0.0, w)
-            d = jnp.concatenate([jnp.full((m,), 2.0 * st.inv_J0), jnp.zeros((ne,), dt),
-                                 st.z[:ni] / st.s[:ni]])
-            return jax.lax.stop_gradient(w), jnp.where(st.resto, 0.0, d)
-
-        # one call site for both phases (each call site compiles on its own)
-        F, JF, H = nlp.derivatives(st.x, p, weights)
-        finite = jnp.all(jnp.isfinite(F)) & jnp.all(jnp.isfinite(JF))
-        return jax.lax.cond(st.resto, lambda: restore(st, F, JF, finite, H),
-                            lambda: optimise(st, F, JF, finite, H))
-
-    def optimise(st: IPState, F, JF, finite, H) -> IPState:
-        res = residuals(F, JF, st.x, st.s, st.y, st.z, st.inv_J0)
-        stat, feas, comp = res[-3:]
-        conv = (stat <= tol_s) & (feas <= tol_f) & (comp <= tol_c)
-        here = st._replace(stat=stat, feas=feas, comp=comp, converged=conv & finite,
-                           failed=~finite, finite=finite)
-        if nc:
-            fail = lambda: (jnp.asarray(False), st.y, st.z, stat, comp)
-            ok_ls, y_ls, z_ls, stat_ls, comp_ls = jax.lax.cond(
-                ~conv & finite & (feas <= tol_f), lambda: certify(res, st.s, st.z), fail)
-            here = jax.tree.map(
-                lambda a, o: jnp.where(ok_ls, a, o),
-                here._replace(y=y_ls, z=jnp.maximum(z_ls, 0.0), stat=stat_ls, comp=comp_ls,
-                              converged=jnp.asarray(True)), here)
-            conv = conv | ok_ls
-        return jax.lax.cond(conv | ~finite, lambda: here, lambda: step(here, F, res, H))
-
-    def cond(st: IPState):
-        return ~st.converged & ~st.failed & (st.it < opt.interior_max_iter)
-
-    def finish(st: IPState) -> Solution:
-        F = F_rare(st.x)
-        r, h, c = split(F, st.x)
-        J0 = 1.0 / st.inv_J0
-        # strict first-order test at the final point (the loop's last residuals are at st.x
-        # when it stopped on its test; after the cap they are one step behind)
-        sol = Solution(
-            params=st.x, objective=jnp.sum(r * r), residual=r,
-            multipliers_eq=J0 * st.y, multipliers_ineq=J0 * st.z[:ni],
-            multipliers_linear=J0 * st.z[ni:],
-            max_violation=jnp.maximum(st.feas, 0.0), kkt=KKT(st.stat, st.feas, st.comp),
-            active_ineq=(c[:ni] >= -opt.active_tol) | (st.z[:ni] > st.s[:ni]),
-            active_linear=(c[ni:] >= -opt.active_tol) | (st.z[ni:] > st.s[ni:]),
-            cost_scale=J0, outer_iterations=st.n_mu, inner_iterations=st.it,
-            status=jnp.where(st.converged, int(Status.CONVERGED),
-                             jnp.where(~st.finite, int(Status.NON_FINITE),
-                             jnp.where(st.infeasible, int(Status.INFEASIBLE),
-                                       jnp.where(st.failed, int(Status.STALLED),
-                                                 int(Status.MAX_ITERATIONS))))))
-        return sol, LoopEnd(st.x, st.s, st.y, st.z, st.inv_J0)
-
-    def polish(st: LoopEnd, sol: Solution) -> Solution:
-        """The KKT-Newton polish (:func:`jrider.solver.polish.kkt_polish`) of a loop that
-        stopped undecided (STALLED, MAX_ITERATIONS) at a nearly feasible point, on the
-        active set and with the multipliers of the least-squares certificate there:
-        CONVERGED if Newton's method meets the strict tests, the solution unchanged
-        otherwise (then "auto" asks the augmented Lagrangian)."""
-        F, JF = nlp.stack_and_jacobian_compact(st.x, p)
-        res = residuals(F, JF, st.x, st.s, st.y, st.z, st.inv_J0)
-        _, y_ls, z_ls, _, _ = certify(res, st.s, st.z)
-        J0 = sol.cost_scale
-        on = z_ls != 0
-        cand = sol._replace(multipliers_eq=J0 * y_ls, multipliers_ineq=J0 * z_ls[:ni],
-                            multipliers_linear=J0 * z_ls[ni:], active_ineq=on[:ni],
-                            active_linear=on[ni:])
-        return kkt_polish(nlp, cand, p, opt)
-
-    return start, body, cond, finish, polish
+    return _polish(context(nlp, p, opt), end, sol)
