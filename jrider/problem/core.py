@@ -16,6 +16,13 @@ torques: its w_1 is CS1 and w_10 is A.)
 Everything a sweep varies is a leaf of :class:`ProblemParams` (weights, boundary posture,
 rates, limits, the rider model, the saddle motion): the compiled functions take it as an
 argument, so new values never recompile.
+
+This module holds the problem's public face (ProblemParams, Problem, the builders
+:func:`sitting_trot` and :func:`sudden_stop`, :func:`limit_violations`). The functions of
+(a, p) are in :mod:`jrider.problem.functions`, the closed-form derivatives of [r; h; g]
+in :mod:`jrider.problem.derivatives` (with the joint-block products of
+:mod:`jrider.problem.blocks`), the angles and inverse dynamics at static times in
+:mod:`jrider.problem.trajectory`; :func:`_build` binds them to one problem's static data.
 """
 from __future__ import annotations
 

@@ -384,7 +384,7 @@ class PiecewisePolynomial:
     continuity:  d_c, derivatives continuous at the interior knots, 0 <= d_c < d_p (thesis 2).
     boundary:    one kind for every joint or a sequence of n_joints (str or Boundary, see
                  :class:`Boundary`; thesis: "fixed_periodic").
-    n_joints:    n_j (10 for the rider, order of DESIGN.md).
+    n_joints:    n_j (10 for the rider, in jrider.physics.model.JOINT_NAMES order).
 
     Frozen and hashable on these fields only (numpy members are derived), so it can be a
     static argument of ``jax.jit``; ``dataclasses.replace(spec, n_pieces=8)`` rebuilds.

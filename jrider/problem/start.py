@@ -3,15 +3,13 @@
     start = coarse_start(problem)                 # solve the 4-piece problem, project it
     sol = jrider.solve(problem, x0=start.params)
 
-The trot has several local optima, and which one a solve reaches depends on its start
-(DESIGN.md, solver notes). From a = 0 the interior point at 12 pieces crawls for about
-100 short steps before it speeds up, and ends at higher optima than from the projection of
-the thesis' 4-piece solution (a trajectory with one parameter a joint). Measured in the
-fourteenth session (log-uniform weightings, ``docs/solver.md``): at 12 pieces the coarse
-start ended lower on 16 of 16 (median -3.4 %) in 77 iterations instead of 195; at 8 pieces
-lower on 13 of 32 (median +1.1 %, mean -4.5 %) in 47 iterations instead of 60. Hence an
+The trot has several local optima, and which one a solve reaches depends on its start.
+From a = 0, the interior point on a fine parameterisation (12 pieces) takes many short
+steps before it speeds up, and tends to end at higher optima than from the projection of
+the coarse problem's solution (the thesis' 4 pieces: one parameter a joint). With 8
+pieces the coarse start ends lower on fewer than half of the weightings, so it is an
 explicit choice, not the default of :func:`jrider.solve` (``jrider trot`` uses it from 12
-pieces).
+pieces; ``python benchmarks/solver.py --coarse`` compares the two starts).
 """
 from __future__ import annotations
 
@@ -40,7 +38,7 @@ class CoarseStart(NamedTuple):
               the problem's pieces (exactly the same angles when the pieces nest).
     problem:  the coarse Problem (same params, grid rule, constraints).
     solution: the coarse problem's Solution. Any status gives a start: the thesis' 4-piece
-              trot is INFEASIBLE, and its least-violation point is the start measured.
+              trot is INFEASIBLE, and its least-violation point is a good start.
     """
 
     params: jnp.ndarray
