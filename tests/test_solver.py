@@ -427,8 +427,8 @@ def _slsqp(nlp, x0):
     return r.x, float(r.fun), viol
 
 
-# the interior point alone stalled on this one (after 6 iterations) before it had a
-# restoration phase (eighth session); it now converges in 16, the same optimum as the AL's
+# the interior point needs its restoration phase on this one (without it, it stalls after
+# 6 iterations); with it, it converges to the same optimum as the augmented Lagrangian
 @pytest.mark.parametrize("method", ["auto", "augmented_lagrangian"])
 def test_against_slsqp_random_nonconvex(method):
     nlp = _random_problem()

@@ -1,4 +1,4 @@
-"""The solver on the rider problems themselves (issue 5, "Must show"): the sitting trot at
+"""The solver on the rider problems themselves: the sitting trot at
 n_p = 8 converges to a local optimum that SLSQP, started there, cannot improve; the
 thesis default (n_p = 4) is reported infeasible no worse than SLSQP's best; a weighting
 on which the augmented Lagrangian stalls in a locally infeasible region is rescued by the
@@ -49,8 +49,8 @@ def trot8():
 
 
 def test_trot_np8_interior_point_is_no_worse_than_the_augmented_lagrangian(trot8):
-    # both from a = 0: the interior point's optimum (976 905 in the sixth session) is no
-    # higher than the augmented Lagrangian's (983 694); IPOPT from a = 0: 996 381
+    # both from a = 0: the interior point's optimum (976 905) is no higher than the
+    # augmented Lagrangian's (983 779); IPOPT from a = 0: 996 381
     problem, sol = trot8
     al = jrider.solve(problem, options=SolverOptions(method="augmented_lagrangian"))
     assert int(al.status) == Status.CONVERGED, al.status_name
@@ -99,8 +99,8 @@ def _first_order(nlp, sol):
 
 def test_interior_point_certifies_where_its_own_multipliers_stall(trot8):
     # Member 0 of the 16 log-uniform weightings: the interior point's x stops moving
-    # (|dx| ~ 1e-12) while its barrier multipliers leave the stationarity at 9e-8 (the
-    # sixth session: STALLED after 77 iterations, then the augmented Lagrangian). The
+    # (|dx| ~ 1e-12) while its barrier multipliers leave the stationarity at 9e-8 (with
+    # them alone it would stall and leave the point to the augmented Lagrangian). The
     # least-squares multipliers of the active set certify it; checked here against the
     # NLP's own derivatives.
     problem, _ = trot8
@@ -116,17 +116,15 @@ def test_interior_point_certifies_where_its_own_multipliers_stall(trot8):
 
 @pytest.mark.parametrize("member", [105, 38])
 def test_interior_point_ends_a_feasible_stall_with_the_kkt_polish(trot8, member):
-    # Members of the 1024 log-uniform weightings (seed 0) that the eighth session's
-    # interior point did not decide. 105: the line search kept failing at a feasible,
-    # nearly stationary point (certificate at 4.6e-8); each restoration returned at once
-    # with fresh multipliers, until the cap (MAX_ITERATIONS at 500). Now that stall ends
-    # the loop and Newton's method on the certificate's active set certifies the point.
-    # 38: the restoration's first try crawled for 380 steps, then STALLED; now it starts
-    # again from the start after 100 and the solve converges. Checked against the NLP's
-    # own derivatives. (Since the tenth session's objective scale, 2 |r|^2 / J0, 105 still
-    # ends its loop STALLED at a feasible point, 96 iterations, and is polished; 38
-    # converges in 57 iterations without a restoration, so the crawl restart is not
-    # exercised here any more.)
+    # Members of the 1024 log-uniform weightings (seed 0) that the loop alone leaves
+    # undecided or nearly so. 105: the line search keeps failing at a feasible, nearly
+    # stationary point (certificate at 4.6e-8), where a restoration with fresh
+    # multipliers would only return at once; that stall ends the loop STALLED and
+    # Newton's method on the certificate's active set certifies the point. 38: a
+    # restoration's first try can crawl; one that has not returned after 100 steps
+    # starts again from the start (at the objective scale 2 |r|^2 / J0 this member
+    # converges without a restoration, so the restart is not exercised here). Checked
+    # against the NLP's own derivatives.
     problem, _ = trot8
     w = log_uniform_weights(1024, low=0.1, high=10.0, seed=0)[member]
     nlp = dataclasses.replace(problem.nlp, params=problem.params.replace(weights=jax.numpy.asarray(w)))
@@ -144,8 +142,7 @@ def test_host_side_polish_is_the_traced_polish(trot8):
     # needs it; traced (sweep, jit, vmap), it is a lax.cond in the solve's program. Member
     # 105 ends the loop STALLED at a feasible point: both must give the same Solution.
     # (x0 and params are the jit's arguments: closed-over constants would be folded into
-    # the program and change its rounding; at the ninth session's objective scale, 183
-    # iterations instead of 175.)
+    # the program and change its rounding, and with it the iterates.)
     from jrider.solver import _interior_unpolished_jit, _Structure
     from jrider.solver.interior import needs_polish
     problem, _ = trot8
@@ -169,8 +166,8 @@ def trot12():
 
 
 def test_trot_np12_interior_point_restores_feasibility_and_converges(trot12):
-    # 90 parameters from a = 0: the filter line search fails twice far from feasibility
-    # (theta ~ 10 after 101 iterations, the seventh session's STALLED); each time the
+    # 90 parameters from a = 0: the filter line search fails far from feasibility
+    # (theta ~ 10 after 101 iterations, where a method without restoration stalls); the
     # restoration phase lowers the violation and hands back to the barrier problem.
     # Checked against the NLP's own derivatives, not the solver's residuals.
     problem, sol = trot12
@@ -184,7 +181,7 @@ def test_trot_np12_from_the_coarse_start_converges_lower_in_fewer_iterations(tro
     # jrider.coarse_start: the thesis' 4-piece problem (INFEASIBLE: no point meets every
     # limit) solved and its least-violation angles projected onto 12 pieces, exactly, as
     # 4 pieces nest in 12. From there the interior point skips the crawl it makes from
-    # a = 0 (fourteenth session: J 951 240 in 77 iterations against 982 328 in 186)
+    # a = 0 (J 951 240 in 77 iterations against 982 328 in 186)
     problem, sol0 = trot12
     opt = SolverOptions(method="interior")
     start = jrider.coarse_start(problem, options=opt)
@@ -225,8 +222,8 @@ def test_thesis_default_is_infeasible_no_worse_than_slsqp():
         assert int(sol.status) == Status.INFEASIBLE, sol.status_name
         assert float(sol.max_violation) <= viol_slsqp, (float(sol.max_violation), viol_slsqp)
         # the verdict needs a stationary point of the violation: the second restoration
-        # try reaches it by Newton steps once its Gauss-Newton start is done (twelfth
-        # session: 47 iterations in all; 154-183 with Gauss-Newton throughout)
+        # try reaches it by Newton steps once its Gauss-Newton start is done (47
+        # iterations in all; 154-183 with Gauss-Newton throughout)
         assert int(sol.inner_iterations) < 100, int(sol.inner_iterations)
 
 
@@ -251,7 +248,7 @@ def test_restoration_from_the_start_rescues_a_stalled_weighting(trot8):
 def test_full_dual_step_converges_where_the_primal_step_gave_a_false_verdict(trot8):
     # Random start 10 of 16 (feasible_starts, seed 0, spread 0.5), n_p = 8: with the
     # equality multipliers moved by the primal step length (the default) the interior point
-    # ends INFEASIBLE after 417 iterations (thirteenth session), though feasible points
+    # ends INFEASIBLE after 417 iterations, though feasible points
     # exist; with the whole Newton step for y (IPOPT's alpha_for_y=full) it converges in
     # about 50 and passes the strict first-order tests.
     from jrider.sweep.multistart import feasible_starts

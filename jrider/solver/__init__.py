@@ -1,10 +1,18 @@
 """jrider's constrained least-squares solver: an interior-point method (IPOPT's algorithm)
-with the augmented Lagrangian (see DESIGN.md) as its fallback and infeasibility judge.
+with the augmented Lagrangian as its fallback.
 
     sol = solve(nlp, x0=None, params=None, options=SolverOptions(...))
 
-``solve`` is jit-compiled per (NLP object, options) and may itself be called under
+``solve`` is jit-compiled per (NLP structure, options) and may itself be called under
 ``jax.jit`` / ``jax.vmap`` (over x0 and/or params).
+
+Modules: :mod:`~jrider.solver.interior` (the interior point), :mod:`~jrider.solver.outer`
+and :mod:`~jrider.solver.inner` (the augmented Lagrangian's outer loop and inner
+Levenberg-Marquardt iteration), :mod:`~jrider.solver.polish` (the KKT-Newton polish),
+and their shared parts: :mod:`~jrider.solver.common` (sizes, feasibility, fraction to
+the boundary), :mod:`~jrider.solver.qp` (the step QP, the projected start),
+:mod:`~jrider.solver.lm` (the projected Levenberg-Marquardt step); the problem
+(:mod:`~jrider.solver.nlp`), the options and the result.
 """
 from __future__ import annotations
 
@@ -103,9 +111,8 @@ def solve(nlp, *, x0=None, params=None, options: SolverOptions | None = None) ->
 
     Called with concrete arrays, the interior point's end-of-loop KKT polish is compiled
     as a program of its own, only by a solve whose loop ends undecided and nearly feasible
-    (results bit-identical to the traced path, which keeps it in the program). At n_p = 4
-    that takes 19 % off the compile of the loop's program (64.2 s -> 51.9 s, lowering
-    included, tenth session's slower 2-core CPU, median of 2).
+    (results bit-identical to the traced path, which keeps it in the program): most
+    solves then compile only the loop's program.
     """
     nlp = getattr(nlp, "nlp", nlp)          # a jrider Problem carries its NLP
     options = SolverOptions() if options is None else options

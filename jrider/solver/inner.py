@@ -7,15 +7,14 @@ The step's model is Gauss-Newton, optionally with a second-order part
 Dennis-Gay-Welsch secant estimate S of the residuals' and constraints' curvature built
 from the Jacobians the step computes anyway (no extra evaluation, no extra trace); each
 step then uses Gauss-Newton or Gauss-Newton + S, whichever predicted the last step
-better, as NL2SOL does. The loop state is :class:`jrider.solver.outer.LoopState`.
+better, as NL2SOL does. The loop state is :class:`jrider.solver.al_state.LoopState`.
 """
 from __future__ import annotations
-
-from typing import TYPE_CHECKING
 
 import jax
 import jax.numpy as jnp
 
+from jrider.solver.al_state import Context, LoopState
 from jrider.solver.common import feasibility
 from jrider.solver.lm import (
     ALData,
@@ -28,9 +27,6 @@ from jrider.solver.lm import (
     second_order_weights,
 )
 from jrider.solver.result import Status
-
-if TYPE_CHECKING:
-    from jrider.solver.outer import Context, LoopState
 
 
 def step_data(st: LoopState, b) -> ALData:

@@ -49,10 +49,9 @@ class NLP:
                 rather than to run fast, or None (then ``stack``). The solver uses it
                 where compile time dominates run time: second derivatives and the few
                 evaluations of the KKT-Newton acceleration. (jrider's problems give
-                None since the eleventh session: their ``stacked`` is itself the
-                compact form, the inverse dynamics on whole link arrays, which with
-                reverse-mode Jacobians runs as fast as the link-by-link walk and
-                compiles in a fraction of its time.)
+                None: their ``stacked`` is itself the compact form, the inverse
+                dynamics on whole link arrays, which with reverse-mode Jacobians runs as
+                fast as a link-by-link walk and compiles in a fraction of its time.)
     stacked_hessian: (a, p, w) -> (n, n), the Hessian of w·[r; h; g] in a, or None (then
                 ``jax.hessian`` of w·``stack_compact``). Give it when the structure makes
                 second derivatives cheaper than n tangents of a gradient (jrider's

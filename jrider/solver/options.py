@@ -23,33 +23,25 @@ class SolverOptions:
                           MAX_ITERATIONS, NON_FINITE), the augmented Lagrangian from the
                           same start (the Solution is then the augmented Lagrangian's, its
                           counts included). "interior": the interior point alone.
-                          "augmented_lagrangian": the augmented Lagrangian alone (the only
-                          method before the sixth session). Default by measurement on the
-                          n_p = 8 trot from a = 0 (2-core CPU, one run of
-                          benchmarks/solver.py, seventh session): interior 65 Newton
-                          iterations, 0.31 s warm, J = 976 905.05; augmented Lagrangian 3
-                          outer / 600 inner, 2.1 s, J = 983 694.23; IPOPT 1.26 s,
-                          J = 996 381.22. Under ``jit`` or
-                          ``vmap`` of :func:`jrider.solver.solve` "auto" traces both
-                          methods (the fallback is a ``lax.cond``, a select under vmap: the
-                          augmented Lagrangian then runs for every member); called on
-                          concrete arrays it runs and compiles the fallback only when needed.
+                          "augmented_lagrangian": the augmented Lagrangian alone. The
+                          interior point is the default because on the trot it reaches
+                          optima as low as the augmented Lagrangian's in a fraction of
+                          its iterations and time. Under ``jit`` or ``vmap`` of
+                          :func:`jrider.solver.solve` "auto" traces both methods (the
+                          fallback is a ``lax.cond``, a select under vmap: the augmented
+                          Lagrangian then runs for every member); called on concrete
+                          arrays it runs and compiles the fallback only when needed.
     interior_dual_step:   how far the interior point's equality multipliers y move along
                           their Newton direction: "primal" (default; the primal step length,
                           as IPOPT's alpha_for_y default) or "full" (the whole step, IPOPT's
-                          alpha_for_y=full). Measured, thirteenth session, interior point
-                          alone: from random starts (jrider.sweep.feasible_starts, seed 0)
-                          "full" converged 32/32 at n_p = 8 (primal: 28/32) and 45/48 at
-                          n_p = 12 (43/48) in 30-35 % fewer iterations, with the same best
-                          objective over the starts; from a = 0 it reaches other optima
-                          (the default trot, n_p = 8: J = 1 038 868 against 976 905), hence
-                          not the default. For a multistart, ``multistart(problem,
-                          options=SolverOptions(interior_dual_step="full"))``: 16 starts at
-                          n_p = 8 took 4.55 s against 9.09 s (16/16 feasible against
-                          15/16, same best J); at n_p = 12, 125.9 s against 102.4 s (one
-                          start still fell back to the augmented Lagrangian).
+                          alpha_for_y=full). "full" converges from more random starts, in
+                          fewer iterations, with the same best objective over the starts,
+                          so it suits a multistart (``multistart(problem,
+                          options=SolverOptions(interior_dual_step="full"))``); from a = 0
+                          it reaches other, higher optima of the trot, hence not the
+                          default.
     interior_max_iter:    Newton iterations of the interior-point method, restoration
-                          steps included (the 90-parameter trot from a = 0 needs 179).
+                          steps included.
 
     Outer (augmented-Lagrangian) loop:
 
@@ -59,9 +51,8 @@ class SolverOptions:
     penalty_growth:       factor applied to a constraint's penalty when its violation did
                           not fall by ``violation_decrease``.
     violation_decrease:   required ratio new/old violation (0.25: fall by 4x).
-    penalty_max:          penalty cap (1e4: on the n_p = 8 trot a cap of 1e6 left the
-                          inner problems worse conditioned, stationarity 3.5e-4 vs 1.8e-5
-                          after 40 outer iterations, same objective).
+    penalty_max:          penalty cap (1e4: a higher cap leaves the inner problems worse
+                          conditioned, with no lower objective).
     multiplier_max:       safeguarding box |lam| <= max, 0 <= mu <= max (scaled units).
     inner_tol_init:       first inner tolerance (relative, like tol_stationarity); it is
                           multiplied by ``inner_tol_decrease`` every outer iteration, down
@@ -69,13 +60,13 @@ class SolverOptions:
     infeasible_patience:  outer iterations without a 1% fall of the best violation, with
                           every violated constraint's penalty at its cap, before INFEASIBLE.
     infeasible_violation: ... and only if that best violation exceeds this: then the
-                          feasibility restoration starts (below). A violation
-                          stuck below it is an inner solve that stopped short, not
-                          infeasibility: the solve goes on (MAX_ITERATIONS if it never
-                          converges). 1e-3: the 90-parameter trot stalled at 1.8e-5 for
-                          3 outer iterations and was wrongly called INFEASIBLE with the
-                          old threshold 1e3 * tol_feasibility; the infeasible thesis default
-                          stops at 0.74.
+                          feasibility restoration starts (below). A violation stuck below
+                          it is an inner solve that stopped short, not infeasibility: the
+                          solve goes on (MAX_ITERATIONS if it never converges). 1e-3 lies
+                          well above the violations at which feasible trot problems stall
+                          for a few outer iterations (~1e-5) and well below those of
+                          infeasible ones (~0.5). The interior point's restoration uses the
+                          same threshold for its verdict.
     feasibility_restoration: when the augmented Lagrangian is stuck as above, minimise the
                           violation alone (|h|^2/2 + |g+|^2/2 under A a <= b), first from
                           its point, then, if that fails, from the start: INFEASIBLE only
@@ -83,18 +74,16 @@ class SolverOptions:
                           of the violation, or with less than 1 % fall per round of
                           ``max_inner`` steps); otherwise the augmented Lagrangian goes on
                           from the restored point (from the start's afresh) and that solve
-                          never reports INFEASIBLE. On one of 16 log-uniform weightings of
-                          the n_p = 8 trot this turned a false INFEASIBLE (violation 2.2e-3)
-                          into CONVERGED (J 224 229, below IPOPT's 247 273 from the same
-                          start). False: the verdict as soon as it is stuck (before the
-                          fifth session).
+                          never reports INFEASIBLE. A stall of the augmented Lagrangian
+                          only shows a stationary point of the augmented Lagrangian, which
+                          a feasible problem can have too. False: the verdict as soon as it
+                          is stuck.
 
     Inner loop:
 
     inner_method:  "lm": projected Levenberg-Marquardt on the stacked augmented-Lagrangian
                    residual; the affine limits A a <= b are kept exactly by a small dense QP
-                   per step. (The only method so far: an L-BFGS inner method for large n
-                   is not implemented; at n <= 100 the dense step is cheap.)
+                   per step (at n <= 100 the dense step is cheap; the only method).
     hessian:       model Hessian of the inner step: "gauss_newton" (2 JRᵀJR only),
                    "constraints" (+ the PHR-multiplier-weighted constraint Hessians, by
                    :meth:`NLP.hessian` of lam.h + mu.g: the curvature that decides a
@@ -105,16 +94,9 @@ class SolverOptions:
                    evaluation, no extra trace; each step uses GN or GN+S, whichever
                    predicted the last step better, as NL2SOL does). Made positive
                    definite by the absolute values of its eigenvalues if needed.
-                   Default "secant", by measurement on the trot: at n_p = 8 it reached
-                   J = 983 779 where GN was at 985 644 after 15 outer iterations; "exact"
-                   (compile 28 s, n_p = 8) was at J = 1.16e6 after 10 outer iterations of
-                   50 inner, and "constraints" (compile 58 s, n_p = 12) ended at
-                   J = 1.07e6 after 40, where "secant" reached 1.03e6. Rerun in the
-                   fourth session with the compact second derivatives (NLP.stacked_compact,
-                   compile 27 s for both at n_p = 8): "exact" CONVERGED at J = 1 048 413
-                   after 5 outer / 592 inner iterations (8.0 s), "constraints" at 1 048 731
-                   after 4 / 432 (7.4 s), "secant" in that run at 983 694 after 3 / 600 (3.4 s): the
-                   exact models need as many inner iterations and end higher.
+                   Default "secant": on the trot it reaches lower optima than
+                   Gauss-Newton, in fewer inner iterations and less time than the exact
+                   models, which also compile second derivatives.
     damping:       "marquardt" (tau * diag(H), each coordinate damped by its own
                    curvature) or "levenberg" (tau * max(diag H) * I).
     damping_init:  initial relative LM damping.
@@ -123,16 +105,9 @@ class SolverOptions:
                    linearised inside the max, the kinks kept: the QP decides which rows
                    the step switches on or off) or "active" (Gauss-Newton curvature of the
                    rows active at the current point only, the kinks ignored). Default
-                   "piecewise", by measurement on the trot from a = 0 (2-core CPU; times
-                   from separate runs on a noisy machine, the iteration counts are what
-                   decides): n_p = 12 (90 parameters) CONVERGED after 9 outer / 1800
-                   inner iterations, 40 s, where "active" stopped at MAX_ITERATIONS after
-                   40 outer, 92 s; n_p = 8 CONVERGED both, 3 / 600 vs 4 / 757 iterations
-                   (2.9 s vs 3.0 s), at two different local optima (983 779 vs 982 969;
-                   IPOPT from a = 0: 996 381); the thesis' n_p = 4 INFEASIBLE both at
-                   violation 0.74, 5 / 268 vs 5 / 104 iterations (0.45 s vs 0.19 s). In a
-                   sweep of 4 weightings at n_p = 8 it converged all 4 where "active"
-                   called one falsely INFEASIBLE.
+                   "piecewise": the model is exact across the kinks a step crosses, and
+                   on the trot it converges where "active" crawls to MAX_ITERATIONS or
+                   calls a feasible weighting INFEASIBLE.
     kink_margin:   ("active" only) inequalities with g + mu/rho > -kink_margin enter the model Hessian
                    (0: only those inside the penalty's active region).
     damping_max:   relative damping at which the inner solve gives up (no descent left).
@@ -145,10 +120,10 @@ class SolverOptions:
                    Hessian of the Lagrangian, tried after every outer iteration (ALGENCAN
                    practice); a point that passes the same first-order tests (and has
                    multipliers >= 0) ends the solve as CONVERGED, otherwise the augmented
-                   Lagrangian goes on from where it was. 0 disables it (and its Hessian
-                   compile). On the n_p = 8 trot it certifies after 3 outer iterations
-                   (2.9 s warm) where the augmented Lagrangian alone stalls at
-                   stationarity ~1e-5 after 40.
+                   Lagrangian goes on from where it was. The interior point uses the same
+                   steps to polish an undecided, nearly feasible end. 0 disables it (and
+                   its Hessian compile). It certifies points at which the augmented
+                   Lagrangian alone stalls short of the stationarity tolerance.
     """
 
     tol_stationarity: float = 1e-8

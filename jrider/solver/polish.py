@@ -1,29 +1,31 @@
-"""Newton's method on the KKT system of the active set: the "acceleration" step.
+"""Newton's method on the KKT system of the active set: the KKT-Newton polish.
 
-ALGENCAN accelerates its augmented Lagrangian the same way. Once the outer loop has
-identified the active constraints, the first-order conditions of the scaled problem
+ALGENCAN accelerates its augmented Lagrangian this way. Once the active constraints are
+known, the first-order conditions of the scaled problem
 
     grad f~(x) + C(x)^T (m * nu) = 0,    m * c(x) = 0,    (1 - m) * nu = 0
 
 (c stacks h, g, A x - b; m masks the equalities and the active inequalities) are a square
 system, and Newton's method with the exact Hessian of the Lagrangian converges
-quadratically from the augmented Lagrangian's point. jrider.solver.outer tries it after
-every outer iteration. Measured on the n_p = 8 trot from a = 0: it fails after outer
-iterations 1-2 (the active set is not found yet: pure Newton steps from there diverge)
-and certifies after the 3rd (stationarity 2e-15); the augmented Lagrangian alone stalls
-at stationarity ~1e-5 after 40 outer iterations. Tried every 25 or 50 inner iterations
-as well (from the PHR multiplier estimates), it certified no earlier than after 100 inner
-iterations of the 3rd outer one, and cost more time than it saved (3.7 s, 2.9 s).
+quadratically from a nearby point. The augmented Lagrangian (:mod:`jrider.solver.outer`)
+tries it after every outer iteration: before the active set is found, pure Newton steps
+diverge and the point is rejected; once it is, a few steps certify a point at which the
+augmented Lagrangian alone stalls short of the stationarity tolerance. (Tried every so
+many inner iterations instead, from the PHR multiplier estimates, it certifies no
+earlier and costs more than it saves.) The interior point (:mod:`jrider.solver.interior`)
+polishes an undecided, nearly feasible end with it, on the active set of its
+least-squares certificate.
 
 The polished point is accepted only if it is a KKT point within the solver's tolerances:
 finite, feasible, stationary, inequality multipliers >= 0, the active set kept (no
-inactive constraint becomes violated), and an objective no higher than the augmented
-Lagrangian's by more than 1e-6 relative (its point may be slightly infeasible, hence
-slightly lower). Otherwise the solution is returned unchanged. The reduced
-Hessian is not checked: the status certifies first-order optimality, as the
-augmented Lagrangian's own test does.
+inactive constraint becomes violated), and an objective no higher than the given
+solution's by more than 1e-6 relative (that point may be slightly infeasible, hence
+slightly lower). Otherwise the solution is returned unchanged. The reduced Hessian is
+not checked: the status certifies first-order optimality, as the methods' own tests do.
 """
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -34,7 +36,8 @@ from jrider.solver.result import KKT, Solution, Status
 
 def kkt_polish(nlp, sol: Solution, params, opt: SolverOptions) -> Solution:
     """Up to ``opt.kkt_newton_steps`` Newton steps on the active-set KKT system, from
-    ``sol``; returns ``sol`` improved to CONVERGED, or unchanged. jit/vmap-friendly."""
+    ``sol`` (its params, multipliers, active sets and cost scale); returns ``sol``
+    improved to CONVERGED, or unchanged. jit/vmap-friendly."""
     J0 = sol.cost_scale
     x0 = sol.params
     n, m_r = x0.shape[0], sol.residual.shape[0]
@@ -61,7 +64,7 @@ def kkt_polish(nlp, sol: Solution, params, opt: SolverOptions) -> Solution:
         w = jax.lax.stop_gradient(jnp.concatenate([2.0 * r / J0, nu[:ne + ni]]))
         return 2.0 * (Jr.T @ Jr) / J0 + nlp.hessian(x, params, w)
 
-    # equalities always, inequalities as the augmented Lagrangian left them
+    # equalities always, inequalities as the solution marks them
     m = jnp.concatenate([jnp.ones((ne,), bool), sol.active_ineq,
                          sol.active_linear]).astype(x0.dtype)
     nu0 = m * jnp.concatenate([sol.multipliers_eq, sol.multipliers_ineq,
@@ -86,10 +89,26 @@ def kkt_polish(nlp, sol: Solution, params, opt: SolverOptions) -> Solution:
             return jnp.where(ok, x_new, x), jnp.where(ok, nu_new, nu)
 
         # i is the scan counter, never batched: a real branch under vmap too
-        return jax.lax.cond(i < steps, newton, lambda _: (x, nu), None), (r, c, grad_f, C)
+        return (jax.lax.cond(i < steps, newton, lambda _: (x, nu), None),
+                _Evaluation(r=r, c=c, grad_f=grad_f, C=C))
 
     (x, nu), evals = jax.lax.scan(step, (x0, nu0), jnp.arange(steps + 1))
-    r, c, grad_f, C = jax.tree.map(lambda v: v[-1], evals)
+    return _accepted(sol, opt, x, nu, m, jax.tree.map(lambda v: v[-1], evals))
+
+
+class _Evaluation(NamedTuple):
+    r: jax.Array        # (m_r,) residuals
+    c: jax.Array        # (ne + ni + nl,) [h; g; A x - b]
+    grad_f: jax.Array   # (n,) gradient of f~
+    C: jax.Array        # (ne + ni + nl, n) dc/dx
+
+
+def _accepted(sol: Solution, opt: SolverOptions, x, nu, m, ev: _Evaluation) -> Solution:
+    """The polished Solution at (x, nu) (ev: the values there) if it passes the tests
+    (module docstring), else ``sol``."""
+    J0 = sol.cost_scale
+    ne, ni = sol.multipliers_eq.shape[0], sol.multipliers_ineq.shape[0]
+    r, c, grad_f, C = ev
     stat = jnp.max(jnp.abs(grad_f + C.T @ (nu * m)), initial=0.0)
     stat_rel = stat / jnp.maximum(1.0, jnp.max(jnp.abs(grad_f), initial=0.0))
     feas = jnp.maximum(jnp.max(jnp.abs(c[:ne]), initial=0.0), jnp.max(c[ne:], initial=0.0))

@@ -29,10 +29,7 @@ class Status(enum.IntEnum):
                     constraints this is *local* infeasibility, as IPOPT's "converged to a
                     point of local infeasibility": no first-order change of the
                     parameters lowers the violation there, which a feasible problem can
-                    have too (the 90-parameter trot after a rounding-level change of its
-                    Jacobian once ended so, in the augmented Lagrangian, at violation
-                    3.5e-2, where IPOPT, from the same start, finds a feasible point).
-                    Try other starts (``jrider.multistart``) before concluding that a
+                    have too. Try other starts (``jrider.multistart``) before concluding that a
                     problem has no solution.
     MAX_ITERATIONS: ``max_outer`` outer iterations without meeting the tolerances;
                     ``params`` is the last iterate (check ``kkt``).
