@@ -226,7 +226,7 @@ def test_exchange_re_solves_with_the_first_pass_schedule_and_chunk(monkeypatch):
 
     def fake_run_batch(problem, batched, x0, **kw):
         seen.append((sorted(batched), np.asarray(batched["weights"]).shape, x0.shape, kw["chunk"], kw["schedule"]))
-        return (None, None, None, 8, 1, 0.0, 0.0, kw["schedule"])
+        return core.BatchRun(None, None, None, 8, 1, 0.0, 0.0, kw["schedule"])
 
     monkeypatch.setattr(core, "run_batch", fake_run_batch)
     resolve = core._exchange_resolver("problem", {"weights": np.ones((5, 12))}, chunk=8, options=None,

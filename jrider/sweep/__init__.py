@@ -9,20 +9,11 @@ accelerators ``vmap`` of the solver over slots that finished members hand on to 
 
 See docs/sweep.md and :mod:`jrider.sweep.sharding` (several GPUs, several hosts).
 """
-from jrider.sweep.core import (
-    PROCESSES_FROM,
-    SCHEDULES,
-    SweepResult,
-    default_chunk,
-    default_workers,
-    member_angles,
-    prepare_batch,
-    resolve_schedule,
-    run_batch,
-    sweep,
-)
+from jrider.sweep.batch import prepare_batch
+from jrider.sweep.core import SweepResult, member_angles, run_batch, sweep
 from jrider.sweep.designs import grid_weights, load_design, log_uniform_weights, simplex_weights
 from jrider.sweep.multistart import LocalOptimum, MultistartResult, cluster_optima, feasible_starts, multistart
+from jrider.sweep.schedules import PROCESSES_FROM, SCHEDULES, default_chunk, default_workers, resolve_schedule
 from jrider.sweep.sharding import batch_mesh, use_cpu_devices
 
 __all__ = ["sweep", "SweepResult", "multistart", "MultistartResult", "LocalOptimum",

@@ -1,5 +1,6 @@
-"""Multi-start: the trot problem has several local optima (DESIGN.md, solver notes), so
-solve from n starts in one vmapped, sharded call and keep the distinct optima.
+"""Multi-start: the trot problem has several local optima, and which one a solve reaches
+depends on its start, so solve from n starts as one sweep over the starts and keep the
+distinct optima.
 
     res = multistart(problem, n=64, seed=0)
     res.best.objective, res.best.params; res.optima[k].objective / .params / .count
@@ -12,9 +13,11 @@ from typing import NamedTuple, Optional
 import jax
 import numpy as np
 
+from jrider.problem.start import coarse_start
 from jrider.solver import Solution, SolverOptions, Status
 from jrider.sweep import members as _members
-from jrider.sweep.core import _resolve, run_batch, status_names
+from jrider.sweep.batch import resolve
+from jrider.sweep.core import run_batch, status_names
 
 
 class LocalOptimum(NamedTuple):
@@ -120,19 +123,21 @@ def multistart(problem, *, n: int = 64, seed: int = 0, spread: float = 0.5,
                progress=None) -> MultistartResult:
     """Solve ``problem`` from n starts drawn inside the angle box (see
     :func:`feasible_starts`; spread in units of the design vector) as a sweep over the
-    starts (``chunk`` as in :func:`jrider.sweep.sweep`: by default one worker per core
-    on CPUs, processes from 128 starts and threads below, min(n, 256) at once on accelerators), then return the best feasible member and the distinct local
-    optima (:func:`cluster_optima`). A member is feasible when its max violation (scaled,
-    as the NLP scales its constraints) is <= ``feasibility_tol``. include_coarse: the
-    next start after a = 0 is :func:`jrider.coarse_start`'s (a Problem with more than 4
-    pieces; its solve, and its compile the first time, count in ``solve_seconds``), so that
-    the best member is never worse than the coarse-start solve."""
+    starts (``chunk`` as in :func:`jrider.sweep.sweep`: by default one worker per core on
+    CPUs, in processes from PROCESSES_FROM starts and threads below; min(n,
+    DEFAULT_CHUNK) at once on accelerators), then return the best feasible member and the
+    distinct local optima (:func:`cluster_optima`). A member is feasible when its max
+    violation (scaled, as the NLP scales its constraints) is <= ``feasibility_tol``.
+    include_coarse: the next start after a = 0 is :func:`jrider.coarse_start`'s (a
+    Problem with more than COARSE_PIECES pieces; its solve, and its compile the first
+    time, count in ``solve_seconds``), so that the best member is never worse than the
+    coarse-start solve."""
     n = int(n)
     if n < 1:
         raise ValueError(f"n must be >= 1, got {n}")
     if not spread >= 0:
         raise ValueError(f"spread must be >= 0, got {spread}")
-    prob, nlp, base = _resolve(problem)
+    prob, nlp, base = resolve(problem)
     if include_coarse and prob is None:
         raise TypeError("include_coarse needs a jrider Problem, not a bare NLP")
     if include_coarse and n < 1 + bool(include_zero):
@@ -148,13 +153,11 @@ def multistart(problem, *, n: int = 64, seed: int = 0, spread: float = 0.5,
             X0[0] = 0.0
     t_coarse = 0.0
     if include_coarse:
-        from jrider.problem.start import coarse_start
         t0 = time.perf_counter()
         X0[int(bool(include_zero))] = np.asarray(coarse_start(prob, options=options).params)
         t_coarse = time.perf_counter() - t0
-    sol, _, _, _, _, c_s, s_s, _ = run_batch(problem, {}, X0, chunk=chunk,
-                                          options=options, mesh=mesh, progress=progress)
-    s_s += t_coarse
+    run = run_batch(problem, {}, X0, chunk=chunk, options=options, mesh=mesh, progress=progress)
+    sol = run.solution
     J = np.asarray(sol.objective)
     V = np.asarray(sol.max_violation)
     conv = np.asarray(sol.status) == Status.CONVERGED
@@ -164,4 +167,5 @@ def multistart(problem, *, n: int = 64, seed: int = 0, spread: float = 0.5,
     return MultistartResult(best=jax.tree_util.tree_map(lambda x: x[best], sol), best_index=best,
                             best_feasible=bool(feas[best]), optima=optima, starts=X0,
                             solutions=sol, status=status_names(sol.status),
-                            compile_seconds=c_s, solve_seconds=s_s)
+                            compile_seconds=run.compile_seconds,
+                            solve_seconds=run.solve_seconds + t_coarse)
