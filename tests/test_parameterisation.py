@@ -11,7 +11,7 @@ import jrider  # noqa: F401  (float64)
 from jrider.problem.parameterisation import Boundary, PiecewisePolynomial, boundary_values, projection
 from jrider.problem.quadrature import piecewise_rule
 
-# Seed Table A.21 posture (deg), joint order of DESIGN.md; only used as test data here.
+# Seed Table A.21 posture (deg), in jrider.physics.model.JOINT_NAMES order; only used as test data here.
 POSTURE = np.deg2rad([51.0, 69.0, -110.0, 0.0, 0.0, 70.0, -35.0, 0.0, 0.0, 0.0])
 
 
@@ -76,7 +76,7 @@ def test_fixed_periodic_count(n_p, d_p, d_c):
 
 
 def test_richer_counts():
-    assert PiecewisePolynomial(n_pieces=8).n_params == 50     # DESIGN.md's 50-parameter case
+    assert PiecewisePolynomial(n_pieces=8).n_params == 50     # 5 parameters a joint
     assert PiecewisePolynomial(n_pieces=12).n_params == 90
     # periodic only: 16 - 9 - 3 = 4 per joint, 30 more than the thesis' 10
     assert PiecewisePolynomial(boundary="periodic").n_params == 40

@@ -428,8 +428,8 @@ def test_multistart_trot_np8():
     assert res.best.objective <= single.objective * (1 + 1e-9)
     assert res.status[1] == "CONVERGED", res.status[1]
     assert res.best.objective <= res.solutions.objective[1] * (1 + 1e-9)
-    # the trot has several local optima (12 distinct ones among these 16 starts, fifth
-    # session): the multistart must report more than one
+    # the trot has several local optima among these 16 starts: the multistart must
+    # report more than one
     assert len(res.optima) >= 2
 
 
@@ -523,8 +523,8 @@ def test_fallback_members_get_their_cost_terms():
     """The thesis default (n_p = 4) is infeasible; capped at 3 Newton iterations the
     interior point gives no verdict on any member, the augmented Lagrangian's refill stage
     decides them, and the cost terms come from that stage's own compiled function (its
-    start and terms pieces take arguments of the same shapes: a compile cache keyed by
-    shapes alone handed back the wrong one)."""
+    start and terms pieces take arguments of the same shapes: the compile cache is keyed
+    by the function as well as the shapes)."""
     problem = jrider.sitting_trot(n_pieces=4)
     W = log_uniform_weights(2, low=0.1, high=10.0, seed=0)
     r = sweep(problem, weights=W, chunk=1, options=SolverOptions(interior_max_iter=3))

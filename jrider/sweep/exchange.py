@@ -14,11 +14,10 @@ repeat while some member can still improve; a member is not solved again from a 
 whose solution has not changed since it tried it.
 
 Which local optimum a path from a = 0 reaches changes with the weighting in no monotone
-way (issue 7's notes). On the 8-piece trot from a = 0 with 1024 log-uniform weightings
-(seventeenth session, docs/sweep.md), 441 members found a lower optimum this way (median
--20 %) in three rounds, for 24 % more Newton iterations and 20 % more time: the
-re-solves start at a feasible, near-optimal point and take 29 iterations on the mean,
-against 63 from a = 0.
+way, so the members of one sweep end at different optima; a member re-solved from a
+better donor starts at a feasible, near-optimal point and needs fewer iterations than
+from a = 0.
+A lower optimum that no member found stays unfound.
 """
 from __future__ import annotations
 

@@ -4,12 +4,10 @@ next member, until the batch is done.
 
 Why processes and not the queue's threads: XLA's CPU runtime runs every execution on one
 intra-op thread pool per process (one thread per core), and spreads each execution's
-independent operations over it. Two threads each solving a member then share the two
-pool threads, and every hand-off between them costs time; one execution alone on two
-cores is also slower than on one (sixteenth session, trot n_p = 8, 2-core CPU: 3.3 ms a
-Newton iteration with the pool of two, 2.7 ms with one). A process pinned to one core,
-with a pool of one (``NPROC=1``), runs its member's operations back to back: two such
-processes gave 9.8 solutions/s where the queue's two threads gave 7.1-7.5.
+independent operations over it. Threads each solving a member then share the pool's
+threads, and every hand-off between them costs time; one execution alone on several
+cores is also slower than on one, for the same hand-offs. A process pinned to one core,
+with a pool of one (``NPROC=1``), runs its member's operations back to back.
 
 The parent serialises the compiled program (``jax.experimental.serialize_executable``)
 and each worker loads it, so the program is compiled once; the workers stay alive

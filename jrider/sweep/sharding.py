@@ -8,14 +8,14 @@ multiple of the device count.
 
 * one CPU:      a 1-device mesh by default; the sweep's default schedule there is not
   the mesh but a queue of one worker per core (``schedule="processes"``, worker
-  processes pinned to a core each, from 128 members, sixteenth session; ``"queue"``,
-  threads, below), which keeps every core busy with no device split. The mesh matters for
+  processes pinned to a core each, from PROCESSES_FROM members; ``"queue"``, threads,
+  below), which keeps every core busy with no device split. The mesh matters for
   ``schedule="refill"``/``"chunks"`` (a ``chunk`` given on a CPU):
 * every core of the CPU: ``jrider.sweep.use_cpu_devices(os.cpu_count())`` right after
   ``import jrider`` (before JAX's first computation) splits the host into that many JAX
   devices, one member solving on each at once (``jrider sweep`` and ``jrider trot
-  --starts`` do it by default, ``--cpu-devices``). On the 2-core benchmark machine, 2
-  devices gave 1.4-1.5x the solutions per second of 1 at n_p = 8 (docs/sweep.md).
+  --starts`` do it by default, ``--cpu-devices``), so that a chunk keeps every core
+  busy (docs/sweep.md).
   ``XLA_FLAGS=--xla_force_host_platform_device_count=4`` does the same from the
   environment (the tests' sharded-equals-unsharded check uses it).
 * several GPUs on one host: nothing to do; ``jax.devices()`` lists them all.
