@@ -456,8 +456,14 @@ def _barrier_matrix(ctx: Context, res: Residuals, H, s, z):
     return K, rho, w_scale
 
 
-def _factor(ctx: Context, K, delta_last, w_scale):
-    """(Cholesky of K + delta I, delta, ok): IPOPT's inertia-correction schedule. A
+class Factor(NamedTuple):
+    L: jax.Array        # (n, n) Cholesky factor of K + delta I
+    delta: jax.Array    # the inertia correction
+    ok: jax.Array       # the factor is usable
+
+
+def _factor(ctx: Context, K, delta_last, w_scale) -> Factor:
+    """The Cholesky factor of K + delta I by IPOPT's inertia-correction schedule. A
     factor with a squared pivot below 1e-10 w_scale (the Hessian's largest diagonal
     entry, at least 1) counts as failed: a numerically singular K gives no usable step.
     (Not relative to K's own diagonal, whose barrier terms z/s grow without bound as
@@ -476,20 +482,17 @@ def _factor(ctx: Context, K, delta_last, w_scale):
                         1e-4 * jnp.minimum(big, 1.0))
     grow = jnp.where(delta_last > 0, 8.0, 100.0)
 
-    def cond(c):
-        return ~c[2] & (c[1] < 1e40 * big)
-
-    def body(c):
-        _, d, _ = c
-        d = d * grow
+    def body(c: Factor) -> Factor:
+        d = c.delta * grow
         L, ok = chol(d)
-        return L, d, ok
+        return Factor(L, d, ok)
 
     def search():
         L1, ok1 = chol(d_first)
-        return jax.lax.while_loop(cond, body, (L1, d_first, ok1))
+        return jax.lax.while_loop(lambda c: ~c.ok & (c.delta < 1e40 * big), body,
+                                  Factor(L1, d_first, ok1))
 
-    return jax.lax.cond(ok0, lambda: (L0, jnp.asarray(0.0, dt), ok0), search)
+    return jax.lax.cond(ok0, lambda: Factor(L0, jnp.asarray(0.0, dt), ok0), search)
 
 
 class NewtonSystem(NamedTuple):
@@ -547,18 +550,18 @@ def _newton_step(ctx: Context, st: IPState, F, res: Residuals, H) -> IPState:
     it, bar = st.iterate, st.barrier
     s, z = it.s, it.z
     mu, n_mu = _lower_barrier(ctx, bar.mu, st.book.n_mu, res, s, z)
-    tau = jnp.maximum(0.99, 1.0 - mu)
+    tau = jnp.maximum(0.99, 1.0 - mu)        # the fraction to the boundary keeps max(0.01, mu)
     K, rho, w_scale = _barrier_matrix(ctx, res, H, s, z)
-    L, delta, fac_ok = _factor(ctx, K, bar.delta, w_scale)
+    fac = _factor(ctx, K, bar.delta, w_scale)
     r_p = res.c + s
     r_c = mu - s * z
-    sy = _system(ctx, L, res, rho, r_c, s, z)
+    sy = _system(ctx, fac.L, res, rho, r_c, s, z)
     d = _direction(ctx, sy, r_p, res.h)
     a_max = max_step(s, d.ds, tau)
     a_z = max_step(z, d.dz, tau)
     ls = _search_data(ctx, st, F, res, d, mu, n_mu)
     found = _line_search(ctx, ls, sy, it, r_p, res.h, tau, a_max)
-    return _take_step(ctx, st, ls, found, d, a_z, delta, fac_ok, res)
+    return _take_step(ctx, st, ls, found, d, a_z, fac, res)
 
 
 # ------------------------------------------------------------- the line search ---
@@ -631,22 +634,30 @@ def _acceptable(ls: LineSearch, alpha, th, ph):
     return ok, f_type
 
 
-def _trial(ctx: Context, ls: LineSearch, alpha):
-    """(F, x, s, theta, phi) at step length alpha."""
+class Trial(NamedTuple):
+    """A trial point of the line search and its measures."""
+
+    F: jax.Array
+    x: jax.Array
+    s: jax.Array
+    theta: jax.Array
+    phi: jax.Array
+
+
+def _trial(ctx: Context, ls: LineSearch, alpha) -> Trial:
     xt, stt = ls.x + alpha * ls.d.dx, ls.s + alpha * ls.d.ds
     Ft = ctx.stack(xt)
     th, ph = _measures(ctx, Ft, xt, stt, ls.mu, ls.inv_J0)
-    return Ft, xt, stt, th, ph
+    return Trial(F=Ft, x=xt, s=stt, theta=th, phi=ph)
 
 
 def _second_order_correction(ctx: Context, ls: LineSearch, sy: NewtonSystem, it: Iterate,
-                             trial, r_p, h, tau, a_max) -> Correction:
+                             trial: Trial, r_p, h, tau, a_max) -> Correction:
     """IPOPT's second-order correction of a rejected full step: the same system, the
     constraint residuals replaced by their values at the trial point (the curvature a
     linearisation misses, the Maratos effect)."""
-    F1, xt, stt = trial
-    _, h1, c1 = _split(ctx, F1, xt)
-    d2 = _direction(ctx, sy, a_max * r_p + (c1 + stt), a_max * h + h1)
+    _, h1, c1 = _split(ctx, trial.F, trial.x)
+    d2 = _direction(ctx, sy, a_max * r_p + (c1 + trial.s), a_max * h + h1)
     a2 = max_step(it.s, d2.ds, tau)
     x2, s2 = it.x + a2 * d2.dx, it.s + a2 * d2.ds
     th2, ph2 = _measures(ctx, ctx.stack(x2), x2, s2, ls.mu, ls.inv_J0)
@@ -659,26 +670,26 @@ def _line_search(ctx: Context, ls: LineSearch, sy: NewtonSystem, it: Iterate, r_
                  a_max) -> Found:
     """The full step to the boundary, its second-order correction if rejected, then
     halving down to 1e-12."""
-    F1, xt, stt, th1, ph1 = _trial(ctx, ls, a_max)
-    full, ftype1 = _acceptable(ls, a_max, th1, ph1)
+    full_step = _trial(ctx, ls, a_max)
+    full, ftype1 = _acceptable(ls, a_max, full_step.theta, full_step.phi)
     no_soc = lambda: Correction(ok=jnp.asarray(False), f_type=jnp.asarray(False), x=it.x,
                                 s=it.s, y=it.y, z=it.z)
-    soc = jax.lax.cond(full | (th1 < ls.theta0), no_soc,
-                       lambda: _second_order_correction(ctx, ls, sy, it, (F1, xt, stt), r_p,
-                                                        h, tau, a_max))
+    soc = jax.lax.cond(full | (full_step.theta < ls.theta0), no_soc,
+                       lambda: _second_order_correction(ctx, ls, sy, it, full_step, r_p, h,
+                                                        tau, a_max))
 
     def halve(c: Search) -> Search:
         alpha = 0.5 * c.alpha
-        _, _, _, th, ph = _trial(ctx, ls, alpha)
-        return Search(alpha, *_acceptable(ls, alpha, th, ph))
+        tr = _trial(ctx, ls, alpha)
+        return Search(alpha, *_acceptable(ls, alpha, tr.theta, tr.phi))
 
     search = jax.lax.while_loop(lambda c: ~c.ok & (c.alpha > 1e-12), halve,
                                 Search(a_max, full | soc.ok, jnp.where(soc.ok, soc.f_type, ftype1)))
-    return Found(search=search, soc=soc, theta1=th1, phi1=ph1)
+    return Found(search=search, soc=soc, theta1=full_step.theta, phi1=full_step.phi)
 
 
 def _take_step(ctx: Context, st: IPState, ls: LineSearch, found: Found, d: Direction, a_z,
-               delta, fac_ok, res: Residuals) -> IPState:
+               fac: Factor, res: Residuals) -> IPState:
     """The accepted step (theta-type steps enter the filter); without one, the
     restoration phase, from here, with this iterate in the filter (IPOPT's), at the
     barrier parameter of this iteration."""
@@ -687,7 +698,7 @@ def _take_step(ctx: Context, st: IPState, ls: LineSearch, found: Found, d: Direc
     filt = jnp.where(f_type, ls.filt, ls.filt.at[bar.filt_k].set(
         jnp.stack([(1.0 - 1e-5) * ls.theta0, ls.phib0 - 1e-8 * ls.theta0])))
     filt_k = jnp.where(f_type, bar.filt_k, (bar.filt_k + 1) % filt.shape[0])
-    ls_ok = ok & fac_ok
+    ls_ok = ok & fac.ok
     if _DEBUG:
         jax.debug.print("mu {m} |dx| {a} az {c} theta {d} th1 {e} phib {f} ph1 {g} "
                         "dphi {h} soc {i} ftype {j} alpha {k} ok {l}",
@@ -704,7 +715,7 @@ def _take_step(ctx: Context, st: IPState, ls: LineSearch, found: Found, d: Direc
     y_n = jnp.where(soc.ok, soc.y, it.y + alpha_y * d.dy)
     book = st.book._replace(n_mu=ls.n_mu, stat=res.stat, feas=res.feas, comp=res.comp)
     new = st._replace(iterate=Iterate(x=x_n, s=s_n, y=y_n, z=z_n),
-                      barrier=bar._replace(mu=mu, filt=filt, filt_k=filt_k, delta=delta),
+                      barrier=bar._replace(mu=mu, filt=filt, filt_k=filt_k, delta=fac.delta),
                       book=book._replace(it=st.book.it + 1))
     fail_filt = bar.filt.at[bar.filt_k].set(jnp.stack([ls.theta0, ls.phib0]))
     fail_k = (bar.filt_k + 1) % filt.shape[0]
