@@ -9,7 +9,7 @@ solver options, mesh and set of varied fields, and compiled ahead of time for ea
 from __future__ import annotations
 
 import time
-from typing import Callable
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -18,20 +18,28 @@ import numpy as np
 from jrider import solver as _solver
 from jrider.sweep import sharding as _sh
 
+
+class Entry(NamedTuple):
+    """A cache entry: the NLP it was built for (the key holds its id only), the
+    functions built, and the AOT store {shapes: executable} of :func:`compiled`."""
+
+    nlp: Any
+    functions: Any
+    store: dict
+
+
 _CACHE: dict = {}
 
 
-def cached(kind, problem, nlp, options, mesh, keys, build):
+def cached(kind, problem, nlp, options, mesh, keys, build) -> tuple:
     """(functions, AOT store) for one problem structure, options, mesh and set of varied
     fields, built once per process by ``build()``."""
     key = (kind, id(nlp), options, tuple(sorted(keys)), tuple(d.id for d in mesh.devices.flat),
            problem is not None)
     hit = _CACHE.get(key)
-    if hit is not None and hit[0] is nlp:
-        return hit[1], hit[2]
-    entry = (nlp, build(), {})
-    _CACHE[key] = entry
-    return entry[1], entry[2]
+    if hit is None or hit.nlp is not nlp:
+        hit = _CACHE[key] = Entry(nlp, build(), {})
+    return hit.functions, hit.store
 
 
 def compiled(fn, store, args):
