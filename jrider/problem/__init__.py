@@ -1,7 +1,10 @@
 """The optimisation problem: joint angles as piecewise polynomials
 (:mod:`~jrider.problem.parameterisation`), Gauss quadrature of the cost
-(:mod:`~jrider.problem.quadrature`), the problem itself (:mod:`~jrider.problem.core`)
-and starting points (:mod:`~jrider.problem.start`)."""
+(:mod:`~jrider.problem.quadrature`), the problem itself (:mod:`~jrider.problem.core`:
+its functions of (a, p) in :mod:`~jrider.problem.functions`, their closed-form
+derivatives in :mod:`~jrider.problem.derivatives` and :mod:`~jrider.problem.blocks`, the
+trajectory at static times in :mod:`~jrider.problem.trajectory`) and starting points
+(:mod:`~jrider.problem.start`)."""
 from jrider.problem.core import (
                                  GRIDS,
                                  TERM_NAMES,

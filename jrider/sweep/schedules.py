@@ -237,7 +237,7 @@ class QueueStage:
         except _proc.NotSerialisable as e:
             warnings.warn(f"jrider.sweep: the compiled solve cannot be loaded by worker "
                           f"processes ({e}); solving the members in threads "
-                          f"(schedule 'queue') instead", RuntimeWarning, stacklevel=4)
+                          f"(schedule 'queue') instead", RuntimeWarning, stacklevel=5)
             self.schedule = "queue"
             out = run_queue(job, workers, count)
             return out._replace(compile_seconds=out.compile_seconds + e.compile_seconds)
