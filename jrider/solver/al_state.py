@@ -34,6 +34,7 @@ class Context:
 
 
 def context(nlp: NLP, p, opt: SolverOptions) -> Context:
+    """The augmented Lagrangian's :class:`Context` for ``nlp`` at params p."""
     sz = sizes(nlp, p)
     dt = jnp.float64
     A = None if sz.nl == 0 else np.asarray(nlp.linear_A, dtype=np.float64)
@@ -104,6 +105,8 @@ class Best(NamedTuple):
 
 
 class Progress(NamedTuple):
+    """Counters."""
+
     k: jax.Array          # outer iterations (restoration rounds included)
     inner_total: jax.Array  # inner iterations of the finished outer iterations
     started: jax.Array    # x has been evaluated (the first iteration does that)

@@ -139,6 +139,7 @@ class Context:
 
 
 def context(nlp: NLP, p, opt: SolverOptions) -> Context:
+    """The interior point's :class:`Context` for ``nlp`` at params p."""
     dt = jnp.float64
     sz = sizes(nlp, p)
     A_np = None if sz.nl == 0 else np.asarray(nlp.linear_A, np.float64)
@@ -161,6 +162,8 @@ class Iterate(NamedTuple):
 
 
 class Barrier(NamedTuple):
+    """The barrier problem and its filter line search."""
+
     mu: jax.Array       # barrier parameter
     filt: jax.Array     # (_FILTER, 2) filter entries (theta, barrier objective); +inf: empty
     filt_k: jax.Array   # next filter slot (a ring: the oldest entry goes first)
@@ -169,6 +172,8 @@ class Barrier(NamedTuple):
 
 
 class Restoration(NamedTuple):
+    """The feasibility restoration phase and its verdict."""
+
     active: jax.Array   # the loop is in the feasibility restoration phase
     theta_start: jax.Array  # theta where the phase began
     tau: jax.Array      # relative LM damping (-1: initial)
@@ -181,6 +186,8 @@ class Restoration(NamedTuple):
 
 
 class Bookkeeping(NamedTuple):
+    """Scale, counters, flags and the strict tests' residuals."""
+
     inv_J0: jax.Array   # _OBJECTIVE_SCALE / J0
     it: jax.Array       # Newton and restoration iterations
     n_mu: jax.Array     # barrier decreases
@@ -194,6 +201,8 @@ class Bookkeeping(NamedTuple):
 
 
 class IPState(NamedTuple):
+    """The interior point's loop state."""
+
     iterate: Iterate
     barrier: Barrier
     resto: Restoration
@@ -254,6 +263,7 @@ def _dual_tests(grad_f, r_d, c, z):
 
 
 def _residuals(ctx: Context, F, JF, x, s, y, z, inv_J0) -> Residuals:
+    """The :class:`Residuals` at (x, s, y, z), F and JF evaluated at x."""
     m, ne = ctx.sz.m, ctx.sz.ne
     r, h, c = _split(ctx, F, x)
     Jr, Jh = JF[:m], JF[m:m + ne]
@@ -267,12 +277,16 @@ def _residuals(ctx: Context, F, JF, x, s, y, z, inv_J0) -> Residuals:
 
 
 def _barrier_error(stat, h, c, s, z, mu):
+    """The barrier problem's optimality error: max of stationarity, primal residuals
+    and |s z - mu|."""
     prim = jnp.maximum(jnp.max(jnp.abs(h), initial=0.0),
                        jnp.max(jnp.abs(c + s), initial=0.0))
     return jnp.maximum(jnp.maximum(stat, prim), jnp.max(jnp.abs(s * z - mu), initial=0.0))
 
 
 class Certificate(NamedTuple):
+    """The strict tests with least-squares multipliers (:func:`_certify`)."""
+
     passed: jax.Array   # the strict tests hold with these multipliers
     y: jax.Array        # (ne,)
     z: jax.Array        # (nc,)
@@ -457,6 +471,8 @@ def _barrier_matrix(ctx: Context, res: Residuals, H, s, z):
 
 
 class Factor(NamedTuple):
+    """An inertia-corrected Cholesky factor."""
+
     L: jax.Array        # (n, n) Cholesky factor of K + delta I
     delta: jax.Array    # the inertia correction
     ok: jax.Array       # the factor is usable
@@ -511,6 +527,8 @@ class NewtonSystem(NamedTuple):
 
 
 class Direction(NamedTuple):
+    """A Newton direction of the primal-dual point."""
+
     dx: jax.Array
     dy: jax.Array
     ds: jax.Array
@@ -518,6 +536,7 @@ class Direction(NamedTuple):
 
 
 def _system(ctx: Context, L, res: Residuals, rho, r_c, s, z) -> NewtonSystem:
+    """The Schur complement on the equalities, for a factor L of K."""
     ne, n, dt = ctx.sz.ne, ctx.sz.n, jnp.float64
     if not ne:
         KiJ, schur = jnp.zeros((n, 0), dt), jnp.zeros((0, 0), dt)
@@ -596,6 +615,8 @@ class Correction(NamedTuple):
 
 
 class Search(NamedTuple):
+    """The backtracking's state."""
+
     alpha: jax.Array
     ok: jax.Array       # acceptable
     f_type: jax.Array   # accepted by Armijo on the barrier objective (not entering the filter)

@@ -76,6 +76,7 @@ _DEBUG = False
 
 
 def _where(c, new, old):
+    """new where c, else old, leaf by leaf."""
     return jax.tree.map(lambda a, o: jnp.where(c, a, o), new, old)
 
 
@@ -304,6 +305,7 @@ def running(carry: Carry):
 
 
 def postprocess(carry: Carry) -> Solution:
+    """The Solution of a finished carry (assembled at the end of every round)."""
     return carry.solution
 
 
