@@ -477,7 +477,9 @@ def test_cli_sweep_trot(tmp_path):
     s = json.loads((out / "summary.json").read_text())
     assert s["members"] == 4 and sum(s["status_counts"].values()) == 4
     assert s["start"] == "zero"                          # --start auto at 4 pieces
-    assert s["n_devices"] == os.cpu_count()            # the default: one member per core
+    # the default below 128 members: the queue, one worker thread per core on one device
+    assert s["schedule"] == "queue" and s["n_devices"] == 1
+    assert s["chunk"] == min(4, os.cpu_count())
     z = np.load(out / "sweep.npz")
     assert z["params"].shape == (4, 10) and z["raw_terms"].shape == (4, 12)
 
