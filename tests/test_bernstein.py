@@ -3,6 +3,8 @@ reproduce the polynomials exactly, bound them on every part, and tighten with su
 import numpy as np
 import pytest
 
+import jrider
+from jrider.problem import AngleBounds
 from jrider.problem.bernstein import bernstein_basis, bernstein_map
 from jrider.problem.parameterisation import PiecewisePolynomial, boundary_values
 
@@ -78,3 +80,34 @@ def test_bad_subdivisions():
         bernstein_map(spec, 0)
     with pytest.raises(TypeError, match="subdivisions must be an integer"):
         bernstein_map(spec, 1.5)
+
+
+@pytest.mark.parametrize("subdivisions", [1, 2])
+def test_problem_hull_rows_bound_the_dense_angles(subdivisions):
+    """Problem level: for any a, each joint's worst violation of a limit on the 1 ms grid
+    is at most its largest hull row, so rows <= 0 imply the limits at every instant."""
+    problem = jrider.sitting_trot(n_pieces=4, boundary="periodic",
+                                  angle_bounds=AngleBounds("hull", subdivisions=subdivisions))
+    assert problem.angle_bounds == AngleBounds("hull", subdivisions)
+    A = problem.nlp.linear_A
+    n = A.shape[0] // 2                        # upper-limit rows, then lower-limit rows
+    joint = np.array([np.argmax([np.abs(A[r, sl]).sum() for sl in problem.spec.joint_slices])
+                      for r in range(n)])
+    lim = np.asarray(problem.params.angle_limits)
+    rng = np.random.default_rng(subdivisions)
+    for _ in range(3):
+        a = 0.3 * rng.normal(size=problem.n_params)
+        rows = A @ a - np.asarray(problem.nlp.linear_b(problem.params))
+        theta = np.asarray(problem.evaluate(a, np.linspace(0.0, 1.2, 1201)).theta)
+        for j in range(10):
+            assert np.max(theta[:, j] - lim[j, 1]) <= np.max(rows[:n][joint == j]) + 1e-12
+            assert np.max(lim[j, 0] - theta[:, j]) <= np.max(rows[n:][joint == j]) + 1e-12
+
+
+def test_angle_bounds_are_checked():
+    with pytest.raises(ValueError, match="unknown angle_bounds mode 'always'"):
+        jrider.sitting_trot(angle_bounds="always")
+    with pytest.raises(ValueError, match="subdivisions must be >= 1, got 0"):
+        jrider.sitting_trot(angle_bounds=AngleBounds("hull", subdivisions=0))
+    with pytest.raises(TypeError, match="angle_bounds must be one of"):
+        jrider.sitting_trot(angle_bounds=2)

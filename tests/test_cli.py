@@ -87,6 +87,8 @@ def test_case_writes_every_file(runs, case):
     # summary.json: the documented content.
     assert s["case"] == case and s["jrider_version"] == jrider.__version__
     assert s["problem"]["n_pieces"] == 4 and s["options"]["max_outer"] == 2
+    assert s["problem"]["angle_bounds"] == s["options"]["angle_bounds"] == "grid"
+    assert s["problem"]["hull_subdivisions"] == s["options"]["hull_subdivisions"] == 1
     assert s["solver"]["status"] in ("CONVERGED", "INFEASIBLE", "MAX_ITERATIONS", "NON_FINITE")
     assert len(s["cost_terms"]) == 12 and len(s["params"]) == s["problem"]["n_params"]
     assert {"angles", "torques", "equalities"} <= set(s["limits"])
@@ -142,6 +144,8 @@ BAD = {
     "bad pieces": lambda d: ["trot", "--pieces", "0"],
     "bad continuity": lambda d: ["trot", "--degree", "3", "--continuity", "3"],
     "bad grid": lambda d: ["trot", "--grid", "everywhere"],
+    "unknown angle bounds": lambda d: ["trot", "--angle-bounds", "always"],
+    "no hull subdivisions": lambda d: ["stop", "--angle-bounds", "hull", "--hull-subdivisions", "0"],
     "coarse start without finer pieces": lambda d: ["trot", "--pieces", "4", "--start", "coarse"],
     "unknown start": lambda d: ["trot", "--start", "random"],
 }

@@ -67,6 +67,23 @@ def test_trot_np8_converges(trot8):
     assert stat <= 1e-8 and feas <= 1e-8 and comp <= 1e-8, (stat, feas, comp)
     # the default ("auto") is the interior point here: it converges, well before its cap
     assert int(sol.inner_iterations) < jrider.SolverOptions().interior_max_iter // 2
+    # the thesis' formulation (limits at the knots) keeps its optimum
+    assert float(sol.objective) == pytest.approx(976905.0538012155, rel=1e-9)
+
+
+def test_trot_np8_angle_hull_holds_the_limits_at_every_instant(trot8):
+    """With angle_bounds="hull" the optimum keeps every angle within its limits on the
+    1 ms grid (with the limits at the knots only, it does not), for a small rise of J."""
+    problem, sol = trot8
+    knots = problem.report(sol.params)
+    assert knots["max_angle_violation_rad"] > np.deg2rad(1.0)
+    hull = jrider.sitting_trot(n_pieces=8, angle_bounds="hull")
+    hsol = jrider.solve(hull)
+    assert int(hsol.status) == Status.CONVERGED, hsol.status_name
+    assert float(hsol.max_violation) <= 1e-8
+    dense = hull.report(hsol.params)
+    assert dense["max_angle_violation_rad"] <= 1e-9
+    assert float(hsol.objective) <= 1.01 * float(sol.objective)
 
 
 def test_trot_np8_is_a_local_optimum_slsqp_cannot_improve(trot8):

@@ -28,7 +28,7 @@ from jrider.cli.common import (
     use_cpu_devices,
 )
 from jrider.physics.data import JOINT_NAMES
-from jrider.problem.core import GRIDS, TERM_NAMES
+from jrider.problem.core import ANGLE_BOUNDS, GRIDS, TERM_NAMES, AngleBounds
 
 CASES = {"trot": "sitting_trot", "stop": "sudden_stop"}
 SADDLES = ("trot", "walk", "canter", "stop")
@@ -76,6 +76,13 @@ def add_arguments(p: argparse.ArgumentParser, case: str):
                    help="where limits and position conditions are imposed: knots (the thesis), "
                         "frames (every 1/30 s) or quadrature (every Gauss point); the report "
                         "always checks a 1 ms grid (default knots)")
+    g.add_argument("--angle-bounds", choices=ANGLE_BOUNDS, default="grid",
+                   help="where the joint-angle limits hold: grid (at the --grid times, "
+                        "default) or hull (at every instant, through the Bernstein "
+                        "coefficients of the pieces: a sufficient condition)")
+    g.add_argument("--hull-subdivisions", type=int, default=1, metavar="N",
+                   help="with --angle-bounds hull: parts per piece, each bounded on its own "
+                        "(more parts, a tighter bound and more constraints; default 1)")
     g = p.add_argument_group("problem data")
     g.add_argument("--weights", default="unit", metavar="W",
                    help="12 cost weights in the order T_A,T_B,T_C,T_L5,T_T12,T_D,T_E,T_F,T_T1,"
@@ -240,6 +247,8 @@ def validate(args) -> dict:
     if not 0 <= args.continuity < args.degree:
         raise UsageError(f"--continuity must be in [0, degree - 1] = [0, {args.degree - 1}], "
                          f"got {args.continuity}")
+    if args.hull_subdivisions < 1:
+        raise UsageError(f"--hull-subdivisions must be >= 1, got {args.hull_subdivisions}")
     if args.max_outer is not None and args.max_outer < 1:
         raise UsageError(f"--max-outer must be >= 1, got {args.max_outer}")
     if args.starts < 1:
@@ -287,7 +296,8 @@ def build_problem(args, settings):
               boundary=_boundary(args.boundary), weights=settings["weights"] if isinstance(
                   settings["weights"], str) else np.asarray(settings["weights"]),
               grid=args.grid, saddle=saddle, loads=not args.no_loads,
-              t0=float(saddle.t0), tf=float(saddle.tf))
+              t0=float(saddle.t0), tf=float(saddle.tf),
+              angle_bounds=AngleBounds(args.angle_bounds, args.hull_subdivisions))
     if settings["posture_deg"] is not None:
         kw["posture"] = np.deg2rad(np.asarray(settings["posture_deg"]))
     maker = jrider.sitting_trot if args.case == "trot" else jrider.sudden_stop
@@ -372,6 +382,7 @@ def solve(problem, args, progress):
 def _options_record(args, settings) -> dict:
     return dict(case=args.case, pieces=args.pieces, degree=args.degree,
                 continuity=args.continuity, boundary=args.boundary, grid=args.grid,
+                angle_bounds=args.angle_bounds, hull_subdivisions=args.hull_subdivisions,
                 weights=settings["weights"], posture_deg=settings["posture_deg"],
                 saddle=None if args.markers else args.saddle, markers=args.markers,
                 periodic=args.periodic, loads=not args.no_loads, max_outer=args.max_outer,

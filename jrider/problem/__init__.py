@@ -4,23 +4,26 @@
 its functions of (a, p) in :mod:`~jrider.problem.functions`, their closed-form
 derivatives in :mod:`~jrider.problem.derivatives` and :mod:`~jrider.problem.blocks`, the
 trajectory at static times in :mod:`~jrider.problem.trajectory`) and starting points
-(:mod:`~jrider.problem.start`)."""
+(:mod:`~jrider.problem.start`); :mod:`~jrider.problem.bernstein` bounds the angles at every
+instant."""
 from jrider.problem.core import (
-                                 GRIDS,
-                                 TERM_NAMES,
-                                 Problem,
-                                 ProblemParams,
-                                 check_params,
-                                 limit_violations,
-                                 normalised_weights,
-                                 sitting_trot,
-                                 sudden_stop,
-                                 unit_weights,
+    ANGLE_BOUNDS,
+    GRIDS,
+    TERM_NAMES,
+    AngleBounds,
+    Problem,
+    ProblemParams,
+    check_params,
+    limit_violations,
+    normalised_weights,
+    sitting_trot,
+    sudden_stop,
+    unit_weights,
 )
 from jrider.problem.parameterisation import Boundary, PiecewisePolynomial, boundary_values
 from jrider.problem.start import COARSE_PIECES, CoarseStart, coarse_start, projected
 
-__all__ = ["GRIDS", "TERM_NAMES", "Problem", "ProblemParams", "check_params", "limit_violations",
-           "normalised_weights", "sitting_trot", "sudden_stop", "unit_weights", "Boundary",
-           "PiecewisePolynomial", "boundary_values", "COARSE_PIECES", "CoarseStart",
-           "coarse_start", "projected"]
+__all__ = ["ANGLE_BOUNDS", "AngleBounds", "GRIDS", "TERM_NAMES", "Problem", "ProblemParams",
+           "check_params", "limit_violations", "normalised_weights", "sitting_trot", "sudden_stop",
+           "unit_weights", "Boundary", "PiecewisePolynomial", "boundary_values", "COARSE_PIECES",
+           "CoarseStart", "coarse_start", "projected"]

@@ -40,6 +40,7 @@ from jrider.physics.model import RiderModel, default_model
 from jrider.problem import derivatives as _dv
 from jrider.problem import functions as _fn
 from jrider.problem import trajectory as _tr
+from jrider.problem.bernstein import bernstein_map
 from jrider.problem.parameterisation import PiecewisePolynomial
 from jrider.problem.quadrature import piecewise_rule
 from jrider.problem.trajectory import Evaluation
@@ -47,6 +48,8 @@ from jrider.problem.trajectory import saddle_rows as _saddle_rows  # noqa: F401 
 from jrider.solver.nlp import NLP
 
 GRIDS = ("knots", "frames", "quadrature")
+#: Where the joint-angle limits hold (see :class:`AngleBounds`).
+ANGLE_BOUNDS = ("grid", "hull")
 TERM_NAMES = tuple(f"T_{j}" for j in _m.JOINT_NAMES) + ("M_horse", "F_horse")
 FRAME_RATE = 30.0              # video frames per second for grid="frames"
 REPORT_STEP = 1e-3             # s: dense grid of Problem.report
@@ -151,6 +154,45 @@ def _grid_times(grid, spec: PiecewisePolynomial, n_gauss: int) -> np.ndarray:
     return t
 
 
+@dataclasses.dataclass(frozen=True)
+class AngleBounds:
+    """Where the joint-angle limits hold.
+
+    mode:         "grid": at the constraint grid's times (the thesis: at the knots; the
+                  angles may pass their limits in between); "hull": at every instant of
+                  [t0, tf], by bounding the Bernstein coefficients of every piece, a
+                  sufficient affine condition (:mod:`jrider.problem.bernstein`).
+    subdivisions: with "hull", parts per piece, each with its own coefficients: more
+                  parts, a tighter bound (its excess over the angle's range falls about 4x
+                  per doubling) and more rows, n_j (d_p + 1) n_p subdivisions x 2.
+    """
+
+    mode: str = "grid"
+    subdivisions: int = 1
+
+    def __post_init__(self):
+        if self.mode not in ANGLE_BOUNDS:
+            raise ValueError(f"unknown angle_bounds mode {self.mode!r}; choose one of {ANGLE_BOUNDS}")
+        if isinstance(self.subdivisions, bool) or not isinstance(self.subdivisions, (int, np.integer)):
+            raise TypeError(f"angle bound subdivisions must be an integer, got {self.subdivisions!r}")
+        if self.subdivisions < 1:
+            raise ValueError(f"angle bound subdivisions must be >= 1, got {self.subdivisions}")
+
+    @classmethod
+    def parse(cls, spec) -> "AngleBounds":
+        """An AngleBounds from itself or a mode name ("grid", "hull")."""
+        if isinstance(spec, AngleBounds):
+            return spec
+        if isinstance(spec, str):
+            return cls(spec)
+        raise TypeError(f"angle_bounds must be one of {ANGLE_BOUNDS} or an AngleBounds, got {spec!r}")
+
+    def angles(self, spec: PiecewisePolynomial, grid_angles):
+        """The affine map whose rows are bounded: the angles on the grid or the
+        Bernstein coefficients."""
+        return grid_angles if self.mode == "grid" else bernstein_map(spec, self.subdivisions).coefficients
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Problem:
     """A rider trajectory problem (see module docstring). Build with :func:`sitting_trot`
@@ -165,6 +207,7 @@ class Problem:
     torque_constraints: bool
     n_gauss: int
     nlp: NLP
+    angle_bounds: AngleBounds
     grid_rule: Any = dataclasses.field(repr=False)   # the grid as given: a GRIDS name or times
     _fns: dict = dataclasses.field(repr=False)
 
@@ -202,8 +245,9 @@ class Problem:
         return self.nlp.equality(a, self._p(params))
 
     def inequality(self, a, params=None):
-        """All inequalities, feasible when <= 0: angle limits on the grid [rad] then torque
-        limits on the grid divided by their limit (if constrained)."""
+        """All inequalities, feasible when <= 0: angle limits [rad] (on the grid, or on the
+        Bernstein coefficients with angle_bounds "hull") then torque limits on the grid
+        divided by their limit (if constrained)."""
         return self._fns["inequality_all"](a, self._p(params))
 
     def evaluate(self, a, times=None, params=None) -> Evaluation:
@@ -223,7 +267,7 @@ class Problem:
         return dataclasses.replace(self, params=p, nlp=dataclasses.replace(self.nlp, params=p))
 
     def with_pieces(self, n_pieces: int) -> "Problem":
-        """The same problem (params, grid rule, constraints, quadrature) with the angles in
+        """The same problem (params, grid rule, angle bounds, constraints, quadrature) with the angles in
         n_pieces pieces: another structure, compiled on its first solve (and kept, so a
         second call gives the same structure). With grid="knots" (the default) its limits
         are imposed at its own knots."""
@@ -231,7 +275,7 @@ class Problem:
         if key not in self._fns:     # shared by with_params copies: one compile per structure
             spec = dataclasses.replace(self.spec, n_pieces=n_pieces)
             self._fns[key] = _build(self.name, spec, self.params, self.grid_rule,
-                                    self.torque_constraints, self.n_gauss)
+                                    self.torque_constraints, self.n_gauss, self.angle_bounds)
         return self._fns[key]._at(self.params)
 
     def initial_guess(self):
@@ -277,16 +321,18 @@ def limit_violations(ev: Evaluation, p: ProblemParams) -> dict:
     return out
 
 
-def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
+def _build(name, spec, params, grid, torque_constraints, n_gauss,
+           angle_bounds: AngleBounds) -> Problem:
     """The Problem of angles ``spec`` with its limits on ``grid`` (a GRIDS name or times)
-    and n_gauss Gauss points per piece, at the (checked) parameters ``params``."""
+    or, for the angles, as ``angle_bounds`` says, and n_gauss Gauss points per piece, at
+    the (checked) parameters ``params``."""
     if spec.n_params == 0:
         raise ValueError(f"n_pieces={spec.n_pieces} leaves no free parameter with degree "
                          f"{spec.degree}, continuity {spec.continuity} and boundary "
                          f"{spec.boundary[0].kind!r}: every angle is fixed; use more pieces")
     tg = _grid_times(grid, spec, n_gauss)
     lay = _fn.layout(spec, tg, n_gauss, torque_constraints)
-    limits = _fn.angle_limits(lay.grid.maps[0])
+    limits = _fn.angle_limits(angle_bounds.angles(spec, lay.grid.maps[0]))
     rows = _fn.equality_rows(lay, spec.n_params, params)
     fns = {"objective": jax.jit(partial(_fn.objective, lay)),
            "terms": jax.jit(partial(_fn.terms, lay)),
@@ -294,6 +340,7 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss) -> Problem:
            "inequality_all": jax.jit(partial(_fn.inequality_all, lay, limits))}
     return Problem(name=name, spec=spec, params=params, grid=tg, torque_constraints=torque_constraints,
                    n_gauss=n_gauss, nlp=_nlp(spec, lay, limits, rows, params), _fns=fns,
+                   angle_bounds=angle_bounds,
                    grid_rule=grid if isinstance(grid, str) else tg)
 
 
@@ -315,7 +362,8 @@ def _nlp(spec, lay: _fn.Layout, limits: _fn.AngleLimits, rows: _fn.EqualityRows,
 
 def _make(name, saddle_default, torque_constraints, *, n_pieces, degree, continuity, boundary,
           weights, posture, rate, acceleration, grid, saddle, model, loads, n_gauss,
-          angle_limits, torque_limits, t0, tf) -> Problem:
+          angle_limits, torque_limits, t0, tf, angle_bounds) -> Problem:
+    angle_bounds = AngleBounds.parse(angle_bounds)
     if model is None:
         model = default_model(loads=loads)
     elif not loads:
@@ -343,7 +391,7 @@ def _make(name, saddle_default, torque_constraints, *, n_pieces, degree, continu
         angle_limits=jnp.asarray(angle_limits, jnp.float64),
         torque_limits=jnp.asarray(torque_limits, jnp.float64), model=model, saddle=saddle)
     check_params(params)
-    return _build(name, spec, params, grid, torque_constraints, int(n_gauss))
+    return _build(name, spec, params, grid, torque_constraints, int(n_gauss), angle_bounds)
 
 
 _DOC_OPTIONS = """
@@ -356,6 +404,9 @@ _DOC_OPTIONS = """
         rates (default 0.5 rad/s, 0.5 rad/s^2, Table A.21).
     grid: where the limits and equalities are imposed: "knots" (the seed), "frames"
         (30 fps) or "quadrature", or an array of times.
+    angle_bounds: "grid" (default: the angle limits on the grid too) or "hull" (at every
+        instant, through the Bernstein coefficients of the pieces), or an
+        :class:`AngleBounds` (``AngleBounds("hull", subdivisions=2)``: a tighter bound).
     saddle: a SaddleMotion; model: a RiderModel (default :func:`jrider.default_model`);
     loads: external loads on/off; n_gauss: Gauss points per piece (6, seed Table 6.1);
     angle_limits (10, 2) rad, torque_limits (10,) N m: default seed Tables A.13/A.12.
@@ -366,26 +417,26 @@ def sitting_trot(n_pieces: int = 4, degree: int = 3, continuity: int = 2, *,
                  boundary="fixed_periodic", weights=None, posture=None, rate=data.BOUNDARY_RATE,
                  acceleration=data.BOUNDARY_ACCELERATION, grid="knots", saddle=None, model=None,
                  loads: bool = True, n_gauss: int = 6, angle_limits=None, torque_limits=None,
-                 t0: float = 0.0, tf: Optional[float] = None) -> Problem:
+                 t0: float = 0.0, tf: Optional[float] = None, angle_bounds="grid") -> Problem:
     from jrider import saddle as _saddle
     return _make("sitting_trot", _saddle.trot, True, n_pieces=n_pieces, degree=degree,
                  continuity=continuity, boundary=boundary, weights=weights, posture=posture,
                  rate=rate, acceleration=acceleration, grid=grid, saddle=saddle, model=model,
                  loads=loads, n_gauss=n_gauss, angle_limits=angle_limits,
-                 torque_limits=torque_limits, t0=t0, tf=tf)
+                 torque_limits=torque_limits, t0=t0, tf=tf, angle_bounds=angle_bounds)
 
 
 def sudden_stop(n_pieces: int = 4, degree: int = 3, continuity: int = 2, *,
                 boundary="fixed_periodic", weights=None, posture=None, rate=data.BOUNDARY_RATE,
                 acceleration=data.BOUNDARY_ACCELERATION, grid="knots", saddle=None, model=None,
                 loads: bool = True, n_gauss: int = 6, angle_limits=None, torque_limits=None,
-                t0: float = 0.0, tf: Optional[float] = None) -> Problem:
+                t0: float = 0.0, tf: Optional[float] = None, angle_bounds="grid") -> Problem:
     from jrider import saddle as _saddle
     return _make("sudden_stop", _saddle.sudden_stop, False, n_pieces=n_pieces, degree=degree,
                  continuity=continuity, boundary=boundary, weights=weights, posture=posture,
                  rate=rate, acceleration=acceleration, grid=grid, saddle=saddle, model=model,
                  loads=loads, n_gauss=n_gauss, angle_limits=angle_limits,
-                 torque_limits=torque_limits, t0=t0, tf=tf)
+                 torque_limits=torque_limits, t0=t0, tf=tf, angle_bounds=angle_bounds)
 
 
 sitting_trot.__doc__ = ("The seed's sitting trot (§7.1): one 1.2 s period on the default "

@@ -5,7 +5,8 @@ ends in ``_deg``)::
 
     case, created_utc, command, jrider_version, jax_version, device
     options        what the command line asked for (pieces, degree, weights, grid, ...)
-    problem        name, n_params, n_pieces, degree, continuity, n_grid_points, t0_s,
+    problem        name, n_params, n_pieces, degree, continuity, n_grid_points,
+                   angle_bounds, hull_subdivisions, t0_s,
                    tf_s, torque_constraints, weights (12), weight_names, posture_deg (10),
                    loads_N (3), saddle (its kind)
     solver         status, converged, objective, max_violation, kkt {stationarity,
@@ -98,7 +99,9 @@ def problem_summary(problem) -> dict:
     return {
         "name": problem.name, "n_params": int(problem.n_params), "n_pieces": int(spec.n_pieces),
         "degree": int(spec.degree), "continuity": int(spec.continuity),
-        "n_grid_points": int(np.asarray(problem.grid).size), "t0_s": float(problem.t0),
+        "n_grid_points": int(np.asarray(problem.grid).size),
+        "angle_bounds": problem.angle_bounds.mode,
+        "hull_subdivisions": int(problem.angle_bounds.subdivisions), "t0_s": float(problem.t0),
         "tf_s": float(problem.tf), "torque_constraints": bool(problem.torque_constraints),
         "weights": [float(w) for w in np.asarray(p.weights)], "weight_names": list(TERM_NAMES),
         "posture_deg": [math.degrees(float(v)) for v in np.asarray(p.posture)],
