@@ -52,7 +52,14 @@ exit status: 0 feasible result written (stop: whatever the verdict), 1 no feasib
 
 
 def add_arguments(p: argparse.ArgumentParser, case: str):
-    g = p.add_argument_group("trajectory parameterisation")
+    """The options of ``jrider trot`` / ``jrider stop`` (case "trot" or "stop")."""
+    _trajectory_arguments(p.add_argument_group("trajectory parameterisation"), case)
+    _data_arguments(p.add_argument_group("problem data"), case)
+    _solver_arguments(p.add_argument_group("solver"))
+    _output_arguments(p.add_argument_group("output"), case)
+
+
+def _trajectory_arguments(g, case: str):
     g.add_argument("--pieces", type=int, default=DEFAULT_PIECES[case], metavar="N",
                    help=("polynomial pieces per joint angle (default %(default)s"
                          + (": 50 parameters. The thesis uses 4, which leaves 10 parameters "
@@ -83,7 +90,9 @@ def add_arguments(p: argparse.ArgumentParser, case: str):
     g.add_argument("--hull-subdivisions", type=int, default=1, metavar="N",
                    help="with --angle-bounds hull: parts per piece, each bounded on its own "
                         "(more parts, a tighter bound and more constraints; default 1)")
-    g = p.add_argument_group("problem data")
+
+
+def _data_arguments(g, case: str):
     g.add_argument("--weights", default="unit", metavar="W",
                    help="12 cost weights in the order T_A,T_B,T_C,T_L5,T_T12,T_D,T_E,T_F,T_T1,"
                         "T_CS1,M_horse,F_horse: comma-separated numbers, a file (.txt/.csv: 12 "
@@ -103,7 +112,9 @@ def add_arguments(p: argparse.ArgumentParser, case: str):
                    help="with --markers: the recording is one period of a steady gait")
     g.add_argument("--no-loads", action="store_true",
                    help="switch off the stirrup (260 N), knee friction and rein forces")
-    g = p.add_argument_group("solver")
+
+
+def _solver_arguments(g):
     g.add_argument("--max-outer", type=int, default=None, metavar="N",
                    help="outer (augmented-Lagrangian) iterations (default: the solver's, 40)")
     g.add_argument("--starts", type=int, default=1, metavar="N",
@@ -130,7 +141,9 @@ def add_arguments(p: argparse.ArgumentParser, case: str):
                         "the same sizes skips most of the compile)")
     g.add_argument("--warm-resolve", action="store_true",
                    help="solve a second time to measure the warm (compiled) solve time")
-    g = p.add_argument_group("output")
+
+
+def _output_arguments(g, case: str):
     g.add_argument("--out", default=None, metavar="DIR",
                    help=f"results folder (default results/{case}/); refused if it exists")
     g.add_argument("--force", action="store_true", help="replace an existing results folder")
