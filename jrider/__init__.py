@@ -25,8 +25,11 @@ from jrider.problem import (
     PiecewisePolynomial,
     Problem,
     ProblemParams,
+    Refined,
+    Tolerances,
     boundary_values,
     coarse_start,
+    refine,
     sitting_trot,
     sudden_stop,
 )
@@ -50,5 +53,5 @@ __all__ = [
     "rider_com_offset", "foot_com_offset", "DynamicsResult", "inverse_dynamics", "rnea",
     "to_urdf", "to_mjcf", "saddle", "PiecewisePolynomial", "boundary_values", "Problem",
     "ProblemParams", "sitting_trot", "sudden_stop", "solve", "Solution", "SolverOptions",
-    "Status", "KKT", "data", "sweep", "multistart", "coarse_start", "CoarseStart", "__version__",
+    "Status", "KKT", "data", "sweep", "multistart", "coarse_start", "CoarseStart", "refine", "Refined", "Tolerances", "__version__",
 ]

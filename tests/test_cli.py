@@ -42,7 +42,8 @@ def runs(tmp_path_factory):
     mp = pytest.MonkeyPatch()
     mp.setenv("JRIDER_CACHE_DIR", str(root / "xla"))
     out = {"cache": root / "xla"}
-    for case, extra in (("trot", ["--no-animation"]), ("stop", [])):
+    # the trot on the default limits (every instant, refined), the stop on the thesis' grid
+    for case, extra in (("trot", ["--no-animation"]), ("stop", ["--limits", "grid"])):
         folder = root / case
         rc = main([case, *CHEAP, *extra, "--out", str(folder)])
         out[case] = (rc, folder)
@@ -87,7 +88,18 @@ def test_case_writes_every_file(runs, case):
     # summary.json: the documented content.
     assert s["case"] == case and s["jrider_version"] == jrider.__version__
     assert s["problem"]["n_pieces"] == 4 and s["options"]["max_outer"] == 2
-    assert s["problem"]["angle_bounds"] == s["options"]["angle_bounds"] == "grid"
+    bounds = "hull" if case == "trot" else "grid"
+    assert s["problem"]["angle_bounds"] == s["options"]["angle_bounds"] == bounds
+    assert s["options"]["limits"] == ("every_instant" if case == "trot" else "grid")
+    ref = s["refinement"]
+    if case == "stop":
+        assert ref is None
+    else:
+        assert ref["rounds"] and ref["tolerances"]["position_m"] == 0.5e-3
+        assert ref["holds"] == (s["limits"]["max_torque_violation_Nm"] <= 0.1
+                                and s["limits"]["max_equality_violation_m"] <= 0.5e-3
+                                and s["limits"]["max_angle_violation_deg"] <= 0.01)
+        assert len(ref["path_times_s"]) == ref["rounds"][-1]["path_times"]
     assert s["problem"]["hull_subdivisions"] == s["options"]["hull_subdivisions"] == 1
     assert s["solver"]["status"] in ("CONVERGED", "INFEASIBLE", "MAX_ITERATIONS", "NON_FINITE")
     assert len(s["cost_terms"]) == 12 and len(s["params"]) == s["problem"]["n_params"]
@@ -148,6 +160,11 @@ BAD = {
     "no hull subdivisions": lambda d: ["stop", "--angle-bounds", "hull", "--hull-subdivisions", "0"],
     "coarse start without finer pieces": lambda d: ["trot", "--pieces", "4", "--start", "coarse"],
     "unknown start": lambda d: ["trot", "--start", "random"],
+    "unknown limits": lambda d: ["trot", "--limits", "somewhere"],
+    "zero angle tolerance": lambda d: ["trot", "--angle-tol-deg", "0"],
+    "negative torque tolerance": lambda d: ["stop", "--torque-tol", "-1"],
+    "NaN position tolerance": lambda d: ["trot", "--position-tol-mm", "nan"],
+    "no refinement rounds": lambda d: ["trot", "--max-rounds", "0"],
 }
 
 
@@ -206,7 +223,8 @@ def test_start_auto_is_coarse_for_the_trot_from_12_pieces():
     from jrider.cli.solve import COARSE_FROM, COARSE_PIECES, start_kind
     assert COARSE_PIECES == jrider.problem.start.COARSE_PIECES
     kind = lambda *a: start_kind(build_parser().parse_args(list(a)))
-    assert kind("trot") == "zero"                                  # 8 pieces
+    assert kind("trot") == "zero"                                  # 6 pieces
+    assert kind("trot", "--limits", "grid") == "zero"              # 8 pieces
     assert kind("trot", "--pieces", str(COARSE_FROM)) == "coarse"
     assert kind("stop", "--pieces", str(COARSE_FROM)) == "zero"
     assert kind("trot", "--pieces", "16", "--starts", "4") == "coarse"   # one of the 4 starts

@@ -28,20 +28,25 @@ from jrider.cli.common import (
     use_cpu_devices,
 )
 from jrider.physics.data import JOINT_NAMES
-from jrider.problem.core import ANGLE_BOUNDS, GRIDS, TERM_NAMES, AngleBounds
+from jrider.problem.core import ANGLE_BOUNDS, GRIDS, LIMITS, TERM_NAMES, AngleBounds
+from jrider.problem.core import DEFAULT_BOUNDARY as _PROBLEM_BOUNDARY
 
 CASES = {"trot": "sitting_trot", "stop": "sudden_stop"}
 SADDLES = ("trot", "walk", "canter", "stop")
 BOUNDARIES = ("fixed_periodic", "fixed_start", "periodic", "free")
-DEFAULT_PIECES = {"trot": 8, "stop": 4}
-DEFAULT_BOUNDARY = {"trot": "fixed_periodic", "stop": "fixed_periodic"}
+#: --pieces by default, by case and --limits: at every instant 6 pieces (60 parameters
+#: with the periodic boundary) is the largest trot whose refinement the solver settles
+#: (measured; benchmarks/refine.py); on the grid, 8 (50 parameters with fixed_periodic).
+DEFAULT_PIECES = {("trot", "every_instant"): 6, ("trot", "grid"): 8,
+                  ("stop", "every_instant"): 4, ("stop", "grid"): 4}
+BOUNDARIES = BOUNDARIES + ("fixed",)
 N_WEIGHTS, N_JOINTS = len(TERM_NAMES), len(JOINT_NAMES)
 
 # --------------------------------------------------------------------------- parser
 EPILOG = """\
 examples:
-  jrider trot                          # 8 pieces (50 parameters), unit weights -> results/trot/
-  jrider trot --pieces 4 --out thesis  # the thesis' 10-parameter problem
+  jrider trot                          # 6 pieces (60 parameters), limits at every instant -> results/trot/
+  jrider trot --limits grid --pieces 4 --out thesis   # the thesis' 10-parameter problem
   jrider stop --weights normalised     # sudden stop, torque terms / limit^2
   jrider trot --markers saddle.csv     # your own saddle marker recording (M1..M4)
   jrider trot --weights w.json --posture-deg 51,69,-110,0,0,70,-35,0,0,0
@@ -60,33 +65,45 @@ def add_arguments(p: argparse.ArgumentParser, case: str):
 
 
 def _trajectory_arguments(g, case: str):
-    g.add_argument("--pieces", type=int, default=DEFAULT_PIECES[case], metavar="N",
-                   help=("polynomial pieces per joint angle (default %(default)s"
-                         + (": 50 parameters. The thesis uses 4, which leaves 10 parameters "
-                            "and may have no feasible point with this model's data)"
+    g.add_argument("--pieces", type=int, default=None, metavar="N",
+                   help=("polynomial pieces per joint angle (default "
+                         f"{DEFAULT_PIECES[case, 'every_instant']} with --limits every_instant, "
+                         f"{DEFAULT_PIECES[case, 'grid']} with --limits grid"
+                         + ("; the thesis uses 4, which with fixed_periodic leaves 10 "
+                            "parameters and may have no feasible point with this model's data)"
                             if case == "trot" else ", as the thesis)")))
     g.add_argument("--degree", type=int, default=3, help="polynomial degree (default 3)")
     g.add_argument("--continuity", type=int, default=2,
                    help="derivatives continuous at the knots (default 2)")
-    g.add_argument("--boundary", choices=BOUNDARIES, default=DEFAULT_BOUNDARY[case],
+    name = CASES[case]
+    g.add_argument("--boundary", choices=BOUNDARIES, default=None,
                    help=("boundary conditions: fixed_periodic = posture, rate and "
                          "acceleration of Table A.21 at t0 and tf (the thesis); fixed_start = "
-                         "the same at t0 only, final state free; periodic = equal at t0 and tf, "
-                         "values free; free = none (default %(default)s"
+                         "the same at t0 only, final state free; fixed = the posture at t0 "
+                         "and tf, rates free; periodic = equal at t0 and tf, values free; "
+                         "free = none (default: "
+                         f"{_PROBLEM_BOUNDARY[name, 'every_instant']} with --limits "
+                         f"every_instant, {_PROBLEM_BOUNDARY[name, 'grid']} with --limits grid"
                          + ("" if case == "trot" else
-                            ", the thesis: the stop saddle ends level but starts pitched "
-                            "1.5 deg, so at tf the fixed posture puts the centre of mass "
-                            "5 mm off; fixed_start avoids that, but lets the end of the "
-                            "motion run wild between the knots")
+                            "; the thesis' fixed_periodic: the stop saddle ends level but "
+                            "starts pitched 1.5 deg, so at tf the fixed posture puts the "
+                            "centre of mass 5 mm off")
                          + ")"))
+    g.add_argument("--limits", choices=LIMITS, default="every_instant",
+                   help="where the limits hold: every_instant (default: the angle limits "
+                        "through the Bernstein hull, the torque limits and position "
+                        "conditions refined on a 1 ms check until they hold within the "
+                        "tolerances, jrider.refine) or grid (on the --grid times only: with "
+                        "--grid knots and --boundary fixed_periodic, the thesis)")
     g.add_argument("--grid", choices=GRIDS, default="knots",
                    help="where limits and position conditions are imposed: knots (the thesis), "
                         "frames (every 1/30 s) or quadrature (every Gauss point); the report "
                         "always checks a 1 ms grid (default knots)")
-    g.add_argument("--angle-bounds", choices=ANGLE_BOUNDS, default="grid",
-                   help="where the joint-angle limits hold: grid (at the --grid times, "
-                        "default) or hull (at every instant, through the Bernstein "
-                        "coefficients of the pieces: a sufficient condition)")
+    g.add_argument("--angle-bounds", choices=ANGLE_BOUNDS, default=None,
+                   help="where the joint-angle limits hold: grid (at the --grid times) or "
+                        "hull (at every instant, through the Bernstein coefficients of the "
+                        "pieces: a sufficient condition); default: hull with --limits "
+                        "every_instant, grid with --limits grid")
     g.add_argument("--hull-subdivisions", type=int, default=1, metavar="N",
                    help="with --angle-bounds hull: parts per piece, each bounded on its own "
                         "(more parts, a tighter bound and more constraints; default 1)")
@@ -115,6 +132,16 @@ def _data_arguments(g, case: str):
 
 
 def _solver_arguments(g):
+    g.add_argument("--angle-tol-deg", type=float, default=0.01, metavar="DEG",
+                   help="with --limits every_instant: how far the 1 ms check lets an angle "
+                        "pass its limit (default 0.01)")
+    g.add_argument("--torque-tol", type=float, default=0.1, metavar="NM",
+                   help="... a torque pass its limit, N m (default 0.1)")
+    g.add_argument("--position-tol-mm", type=float, default=0.5, metavar="MM",
+                   help="... a position condition drift from its t0 value, mm (default 0.5)")
+    g.add_argument("--max-rounds", type=int, default=8, metavar="N",
+                   help="with --limits every_instant: solves of the refinement at most "
+                        "(default 8)")
     g.add_argument("--max-outer", type=int, default=None, metavar="N",
                    help="outer (augmented-Lagrangian) iterations (default: the solver's, 40)")
     g.add_argument("--starts", type=int, default=1, metavar="N",
@@ -253,6 +280,8 @@ def resolve_out(args) -> str:
 
 def validate(args) -> dict:
     """Check every option before any heavy work; returns the resolved settings."""
+    if args.pieces is None:
+        args.pieces = DEFAULT_PIECES[args.case, args.limits]
     if args.pieces < 1:
         raise UsageError(f"--pieces must be >= 1, got {args.pieces}")
     if args.degree < 1:
@@ -262,6 +291,16 @@ def validate(args) -> dict:
                          f"got {args.continuity}")
     if args.hull_subdivisions < 1:
         raise UsageError(f"--hull-subdivisions must be >= 1, got {args.hull_subdivisions}")
+    for opt in ("angle_tol_deg", "torque_tol", "position_tol_mm"):
+        v = getattr(args, opt)
+        if not (math.isfinite(v) and v > 0):
+            raise UsageError(f"--{opt.replace('_', '-')} must be finite and > 0, got {v:g}")
+    if args.max_rounds < 1:
+        raise UsageError(f"--max-rounds must be >= 1, got {args.max_rounds}")
+    if args.boundary is None:
+        args.boundary = _PROBLEM_BOUNDARY[CASES[args.case], args.limits]
+    if args.angle_bounds is None:
+        args.angle_bounds = "hull" if args.limits == "every_instant" else "grid"
     if args.max_outer is not None and args.max_outer < 1:
         raise UsageError(f"--max-outer must be >= 1, got {args.max_outer}")
     if args.starts < 1:
@@ -306,7 +345,8 @@ def build_problem(args, settings):
     import jrider
     saddle = settings["saddle"]
     kw = dict(n_pieces=args.pieces, degree=args.degree, continuity=args.continuity,
-              boundary=_boundary(args.boundary), weights=settings["weights"] if isinstance(
+              boundary=_boundary(args.boundary),
+              limits=args.limits, weights=settings["weights"] if isinstance(
                   settings["weights"], str) else np.asarray(settings["weights"]),
               grid=args.grid, saddle=saddle, loads=not args.no_loads,
               t0=float(saddle.t0), tf=float(saddle.tf),
@@ -352,7 +392,8 @@ def _best_of(result):
 
 def start_kind(args) -> str:
     """"zero" or "coarse": what --start resolves to for these arguments."""
-    return resolve_start(args.start, args.case, args.pieces)
+    pieces = DEFAULT_PIECES[args.case, args.limits] if args.pieces is None else args.pieces
+    return resolve_start(args.start, args.case, pieces)
 
 
 def solve(problem, args, progress):
@@ -364,7 +405,7 @@ def solve(problem, args, progress):
     listen_compile_time()
     coarse = start_kind(args) == "coarse"
 
-    def once():
+    def first_round():
         if args.starts > 1:          # with a coarse start: a = 0, the coarse start, random ones
             kw = {} if options is None else {"options": options}
             if coarse:
@@ -378,8 +419,17 @@ def solve(problem, args, progress):
             return jrider.solve(problem, x0=st.params, options=options)
         return jrider.solve(problem, options=options)
 
+    def once():
+        sol = first_round()
+        if problem.limits != "every_instant":
+            return sol, None
+        # the first round's solution (from its start, multistart or coarse) starts the refinement
+        ref = jrider.refine(problem, x0=sol.params, options=options, tolerances=tolerances(args),
+                            max_rounds=args.max_rounds, log=progress)
+        return ref.solution, ref
+
     c0, t0 = COMPILE_TIME["s"], time.perf_counter()
-    sol = jax.block_until_ready(once())
+    sol, refined = jax.block_until_ready(once())
     first = time.perf_counter() - t0
     compile_s = min(COMPILE_TIME["s"] - c0, first)
     timings = dict(first_solve_s=first, compile_s=compile_s, solve_s=max(first - compile_s, 0.0),
@@ -389,12 +439,40 @@ def solve(problem, args, progress):
         t0 = time.perf_counter()
         jax.block_until_ready(once())
         timings["warm_solve_s"] = time.perf_counter() - t0
-    return sol, timings
+    return sol, refined, timings
+
+
+def tolerances(args):
+    """The dense check's :class:`jrider.Tolerances` from --angle-tol-deg, --torque-tol,
+    --position-tol-mm."""
+    import jrider
+    return jrider.Tolerances(angle=math.radians(args.angle_tol_deg), torque=args.torque_tol,
+                             position=args.position_tol_mm * 1e-3)
+
+
+def refinement_record(refined) -> Optional[dict]:
+    """summary.json's "refinement": the tolerances, whether the check holds, the final
+    path times and one entry per round (None with --limits grid)."""
+    if refined is None:
+        return None
+    tol = refined.tolerances
+    return dict(
+        holds=refined.holds, converged=refined.converged,
+        tolerances=dict(angle_deg=math.degrees(tol.angle), torque_Nm=tol.torque,
+                        position_m=tol.position, step_s=tol.step),
+        path_times_s=[float(t) for t in refined.problem.path_times],
+        path_slots=refined.problem.path_slots,
+        rounds=[dict(path_times=r.path_times, status=r.status.name, objective=r.objective,
+                     angle_excess_deg=math.degrees(r.excess.angle), torque_excess_Nm=r.excess.torque,
+                     position_excess_m=r.excess.position, added=r.added, seconds=r.seconds)
+                for r in refined.rounds])
 
 
 def _options_record(args, settings) -> dict:
     return dict(case=args.case, pieces=args.pieces, degree=args.degree,
                 continuity=args.continuity, boundary=args.boundary, grid=args.grid,
+                limits=args.limits, angle_tol_deg=args.angle_tol_deg, torque_tol_Nm=args.torque_tol,
+                position_tol_mm=args.position_tol_mm, max_rounds=args.max_rounds,
                 angle_bounds=args.angle_bounds, hull_subdivisions=args.hull_subdivisions,
                 weights=settings["weights"], posture_deg=settings["posture_deg"],
                 saddle=None if args.markers else args.saddle, markers=args.markers,
@@ -468,7 +546,9 @@ def run(args, settings, command: str) -> int:
                  "compiles the solver: 10-60 s on 2 CPU cores, less when "
                  + ("the compilation cache has it)" if settings.get("cache") else
                     "cached, but --no-cache is set)"))
-        sol, timings = solve(problem, args, progress)
+        sol, refined, timings = solve(problem, args, progress)
+        if refined is not None:
+            problem = refined.problem
         progress(f"solver: {sol.status_name}, J* = {float(sol.objective):.6g}, max violation "
                  f"{float(sol.max_violation):.2g}, {int(sol.outer_iterations)} outer / "
                  f"{int(sol.inner_iterations)} inner iterations "
@@ -495,6 +575,7 @@ def run(args, settings, command: str) -> int:
                                           timings=timings, verdict=verdict, command=command,
                                           files=files)
             summ["trajectory_rows"] = n_rows
+            summ["refinement"] = refinement_record(refined)
             _summary.write_json(os.path.join(tmp, "summary.json"), summ)
             _replace_folder(tmp, settings["out"])
         except BaseException:

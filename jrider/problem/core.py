@@ -53,6 +53,16 @@ ANGLE_BOUNDS = ("grid", "hull")
 TERM_NAMES = tuple(f"T_{j}" for j in _m.JOINT_NAMES) + ("M_horse", "F_horse")
 FRAME_RATE = 30.0              # video frames per second for grid="frames"
 REPORT_STEP = 1e-3             # s: dense grid of Problem.report
+#: Where the limits hold: "every_instant" (the default: the angle limits through the
+#: Bernstein hull, the torque limits and position conditions on a grid refined until a
+#: dense check holds, jrider.refine) or "grid" (on the constraint grid only: the thesis).
+LIMITS = ("every_instant", "grid")
+#: m: half-width of the band that holds the position conditions at the path times (half
+#: the dense check's 0.5 mm tolerance, so that the check holds between them).
+POSITION_BAND = 0.25e-3
+#: path times a problem with limits="every_instant" starts with room for (a bucket: more
+#: times than this rebuild the problem with twice as many, once).
+PATH_SLOTS = 16
 
 
 @jax.tree_util.register_dataclass
@@ -60,7 +70,10 @@ REPORT_STEP = 1e-3             # s: dense grid of Problem.report
 class ProblemParams:
     """Traced inputs of a problem. weights (12,); posture (10,) rad (boundary angles);
     rate, acceleration: boundary rates, scalars or (10,) [rad/s, rad/s^2]; angle_limits
-    (10, 2) rad (min, max); torque_limits (10,) N m; model: RiderModel; saddle: SaddleMotion."""
+    (10, 2) rad (min, max); torque_limits (10,) N m; model: RiderModel; saddle: SaddleMotion;
+    path_times (K,) s: the extra times where the torque limits hold and the position
+    conditions hold within +- position_band [m] (K = Problem.path_slots; slots not in use
+    hold t0, where they are void)."""
 
     weights: jax.Array
     posture: jax.Array
@@ -70,6 +83,8 @@ class ProblemParams:
     torque_limits: jax.Array
     model: RiderModel
     saddle: Any
+    path_times: jax.Array = dataclasses.field(default_factory=lambda: jnp.zeros((0,)))
+    position_band: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray(POSITION_BAND))
 
     def replace(self, **changes) -> "ProblemParams":
         return dataclasses.replace(self, **changes)
@@ -136,6 +151,12 @@ def check_params(p: ProblemParams) -> None:
         v = np.asarray(getattr(p, name), dtype=np.float64)
         if not np.all(np.isfinite(v)) or v.shape not in ((), (10,)):
             raise ValueError(f"{name} must be a finite scalar or (10,), got {v!r}")
+    band = np.asarray(p.position_band, dtype=np.float64)
+    if band.shape != () or not np.isfinite(band) or band <= 0:
+        raise ValueError(f"position_band must be a positive scalar [m], got {band!r}")
+    pt = np.asarray(p.path_times, dtype=np.float64)
+    if pt.ndim != 1 or not np.all(np.isfinite(pt)):
+        raise ValueError(f"path_times must be a finite (K,) array, got {pt!r}")
 
 
 def _grid_times(grid, spec: PiecewisePolynomial, n_gauss: int) -> np.ndarray:
@@ -210,6 +231,8 @@ class Problem:
     angle_bounds: AngleBounds
     grid_rule: Any = dataclasses.field(repr=False)   # the grid as given: a GRIDS name or times
     _fns: dict = dataclasses.field(repr=False)
+    limits: str = "grid"
+    path_slots: int = 0
 
     # -- sizes --------------------------------------------------------------------------
     @property
@@ -266,6 +289,41 @@ class Problem:
         """This structure with params p (not checked)."""
         return dataclasses.replace(self, params=p, nlp=dataclasses.replace(self.nlp, params=p))
 
+    @property
+    def path_times(self) -> np.ndarray:
+        """The path times in use (those not at t0), sorted."""
+        t = np.asarray(self.params.path_times, dtype=np.float64)
+        return np.sort(t[t > self.t0 + _fn._T0_TOL])
+
+    def with_path_times(self, times) -> "Problem":
+        """The problem with the torque limits and position bands also at ``times`` (s,
+        in (t0, tf]): the same structure (no recompile) while they fit its path_slots,
+        else one with enough slots (a power of two times PATH_SLOTS, compiled on its
+        first solve and kept)."""
+        t = np.unique(np.asarray(times, dtype=np.float64).ravel())
+        if t.size and (t.min() < self.t0 - 1e-12 or t.max() > self.tf + 1e-12 or not np.all(np.isfinite(t))):
+            raise ValueError(f"path times must lie in [{self.t0}, {self.tf}], got [{t.min()}, {t.max()}]")
+        t = t[t > self.t0 + _fn._T0_TOL]
+        slots = max(self.path_slots, PATH_SLOTS)
+        while slots < t.size:
+            slots *= 2
+        prob = self if slots == self.path_slots else self.with_path_slots(slots)
+        padded = np.concatenate([t, np.full(slots - t.size, self.t0)])
+        return prob._at(self.params.replace(path_times=jnp.asarray(padded)))
+
+    def with_path_slots(self, slots: int) -> "Problem":
+        """The same problem with room for ``slots`` path times (none in use): another
+        structure, compiled on its first solve and kept."""
+        if isinstance(slots, bool) or not isinstance(slots, (int, np.integer)) or slots < 0:
+            raise ValueError(f"path slots must be an integer >= 0, got {slots!r}")
+        key = ("path_slots", int(slots))
+        if slots != self.path_slots and key not in self._fns:
+            self._fns[key] = _build(self.name, self.spec, self.params, self.grid_rule,
+                                    self.torque_constraints, self.n_gauss, self.angle_bounds,
+                                    limits=self.limits, path_slots=int(slots))
+        prob = self if slots == self.path_slots else self._fns[key]
+        return prob._at(self.params.replace(path_times=jnp.full((int(slots),), self.t0)))
+
     def with_pieces(self, n_pieces: int) -> "Problem":
         """The same problem (params, grid rule, angle bounds, constraints, quadrature) with the angles in
         n_pieces pieces: another structure, compiled on its first solve (and kept, so a
@@ -274,9 +332,11 @@ class Problem:
         key = ("with_pieces", n_pieces)
         if key not in self._fns:     # shared by with_params copies: one compile per structure
             spec = dataclasses.replace(self.spec, n_pieces=n_pieces)
-            self._fns[key] = _build(self.name, spec, self.params, self.grid_rule,
-                                    self.torque_constraints, self.n_gauss, self.angle_bounds)
-        return self._fns[key]._at(self.params)
+            self._fns[key] = _build(self.name, spec, self.params.replace(path_times=jnp.full(
+                                        (self.path_slots,), spec.t0)), self.grid_rule,
+                                    self.torque_constraints, self.n_gauss, self.angle_bounds,
+                                    limits=self.limits, path_slots=self.path_slots)
+        return self._fns[key]._at(self.params.replace(path_times=self._fns[key].params.path_times))
 
     def initial_guess(self):
         """a = 0: the boundary posture held as still as the boundary rates allow."""
@@ -322,25 +382,27 @@ def limit_violations(ev: Evaluation, p: ProblemParams) -> dict:
 
 
 def _build(name, spec, params, grid, torque_constraints, n_gauss,
-           angle_bounds: AngleBounds) -> Problem:
+           angle_bounds: AngleBounds, *, limits: str = "grid", path_slots: int = 0) -> Problem:
     """The Problem of angles ``spec`` with its limits on ``grid`` (a GRIDS name or times)
-    or, for the angles, as ``angle_bounds`` says, and n_gauss Gauss points per piece, at
-    the (checked) parameters ``params``."""
+    or, for the angles, as ``angle_bounds`` says, n_gauss Gauss points per piece and
+    ``path_slots`` path times, at the (checked) parameters ``params``."""
     if spec.n_params == 0:
         raise ValueError(f"n_pieces={spec.n_pieces} leaves no free parameter with degree "
                          f"{spec.degree}, continuity {spec.continuity} and boundary "
                          f"{spec.boundary[0].kind!r}: every angle is fixed; use more pieces")
     tg = _grid_times(grid, spec, n_gauss)
-    lay = _fn.layout(spec, tg, n_gauss, torque_constraints)
-    limits = _fn.angle_limits(angle_bounds.angles(spec, lay.grid.maps[0]))
+    lay = _fn.layout(spec, tg, n_gauss, torque_constraints, path_slots)
+    if np.shape(params.path_times) != (path_slots,):
+        params = params.replace(path_times=jnp.full((path_slots,), spec.t0))
+    angle_rows = _fn.angle_limits(angle_bounds.angles(spec, lay.grid.maps[0]))
     rows = _fn.equality_rows(lay, spec.n_params, params)
     fns = {"objective": jax.jit(partial(_fn.objective, lay)),
            "terms": jax.jit(partial(_fn.terms, lay)),
            "residual": jax.jit(partial(_fn.residual, lay)),
-           "inequality_all": jax.jit(partial(_fn.inequality_all, lay, limits))}
+           "inequality_all": jax.jit(partial(_fn.inequality_all, lay, angle_rows))}
     return Problem(name=name, spec=spec, params=params, grid=tg, torque_constraints=torque_constraints,
-                   n_gauss=n_gauss, nlp=_nlp(spec, lay, limits, rows, params), _fns=fns,
-                   angle_bounds=angle_bounds,
+                   n_gauss=n_gauss, nlp=_nlp(spec, lay, angle_rows, rows, params), _fns=fns,
+                   angle_bounds=angle_bounds, limits=limits, path_slots=int(path_slots),
                    grid_rule=grid if isinstance(grid, str) else tg)
 
 
@@ -351,19 +413,39 @@ def _nlp(spec, lay: _fn.Layout, limits: _fn.AngleLimits, rows: _fn.EqualityRows,
     return NLP(
         n_params=spec.n_params, residual=partial(_fn.residual, lay),
         equality=partial(_fn.live_equality, lay, rows),
-        inequality=partial(_fn.torque_inequality, lay) if lay.torque_constraints else None,
+        inequality=partial(_fn.torque_inequality, lay) if lay.has_inequality else None,
         linear_A=limits.A, linear_b=partial(_fn.linear_b, limits), params=params,
         stacked=partial(_fn.stacked, lay, rows),
         stacked_jacobian=partial(_dv.stacked_and_jacobian, dd),
         stacked_hessian=partial(_dv.stacked_hessian, dd),
         stacked_derivatives=partial(_dv.stacked_derivatives, dd),
-        inequality_pairs=True)       # torque_rows: [T/lim - 1; -T/lim - 1]
+        inequality_pairs=True)       # [T/lim - 1; u - 1; -T/lim - 1; -u - 1]
+
+
+#: The boundary conditions by default, by limits: at every instant the position
+#: conditions cannot hold near t0 if the boundary rates are prescribed (the Table A.21
+#: rates alone move the rider's CoM 27 mm/s and the foot 58 mm/s relative to M4), so
+#: the rates are left free: a periodic trot, a stop from and to the boundary posture.
+DEFAULT_BOUNDARY = {("sitting_trot", "every_instant"): "periodic",
+                    ("sudden_stop", "every_instant"): "fixed",
+                    ("sitting_trot", "grid"): "fixed_periodic",
+                    ("sudden_stop", "grid"): "fixed_periodic"}
+
+
+def _limits_options(name, limits, boundary, angle_bounds):
+    """(boundary, AngleBounds, path slots) of a problem with ``limits``."""
+    if limits not in LIMITS:
+        raise ValueError(f"unknown limits {limits!r}; choose one of {LIMITS}")
+    boundary = DEFAULT_BOUNDARY[name, limits] if boundary is None else boundary
+    if angle_bounds is None:
+        angle_bounds = "hull" if limits == "every_instant" else "grid"
+    return boundary, AngleBounds.parse(angle_bounds), (PATH_SLOTS if limits == "every_instant" else 0)
 
 
 def _make(name, saddle_default, torque_constraints, *, n_pieces, degree, continuity, boundary,
           weights, posture, rate, acceleration, grid, saddle, model, loads, n_gauss,
-          angle_limits, torque_limits, t0, tf, angle_bounds) -> Problem:
-    angle_bounds = AngleBounds.parse(angle_bounds)
+          angle_limits, torque_limits, t0, tf, angle_bounds, limits) -> Problem:
+    boundary, angle_bounds, path_slots = _limits_options(name, limits, boundary, angle_bounds)
     if model is None:
         model = default_model(loads=loads)
     elif not loads:
@@ -391,22 +473,34 @@ def _make(name, saddle_default, torque_constraints, *, n_pieces, degree, continu
         angle_limits=jnp.asarray(angle_limits, jnp.float64),
         torque_limits=jnp.asarray(torque_limits, jnp.float64), model=model, saddle=saddle)
     check_params(params)
-    return _build(name, spec, params, grid, torque_constraints, int(n_gauss), angle_bounds)
+    return _build(name, spec, params, grid, torque_constraints, int(n_gauss), angle_bounds,
+                  limits=limits, path_slots=path_slots)
 
 
 _DOC_OPTIONS = """
+    limits: "every_instant" (default) or "grid". "every_instant": the angle limits hold at
+        every instant (angle_bounds "hull"), and the problem has PATH_SLOTS path times
+        where :func:`jrider.refine` adds the times at which the torque limits or the
+        position conditions break between the grid's, until a 1 ms check holds; solve it
+        with ``jrider.refine(problem)`` (``jrider.solve`` solves one round). "grid": every
+        limit on the grid only (with the defaults: the thesis' problem, limits at the
+        knots).
     n_pieces, degree, continuity: the piecewise-polynomial angles (thesis 4, 3, 2: 10
         parameters); boundary: "fixed_periodic" (Table A.21 posture and rates at t0 and tf,
-        the thesis), "periodic" (free boundary values), "fixed", "free" or a per-joint list.
+        the thesis), "periodic" (free boundary values), "fixed", "free" or a per-joint list;
+        None (default): DEFAULT_BOUNDARY of the problem and its limits (every instant:
+        "periodic" for the trot, "fixed" (the posture at t0 and tf, rates free) for the
+        stop; grid: "fixed_periodic").
     weights: (12,) array, "unit" (default, the thesis' formula literally) or "normalised"
         (see :func:`normalised_weights`); ordered T_A..T_CS1, M_horse, F_horse.
     posture: (10,) rad boundary angles (default Table A.21); rate, acceleration: boundary
         rates (default 0.5 rad/s, 0.5 rad/s^2, Table A.21).
     grid: where the limits and equalities are imposed: "knots" (the seed), "frames"
         (30 fps) or "quadrature", or an array of times.
-    angle_bounds: "grid" (default: the angle limits on the grid too) or "hull" (at every
-        instant, through the Bernstein coefficients of the pieces), or an
-        :class:`AngleBounds` (``AngleBounds("hull", subdivisions=2)``: a tighter bound).
+    angle_bounds: "grid" (the angle limits on the grid too) or "hull" (at every instant,
+        through the Bernstein coefficients of the pieces), or an :class:`AngleBounds`
+        (``AngleBounds("hull", subdivisions=2)``: a tighter bound); None (default): "hull"
+        with limits "every_instant", "grid" with limits "grid".
     saddle: a SaddleMotion; model: a RiderModel (default :func:`jrider.default_model`);
     loads: external loads on/off; n_gauss: Gauss points per piece (6, seed Table 6.1);
     angle_limits (10, 2) rad, torque_limits (10,) N m: default seed Tables A.13/A.12.
@@ -414,29 +508,33 @@ _DOC_OPTIONS = """
 
 
 def sitting_trot(n_pieces: int = 4, degree: int = 3, continuity: int = 2, *,
-                 boundary="fixed_periodic", weights=None, posture=None, rate=data.BOUNDARY_RATE,
+                 boundary=None, weights=None, posture=None, rate=data.BOUNDARY_RATE,
                  acceleration=data.BOUNDARY_ACCELERATION, grid="knots", saddle=None, model=None,
                  loads: bool = True, n_gauss: int = 6, angle_limits=None, torque_limits=None,
-                 t0: float = 0.0, tf: Optional[float] = None, angle_bounds="grid") -> Problem:
+                 t0: float = 0.0, tf: Optional[float] = None, angle_bounds=None,
+                 limits: str = "every_instant") -> Problem:
     from jrider import saddle as _saddle
     return _make("sitting_trot", _saddle.trot, True, n_pieces=n_pieces, degree=degree,
                  continuity=continuity, boundary=boundary, weights=weights, posture=posture,
                  rate=rate, acceleration=acceleration, grid=grid, saddle=saddle, model=model,
                  loads=loads, n_gauss=n_gauss, angle_limits=angle_limits,
-                 torque_limits=torque_limits, t0=t0, tf=tf, angle_bounds=angle_bounds)
+                 torque_limits=torque_limits, t0=t0, tf=tf, angle_bounds=angle_bounds,
+                 limits=limits)
 
 
 def sudden_stop(n_pieces: int = 4, degree: int = 3, continuity: int = 2, *,
-                boundary="fixed_periodic", weights=None, posture=None, rate=data.BOUNDARY_RATE,
+                boundary=None, weights=None, posture=None, rate=data.BOUNDARY_RATE,
                 acceleration=data.BOUNDARY_ACCELERATION, grid="knots", saddle=None, model=None,
                 loads: bool = True, n_gauss: int = 6, angle_limits=None, torque_limits=None,
-                t0: float = 0.0, tf: Optional[float] = None, angle_bounds="grid") -> Problem:
+                t0: float = 0.0, tf: Optional[float] = None, angle_bounds=None,
+                 limits: str = "every_instant") -> Problem:
     from jrider import saddle as _saddle
     return _make("sudden_stop", _saddle.sudden_stop, False, n_pieces=n_pieces, degree=degree,
                  continuity=continuity, boundary=boundary, weights=weights, posture=posture,
                  rate=rate, acceleration=acceleration, grid=grid, saddle=saddle, model=model,
                  loads=loads, n_gauss=n_gauss, angle_limits=angle_limits,
-                 torque_limits=torque_limits, t0=t0, tf=tf, angle_bounds=angle_bounds)
+                 torque_limits=torque_limits, t0=t0, tf=tf, angle_bounds=angle_bounds,
+                 limits=limits)
 
 
 sitting_trot.__doc__ = ("The seed's sitting trot (§7.1): one 1.2 s period on the default "

@@ -17,6 +17,11 @@ So:
   rows_oᵀ diag(e) rows_o (each row of r and g is one output at one time times a
   constant), added to the second-order blocks before the one map to a.
 
+The position bands at the traced path times (functions.path_positions: kinematics only,
+cheap) are differentiated by automatic differentiation: their Jacobian by reverse mode,
+their weighted Hessian by forward over reverse; the path times' joint blocks of dz/da are
+built from their traced design maps.
+
 Each function takes the static :class:`DerivativeData` first, then (a, p).
 """
 from __future__ import annotations
@@ -105,11 +110,40 @@ def gradient_tangents(fn, z, seeds):
     return jax.vmap(lambda v: jax.jvp(grad, (z,), (v,))[1])(jnp.asarray(seeds))
 
 
+def state_blocks(dd: DerivativeData, p) -> JointBlocks:
+    """dz/da at Layout.all then the path times, as joint blocks (static when K = 0)."""
+    lay = dd.layout
+    if lay.path_slots == 0:
+        return dd.state_blocks
+    K, n_j = lay.path_slots, lay.spec.n_joints
+    maps = lay.spec.traced_design_matrices(jnp.asarray(p.path_times, jnp.float64))
+    D = jnp.stack([m.G.reshape(K, n_j, -1) for m in maps], axis=1)      # (K, 3, n_j, n)
+    width = dd.state_blocks.basis.shape[-1]
+    cols = [jnp.pad(D[:, :, j, sl], ((0, 0), (0, 0), (0, width - (sl.stop - sl.start))))
+            for j, sl in enumerate(lay.spec.joint_slices)]
+    basis = jnp.concatenate([jnp.asarray(dd.state_blocks.basis), jnp.stack(cols, axis=2)])
+    return JointBlocks(basis, dd.state_blocks.keep)
+
+
 def joint_state(dd: DerivativeData, a, p) -> JointState:
-    """The inverse dynamics' inputs at Layout.all."""
+    """The inverse dynamics' inputs at Layout.all (then the path times)."""
     b = boundary_values(p.posture, p.rate, p.acceleration)
-    th, thd, thdd = (m(a, b) for m in dd.layout.all.maps)
-    return JointState(saddle_rows(p, dd.layout.all.times).rows, th.T, thd.T, thdd.T)
+    s = _fn.all_sampling(dd.layout, p)
+    th, thd, thdd = (m(a, b) for m in s.maps)
+    return JointState(saddle_rows(p, s.times).rows, th.T, thd.T, thdd.T)
+
+
+def _band_jacobian(dd: DerivativeData, a, p):
+    """The position bands u (2K,) and their Jacobian (2K, n), by reverse mode."""
+    u, vjp = jax.vjp(lambda x: _fn.path_positions(dd.layout, x, p), a)
+    return u, jax.vmap(lambda c: vjp(c)[0])(jnp.eye(u.shape[0], dtype=u.dtype))
+
+
+def _band_hessian(dd: DerivativeData, a, p, w_band):
+    """The Hessian (n, n) of w·[u - c; -u - c] in a, w_band (4K,) in those halves."""
+    K2 = 2 * dd.layout.path_slots
+    w_u = w_band[:K2] - w_band[K2:]
+    return jax.hessian(lambda x: jnp.dot(w_u, _fn.path_positions(dd.layout, x, p)))(a)
 
 
 def first_order(dd: DerivativeData, a, p) -> FirstOrder:
@@ -122,12 +156,16 @@ def first_order(dd: DerivativeData, a, p) -> FirstOrder:
     state = _pairs.pair_state(p.model, *js)
     rows_o = _pairs.jacobian_rows(coef, state)
     d_dz = (rows_o[:, :10], rows_o[:, 10:12], rows_o[:, 12])     # [t, o, k]
-    d_da = tuple(map_to_params(d, dd.state_blocks) for d in d_dz)
+    blocks = state_blocks(dd, p)
+    d_da = tuple(map_to_params(d, blocks) for d in d_dz)
     outs = (out.torques, out.horse_force, out.horse_moment)
     (res, tl), rows_jvp = jax.linearize(lambda *o: _fn.output_rows(lay, *o, p), *outs)
     J_res, J_tl = jax.vmap(rows_jvp, in_axes=-1, out_axes=-1)(*d_da)
     h, eq_vjp = jax.vjp(lambda x: _fn.live_equality(lay, dd.rows, x, p), a)
     J_h = jax.vmap(lambda c: eq_vjp(c)[0])(jnp.eye(h.shape[0], dtype=h.dtype))
+    if lay.path_slots:
+        u, J_u = _band_jacobian(dd, a, p)
+        tl, J_tl = _fn.join_inequality(tl, u, _fn.band_offset(p)), _fn.join_inequality(J_tl, J_u)
     F, JF = jnp.concatenate([res, h, tl]), jnp.concatenate([J_res, J_h, J_tl])
     return FirstOrder(F, JF, coef, state, rows_o, rows_jvp, outs)
 
@@ -135,7 +173,7 @@ def first_order(dd: DerivativeData, a, p) -> FirstOrder:
 def rows_transpose(dd: DerivativeData, p) -> Callable:
     """(rows_r, rows_g) -> the 13 outputs at each time (13, T_all): the transpose of the
     linear part of the rows' layout (output_rows is affine in the outputs)."""
-    lay, T_all = dd.layout, dd.layout.all.times.size
+    lay, T_all = dd.layout, dd.layout.all.times.size + dd.layout.path_slots
     zeros = (jnp.zeros((10, T_all)), jnp.zeros((2, T_all)), jnp.zeros((T_all,)))
     vjp = jax.vjp(lambda *o: _fn.output_rows(lay, *o, p), *zeros)[1]
     return lambda rows_r, rows_g: jnp.concatenate(
@@ -160,10 +198,13 @@ def second_order(dd: DerivativeData, a, p, w, coef, state, extra=None):
     and state there. extra: more per-time blocks (T, 30, 30) to sum with r's and g's."""
     n_res, n_eq = dd.n_residual, dd.n_equality
     w_r, w_h, w_g = w[:n_res], w[n_res:n_res + n_eq], w[n_res + n_eq:]
+    w_g, w_band = _fn.split_inequality(dd.layout, w_g)
     Hz = _pairs.weighted_hessian_blocks(coef, state, rows_transpose(dd, p)(w_r, w_g))
-    H = sum_over_times(Hz if extra is None else Hz + extra, dd.state_blocks)
+    H = sum_over_times(Hz if extra is None else Hz + extra, state_blocks(dd, p))
     if n_eq:
         H = H + equality_hessian(dd, a, p, w_h)
+    if dd.layout.path_slots:
+        H = H + _band_hessian(dd, a, p, w_band)
     return H
 
 
@@ -186,6 +227,7 @@ def stacked_derivatives(dd: DerivativeData, a, p, weights):
     fo = first_order(dd, a, p)
     w, d = weights(fo.F)
     d_r, d_h, d_g = d[:n_res], d[n_res:n_res + n_eq], d[n_res + n_eq:]
+    d_g, d_band = _fn.split_inequality(dd.layout, d_g)
     c_r, c_g = fo.rows_jvp(*(jnp.ones_like(o) for o in fo.outputs))
     e = rows_transpose(dd, p)(d_r * c_r, d_g * c_g)                    # (13, T)
     gram = jnp.einsum("tok,ot,tol->tkl", fo.rows_o, e, fo.rows_o)
@@ -193,4 +235,7 @@ def stacked_derivatives(dd: DerivativeData, a, p, weights):
     if n_eq:
         J_h = fo.JF[n_res:n_res + n_eq]
         H = H + J_h.T @ (d_h[:, None] * J_h)
+    if dd.layout.path_slots:
+        J_band = _fn.split_inequality(dd.layout, fo.JF[n_res + n_eq:])[1]
+        H = H + J_band.T @ (d_band[:, None] * J_band)
     return fo.F, fo.JF, H

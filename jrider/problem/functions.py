@@ -11,7 +11,14 @@ Row layouts:
                   output-major, each row times sqrt(quadrature weight): J = |r|^2.
     h (n_eq,):    rider CoM x - M4 x, then foot CoM y - M4 y, at the grid times after t0,
                   minus their t0 values, divided by EQUALITY_SCALE.
-    g (20 n_g,):  [T/T_max - 1; -T/T_max - 1], joint-major over the grid times.
+    g:            [T/T_max - 1; u - 1; -T/T_max - 1; -u - 1]: the torque limits (if
+                  constrained) joint-major over the grid then the path times (10 (n_g +
+                  K) rows a half), and the position bands u = h(t_k) / band at the K path
+                  times (2 K rows a half): two-sided limits in +- halves.
+
+The path times (K,) are traced (``ProblemParams.path_times``, K = Layout.path_slots
+static): a refinement round that moves or adds times within the K slots recompiles
+nothing. With K = 0 every function is the grid-only problem's.
 """
 from __future__ import annotations
 
@@ -50,8 +57,10 @@ class Layout(NamedTuple):
     grid:         the limits' grid (n_g,), orders 0, 1, 2;
     equality:     t0 then the grid times after t0 (T_eq,), angles only;
     all:          the quadrature then the grid (n_q + n_g,), orders 0, 1, 2: one pass of
-                  the inverse dynamics for [r; h; g];
-    torque_constraints: whether g holds the torque limits.
+                  the inverse dynamics for [r; h; g] (then the K path times, traced);
+    torque_constraints: whether g holds the torque limits;
+    spec:         the angles' PiecewisePolynomial (for the traced path times' maps);
+    path_slots:   K, the number of path times (static; 0: none).
     """
 
     quadrature: Sampling
@@ -60,10 +69,21 @@ class Layout(NamedTuple):
     equality: Sampling
     all: Sampling
     torque_constraints: bool
+    spec: PiecewisePolynomial = None
+    path_slots: int = 0
 
     @property
     def n_quadrature(self) -> int:
         return int(self.quadrature.times.size)
+
+    @property
+    def n_torque_times(self) -> int:
+        """Times whose torque limits g holds: grid and path times (0 if unconstrained)."""
+        return (self.grid.times.size + self.path_slots) if self.torque_constraints else 0
+
+    @property
+    def has_inequality(self) -> bool:
+        return self.torque_constraints or self.path_slots > 0
 
 
 class AngleLimits(NamedTuple):
@@ -95,9 +115,10 @@ class OutputRows(NamedTuple):
 
 
 # ------------------------------------------------------------------ static data
-def layout(spec: PiecewisePolynomial, grid: np.ndarray, n_gauss: int, torque_constraints: bool) -> Layout:
-    """The Layout of a problem with angles ``spec``, limits on the times ``grid`` (n_g,)
-    and n_gauss Gauss points per piece."""
+def layout(spec: PiecewisePolynomial, grid: np.ndarray, n_gauss: int, torque_constraints: bool,
+           path_slots: int = 0) -> Layout:
+    """The Layout of a problem with angles ``spec``, limits on the times ``grid`` (n_g,),
+    n_gauss Gauss points per piece and ``path_slots`` traced path times."""
     tq, wq = piecewise_rule(spec.knots, n_gauss)
     t_eq = np.concatenate([[spec.t0], grid[grid > spec.t0 + _T0_TOL]])
     t_all = np.concatenate([tq, grid])
@@ -105,7 +126,19 @@ def layout(spec: PiecewisePolynomial, grid: np.ndarray, n_gauss: int, torque_con
                   grid=Sampling(grid, spec.design_matrices(grid)),
                   equality=Sampling(t_eq, spec.design_matrices(t_eq, orders=(0,))),
                   all=Sampling(t_all, spec.design_matrices(t_all)),
-                  torque_constraints=bool(torque_constraints))
+                  torque_constraints=bool(torque_constraints), spec=spec,
+                  path_slots=int(path_slots))
+
+
+def all_sampling(lay: Layout, p) -> Sampling:
+    """Layout.all, then the path times p.path_times (K,) with their traced maps."""
+    if lay.path_slots == 0:
+        return lay.all
+    t = jnp.asarray(p.path_times, jnp.float64)
+    maps = lay.spec.traced_design_matrices(t)
+    joined = tuple(AffineMap(jnp.concatenate([m.G, q.G]), jnp.concatenate([m.H, q.H]))
+                   for m, q in zip(lay.all.maps, maps))
+    return Sampling(jnp.concatenate([jnp.asarray(lay.all.times), t]), joined)
 
 
 def angle_limits(angles: AffineMap) -> AngleLimits:
@@ -180,16 +213,84 @@ def live_equality(lay: Layout, rows: EqualityRows, a, p):
     return h[rows.live] if rows.live.size < rows.n_all else h
 
 
+def masked_torques(lay: Layout, torques, p):
+    """The torques (10, n_g + K) at the grid and path times, those of the void path
+    slots zeroed (path_mask)."""
+    if lay.path_slots == 0:
+        return torques
+    n_g = lay.grid.times.size
+    return jnp.concatenate([torques[:, :n_g], torques[:, n_g:] * path_mask(lay, p)], axis=1)
+
+
 def torque_rows(torques, p):
     """[T/T_max - 1; -T/T_max - 1] (20 T,) from the torques (10, T)."""
     T = torques / p.torque_limits[:, None]
     return jnp.concatenate([(T - 1.0).reshape(-1), (-T - 1.0).reshape(-1)])
 
 
-def torque_inequality(lay: Layout, a, p):
-    """The torque limits on the grid, g(a) (20 n_g,), feasible when <= 0."""
+def path_mask(lay: Layout, p):
+    """(K,) 1.0 at the path slots in use, 0.0 at those holding t0: their rows are then
+    the constants -1 and -band (void, with zero gradients, rather than copies of t0's
+    rows, which would make the active constraints' gradients dependent)."""
+    return (jnp.asarray(p.path_times) > lay.spec.t0 + _T0_TOL).astype(jnp.float64)
+
+
+def path_positions(lay: Layout, a, p):
+    """u (2 K,): rider CoM x - M4 x, then foot CoM y - M4 y, at the path times minus
+    their t0 values, divided by EQUALITY_SCALE (as h: the rows' gradients then have the
+    equalities' size, not 1/band times it): |u| <= band_offset(p) holds the position
+    conditions within p.position_band there."""
     b = boundary_values(p.posture, p.rate, p.acceleration)
-    return torque_rows(dynamics_at(lay.grid.maps, lay.grid.times, a, b, p).result.torques, p)
+    t = jnp.concatenate([jnp.full((1,), lay.spec.t0), jnp.asarray(p.path_times, jnp.float64)])
+    th = lay.spec.traced_design_matrices(t, (0,))[0](a, b)
+    ang = p.saddle.state(t).angle
+    xc = rider_com_offset(p.model, ang, th)[:, 0]
+    yf = foot_com_offset(p.model, ang, th)[:, 1]
+    m = path_mask(lay, p)
+    return jnp.concatenate([(xc[1:] - xc[0]) * m, (yf[1:] - yf[0]) * m]) / EQUALITY_SCALE
+
+
+def band_offset(p):
+    """The bound on |u| of :func:`path_positions`: p.position_band / EQUALITY_SCALE."""
+    return p.position_band / EQUALITY_SCALE
+
+
+def join_inequality(torque_pairs, band, offset=0.0):
+    """g = [T+; u - c; T-; -u - c] from the torque rows' pairs [T+; T-] (2 n_t, ...) and
+    the bands u (2 K, ...), c = offset: one +- pair layout over both
+    (NLP.inequality_pairs). offset 0 joins Jacobians the same way."""
+    if band is None or band.shape[0] == 0:
+        return torque_pairs
+    n_t = torque_pairs.shape[0] // 2
+    return jnp.concatenate([torque_pairs[:n_t], band - offset, torque_pairs[n_t:], -band - offset])
+
+
+def split_inequality(lay: Layout, g):
+    """(torque part (2 n_t, ...), band part (2 (2K), ...)) of rows, weights or Jacobians
+    laid out as g (the inverse of join_inequality, each part in +- halves)."""
+    n_t, n_b = 10 * lay.n_torque_times, 2 * lay.path_slots
+    if n_b == 0:
+        return g, g[:0]
+    half = n_t + n_b
+    tq = jnp.concatenate([g[:n_t], g[half:half + n_t]])
+    bd = jnp.concatenate([g[n_t:half], g[half + n_t:]])
+    return tq, bd
+
+
+def torque_inequality(lay: Layout, a, p):
+    """The nonlinear inequalities g(a), feasible when <= 0: the torque limits on the grid
+    and the path times (if constrained), and the position bands at the path times."""
+    b = boundary_values(p.posture, p.rate, p.acceleration)
+    band = path_positions(lay, a, p) if lay.path_slots else None
+    if not lay.torque_constraints:
+        return join_inequality(jnp.zeros((0,)), band, band_offset(p))
+    if lay.path_slots == 0:
+        return torque_rows(dynamics_at(lay.grid.maps, lay.grid.times, a, b, p).result.torques, p)
+    s = all_sampling(lay, p)
+    nq = lay.n_quadrature
+    maps = tuple(type(m)(m.G[10 * nq:], m.H[10 * nq:]) for m in s.maps)
+    out = dynamics_at(maps, s.times[nq:], a, b, p).result
+    return join_inequality(torque_rows(masked_torques(lay, out.torques, p), p), band, band_offset(p))
 
 
 def linear_b(lim: AngleLimits, p):
@@ -204,7 +305,7 @@ def inequality_all(lay: Layout, lim: AngleLimits, a, p):
     """Every inequality, feasible when <= 0: the angle limits [rad], then the torque
     limits divided by their limit (if constrained)."""
     lin = lim.A @ a - linear_b(lim, p)
-    if lay.torque_constraints:
+    if lay.has_inequality:
         return jnp.concatenate([lin, torque_inequality(lay, a, p)])
     return lin
 
@@ -215,7 +316,7 @@ def output_rows(lay: Layout, torques, horse_force, horse_moment, p) -> OutputRow
     (2, T), horse_moment (T,). Affine in them; the one place that lays the rows out."""
     nq = lay.n_quadrature
     res = weighted_rows(lay, torques[:, :nq], horse_force[:, :nq], horse_moment[:nq], p)
-    tl = torque_rows(torques[:, nq:], p) if lay.torque_constraints else res[:0]
+    tl = torque_rows(masked_torques(lay, torques[:, nq:], p), p) if lay.torque_constraints else res[:0]
     return OutputRows(res, tl)
 
 
@@ -223,6 +324,8 @@ def stacked(lay: Layout, rows: EqualityRows, a, p):
     """[r; h; g] (13 n_q + n_eq + 20 n_g,), from one pass of the compact inverse dynamics
     (whole link arrays: it traces to few operations) over the quadrature and grid times."""
     b = boundary_values(p.posture, p.rate, p.acceleration)
-    out = dynamics_at(lay.all.maps, lay.all.times, a, b, p, rnea_rows_compact).result
+    s = all_sampling(lay, p)
+    out = dynamics_at(s.maps, s.times, a, b, p, rnea_rows_compact).result
     res, tl = output_rows(lay, out.torques, out.horse_force, out.horse_moment, p)
-    return jnp.concatenate([res, live_equality(lay, rows, a, p), tl])
+    g = join_inequality(tl, path_positions(lay, a, p) if lay.path_slots else None, band_offset(p))
+    return jnp.concatenate([res, live_equality(lay, rows, a, p), g])

@@ -606,6 +606,13 @@ class PiecewisePolynomial:
             maps.append(AffineMap(G.reshape(T * n_j, -1), H.reshape(T * n_j, -1)))
         return tuple(maps)
 
+    def traced_design_matrices(self, times, orders: Sequence[int] = (0, 1, 2)) -> tuple:
+        """:meth:`design_matrices` at times (T,) that may be traced (jnp): the same
+        AffineMaps, as jax arrays, so that new times of the same count need no recompile.
+        Times outside [t0, tf] extrapolate the end pieces (not checked: they may be traced)."""
+        return _traced_design(self, jnp.asarray(times, jnp.float64).reshape(-1),
+                              tuple(_as_int(r, "order") for r in orders))
+
     def _static_times(self, times) -> np.ndarray:
         times = np.asarray(times, dtype=np.float64).reshape(-1)
         tol = 1e-9 * (self.tf - self.t0)
@@ -680,3 +687,19 @@ def _evaluate(spec: PiecewisePolynomial, a, b, t, orders: tuple):
         phi = table[r] * _basis_scale(spec.n_pieces, spec.degree, spec.step, r)
         out.append(jnp.sum(phi[..., None, :] * coeff, axis=-1))
     return tuple(out)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 2))
+def _traced_design(spec: PiecewisePolynomial, t, orders: tuple):
+    n_j, n_p, nb = spec.n_joints, spec.n_pieces, spec.degree + 1
+    k, x = _locate(t, spec.t0, spec.step, n_p, jnp)
+    table = _legendre_table(x, spec.degree, max(orders), jnp)
+    N4 = jnp.asarray(spec.N.reshape(n_j, n_p, nb, -1))[:, k]          # (n_j, T, nb, n)
+    P4 = jnp.asarray(spec.P.reshape(n_j, n_p, nb, -1))[:, k]
+    maps = []
+    for r in orders:
+        phi = table[r] * _basis_scale(n_p, spec.degree, spec.step, r)  # (T, nb)
+        G = jnp.einsum("tm,jtmn->tjn", phi, N4)
+        H = jnp.einsum("tm,jtmn->tjn", phi, P4)
+        maps.append(AffineMap(G.reshape(t.size * n_j, -1), H.reshape(t.size * n_j, -1)))
+    return tuple(maps)

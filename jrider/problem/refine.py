@@ -1,0 +1,192 @@
+"""Limits at every instant: solve, check a dense grid, add the times where anything is
+broken, solve again from the last solution, until the dense check holds.
+
+The joint-angle limits of a problem built with ``limits="every_instant"`` hold at every
+instant by construction (the Bernstein hull, :mod:`jrider.problem.bernstein`). The torque
+limits and the position conditions are nonlinear: they are imposed on the constraint grid
+(the knots) and at the problem's *path times* (``ProblemParams.path_times``, traced), the
+torque limits exactly and the position conditions within ``position_band`` (0.25 mm).
+:func:`refine` adds path times as GPOPS-II's mesh refinement adds mesh points: after each
+solve it evaluates the solution every ``Tolerances.step`` (1 ms) and adds, for every limit
+broken by more than its tolerance, the times of its local maxima there. The path times
+live in a fixed number of slots, so a round that adds times recompiles nothing; a round
+that needs more slots than the problem has doubles them once (one new compile).
+
+It stops when the dense check holds (``holds``), when a solve gives no CONVERGED verdict
+(INFEASIBLE: more constraints cannot restore feasibility; any other status: no verdict),
+or after ``max_rounds`` solves (then ``holds`` is False, and says so).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import NamedTuple, Optional
+
+import jax
+import numpy as np
+
+from jrider.problem import trajectory as _tr
+from jrider.solver import Solution, SolverOptions, Status, solve
+
+__all__ = ["Tolerances", "Round", "Refined", "refine", "dense_excess", "violating_times"]
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Tolerances:
+    """How far the dense check lets each limit be passed, and how dense it is.
+
+    angle: rad (default 0.01 deg); torque: N m (0.1); position: m (0.5 mm, the position
+    conditions' drift from their t0 values); step: s, the dense grid (1 ms)."""
+
+    angle: float = math.radians(0.01)
+    torque: float = 0.1
+    position: float = 0.5e-3
+    step: float = 1e-3
+
+    def __post_init__(self):
+        for name in ("angle", "torque", "position", "step"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)):
+                raise TypeError(f"tolerance {name} must be a number, got {v!r}")
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"tolerance {name} must be finite and > 0, got {v!r}")
+
+
+class Excess(NamedTuple):
+    """The worst amount by which each kind of limit is passed on the dense grid, beyond
+    nothing (not beyond the tolerance): angle [rad], torque [N m], position [m]; <= 0
+    where it holds."""
+
+    angle: float
+    torque: float
+    position: float
+
+
+class Round(NamedTuple):
+    """One solve of the refinement: the path times it had, its status and objective,
+    the dense check's Excess after it, the times it added for the next round, and its
+    wall time [s] (compilation included, when it compiled)."""
+
+    path_times: int
+    status: Status
+    objective: float
+    excess: Excess
+    added: int
+    seconds: float
+
+
+class Refined(NamedTuple):
+    """What :func:`refine` returns.
+
+    solution: the last round's Solution; problem: the problem with its final path times
+    (``problem.report(solution.params)`` is the dense check); rounds: one Round per solve;
+    holds: the dense check holds within the tolerances after the last round."""
+
+    solution: Solution
+    problem: object
+    rounds: tuple
+    holds: bool
+    tolerances: Tolerances
+
+    @property
+    def status(self) -> Status:
+        return Status(int(self.solution.status))
+
+    @property
+    def converged(self) -> bool:
+        """CONVERGED, and every limit held on the dense grid."""
+        return self.status == Status.CONVERGED and self.holds
+
+
+class _Dense(NamedTuple):
+    t: np.ndarray
+    torque: np.ndarray      # (T, 20) |T| - limit, + then - sides
+    position: np.ndarray    # (T, 2)  |drift|
+    angle: np.ndarray       # (T, 20) theta - max, min - theta
+
+
+def _dense(problem, a, step: float) -> _Dense:
+    n = int(round((problem.tf - problem.t0) / step))
+    t = np.linspace(problem.t0, problem.tf, n + 1)
+    p = problem.params
+    ev = jax.device_get(_tr.evaluate(problem.spec, t, a, p))
+    T, tl = np.asarray(ev.torques), np.asarray(p.torque_limits)
+    th, lim = np.asarray(ev.theta), np.asarray(p.angle_limits)
+    xc, yf = np.asarray(ev.rider_com[:, 0]), np.asarray(ev.foot_com[:, 1])
+    pos = np.stack([np.abs(xc - xc[0]), np.abs(yf - yf[0])], axis=1)
+    return _Dense(t, np.concatenate([T - tl, -tl - T], axis=1), pos,
+                  np.concatenate([th - lim[:, 1], lim[:, 0] - th], axis=1))
+
+
+def dense_excess(problem, a, step: float = 1e-3) -> Excess:
+    """The :class:`Excess` of ``a`` on the dense grid of ``step`` [s] (torques only where
+    the problem constrains them)."""
+    d = _dense(problem, a, step)
+    torque = float(d.torque.max()) if problem.torque_constraints else -np.inf
+    return Excess(float(d.angle.max()), torque, float(d.position.max()))
+
+
+def _local_maxima(t, x, tol):
+    """Times of the local maxima of each column of x (T, c) that exceed tol."""
+    left = np.vstack([np.full((1, x.shape[1]), -np.inf), x[:-1]])
+    right = np.vstack([x[1:], np.full((1, x.shape[1]), -np.inf)])
+    peak = (x > tol) & (x >= left) & (x >= right)
+    return t[np.flatnonzero(peak.any(axis=1))]
+
+
+def violating_times(problem, a, tolerances: Tolerances = Tolerances()) -> np.ndarray:
+    """The dense-grid times (sorted) where a torque limit (if constrained) or a position
+    condition of ``a`` has a local maximum of its excess beyond its tolerance."""
+    d = _dense(problem, a, tolerances.step)
+    out = [_local_maxima(d.t, d.position, tolerances.position)]
+    if problem.torque_constraints:
+        out.append(_local_maxima(d.t, d.torque, tolerances.torque))
+    return np.unique(np.concatenate(out))
+
+
+def _holds(problem, ex: Excess, tol: Tolerances) -> bool:
+    return (ex.angle <= tol.angle and ex.position <= tol.position
+            and (not problem.torque_constraints or ex.torque <= tol.torque))
+
+
+def refine(problem, *, x0=None, options: Optional[SolverOptions] = None,
+           tolerances: Tolerances = Tolerances(), max_rounds: int = 8, log=None) -> Refined:
+    """Solve ``problem`` with its limits refined until they hold on the dense grid (see
+    the module docstring). x0: start of the first round (default a = 0); options:
+    SolverOptions of every round; log: a callable given one line per round, or None.
+    The problem needs path slots (``limits="every_instant"``) to add times to; with none,
+    it is built with PATH_SLOTS of them."""
+    if not isinstance(tolerances, Tolerances):
+        raise TypeError(f"tolerances must be a Tolerances, got {tolerances!r}")
+    if isinstance(max_rounds, bool) or not isinstance(max_rounds, (int, np.integer)) or max_rounds < 1:
+        raise ValueError(f"max_rounds must be an integer >= 1, got {max_rounds!r}")
+    from jrider.problem.core import PATH_SLOTS
+    prob = problem if problem.path_slots else problem.with_path_slots(PATH_SLOTS)
+    a, rounds, holds = x0, [], False
+    for _ in range(max_rounds):
+        start = time.perf_counter()
+        sol = solve(prob, x0=a, options=options)
+        status = Status(int(sol.status))
+        ex = dense_excess(prob, sol.params, tolerances.step)
+        holds = _holds(prob, ex, tolerances)
+        new = np.zeros(0)
+        if status == Status.CONVERGED and not holds:
+            new = violating_times(prob, sol.params, tolerances)
+            new = new[~np.isin(np.round(new, 9), np.round(prob.path_times, 9))]
+        rounds.append(Round(int(prob.path_times.size), status, float(sol.objective), ex,
+                            int(new.size), time.perf_counter() - start))
+        if log is not None:
+            log(_round_line(len(rounds) - 1, rounds[-1]))
+        if status != Status.CONVERGED or holds or new.size == 0:
+            break
+        prob = prob.with_path_times(np.concatenate([prob.path_times, new]))
+        a = sol.params
+    return Refined(sol, prob, tuple(rounds), bool(holds), tolerances)
+
+
+def _round_line(k: int, r: Round) -> str:
+    ex = r.excess
+    return (f"round {k}: {r.path_times} path times, {r.status.name}, J = {r.objective:.6g}, "
+            f"worst excess: angle {math.degrees(ex.angle):.3g} deg, torque {ex.torque:.3g} N m, "
+            f"position {ex.position * 1e3:.3g} mm; +{r.added} times; {r.seconds:.2f} s")

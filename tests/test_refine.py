@@ -1,0 +1,141 @@
+"""Limits at every instant: the traced path times, their rows and derivatives, and the
+refinement (jrider.refine) that adds them until a dense check holds."""
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jrider.problem import functions as _fn
+from jrider.problem.core import PATH_SLOTS, sitting_trot, sudden_stop
+from jrider.problem.parameterisation import PiecewisePolynomial
+from jrider.problem.refine import Tolerances, dense_excess, refine, violating_times
+
+
+@pytest.fixture(scope="module")
+def trot4():
+    return sitting_trot(4)
+
+
+def test_defaults_are_every_instant():
+    p = sitting_trot(4)
+    assert p.limits == "every_instant" and p.path_slots == PATH_SLOTS
+    assert p.angle_bounds.mode == "hull" and p.spec.boundary[0].kind == "periodic"
+    s = sudden_stop(4)
+    assert s.limits == "every_instant" and s.spec.boundary[0].kind == "fixed"
+    g = sitting_trot(4, limits="grid")
+    assert g.path_slots == 0 and g.angle_bounds.mode == "grid"
+    assert g.spec.boundary[0].kind == "fixed_periodic"
+
+
+@pytest.mark.parametrize("bad", ["everywhere", "knots", None])
+def test_unknown_limits_is_a_clear_error(bad):
+    with pytest.raises(ValueError, match="unknown limits"):
+        sitting_trot(4, limits=bad)
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(angle=0.0), "angle"), (dict(torque=-0.1), "torque"),
+    (dict(position=float("nan")), "position"), (dict(step=float("inf")), "step")])
+def test_tolerances_must_be_positive_and_finite(kw, match):
+    with pytest.raises(ValueError, match=match):
+        Tolerances(**kw)
+
+
+def test_bad_refine_arguments_fail_before_any_solve(trot4):
+    with pytest.raises(TypeError, match="Tolerances"):
+        refine(trot4, tolerances=0.1)
+    with pytest.raises(ValueError, match="max_rounds"):
+        refine(trot4, max_rounds=0)
+    with pytest.raises(ValueError, match="path times must lie"):
+        trot4.with_path_times([0.5, 1.3])
+    with pytest.raises(ValueError, match="position_band"):
+        trot4.with_params(position_band=-1e-3)
+
+
+@pytest.mark.parametrize("boundary", ["fixed_periodic", "periodic"])
+def test_traced_design_matrices_equal_the_static_ones(boundary):
+    spec = PiecewisePolynomial(n_pieces=5, boundary=boundary)
+    t = np.array([0.0, 0.13, 0.24, 0.6, 0.96, 1.1999, 1.2])
+    traced = jax.jit(spec.traced_design_matrices)(jnp.asarray(t))
+    for (G, H), (Gt, Ht) in zip(spec.design_matrices(t), traced):
+        np.testing.assert_allclose(Gt, G, rtol=0, atol=1e-13)
+        np.testing.assert_allclose(Ht, H, rtol=0, atol=1e-13)
+
+
+def test_path_times_keep_the_structure_and_double_the_slots_once(trot4):
+    q = trot4.with_path_times(np.linspace(0.05, 1.15, 10))
+    assert q.path_slots == PATH_SLOTS and q.nlp.stacked is trot4.nlp.stacked   # no recompile
+    np.testing.assert_allclose(q.path_times, np.linspace(0.05, 1.15, 10))
+    r = q.with_path_times(np.linspace(0.05, 1.15, PATH_SLOTS + 1))
+    assert r.path_slots == 2 * PATH_SLOTS and r.nlp.stacked is not trot4.nlp.stacked
+    again = q.with_path_times(np.linspace(0.01, 1.1, PATH_SLOTS + 3))
+    assert again.nlp.stacked is r.nlp.stacked                                  # kept
+
+
+def test_path_rows_are_the_limits_at_the_path_times(trot4):
+    times = np.array([0.111, 0.5, 0.87])
+    q = trot4.with_path_times(times)
+    a = jnp.asarray(np.random.default_rng(3).normal(size=q.n_params) * 0.05)
+    g = np.asarray(q.nlp.inequality(a, q.params))
+    n_t = 10 * (trot4.grid.size + q.path_slots)
+    half = n_t + 2 * q.path_slots
+    ev = q.evaluate(a, np.concatenate([[q.t0], times]))
+    T = np.asarray(ev.torques[1:]) / np.asarray(q.params.torque_limits)
+    # torque rows: joint-major over grid then path times; void slots are -1
+    tq = g[:n_t].reshape(10, -1)[:, trot4.grid.size:]
+    np.testing.assert_allclose(tq[:, :3], T.T - 1.0, atol=1e-12)
+    np.testing.assert_array_equal(tq[:, 3:], -1.0)
+    # position bands: |drift| / 1 cm minus band / 1 cm, void slots at -band / 1 cm
+    c = float(q.params.position_band) / _fn.EQUALITY_SCALE
+    xc = np.asarray(ev.rider_com[:, 0])
+    band = g[n_t:half]
+    np.testing.assert_allclose(band[:3], (xc[1:] - xc[0]) / _fn.EQUALITY_SCALE - c, atol=1e-12)
+    np.testing.assert_allclose(band[3:q.path_slots], -c, atol=0)
+    np.testing.assert_allclose(g[half:half + n_t], -g[:n_t] - 2.0, atol=1e-12)   # +- pairs
+    np.testing.assert_allclose(g[half + n_t:], -band - 2 * c, atol=1e-12)
+
+
+def test_path_rows_derivatives_match_autodiff(trot4):
+    q = trot4.with_path_times([0.111, 0.5, 0.87])
+    p, nlp = q.params, q.nlp
+    a = jnp.asarray(np.random.default_rng(0).normal(size=q.n_params) * 0.05)
+    F, J = nlp.stack_and_jacobian(a, p)
+    J_ad = jax.jacfwd(lambda x: nlp.stack(x, p))(a)
+    np.testing.assert_allclose(F, nlp.stack(a, p), rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(J, J_ad, rtol=1e-9, atol=1e-8 * float(jnp.abs(J_ad).max()))
+    rng = np.random.default_rng(1)
+    w, d = rng.normal(size=F.size), np.abs(rng.normal(size=F.size))
+    H_ad = jax.hessian(lambda x: jnp.dot(w, nlp.stack(x, p)))(a)
+    _, _, H = nlp.derivatives(a, p, lambda F: (jnp.asarray(w), jnp.asarray(d)))
+    expected = H_ad + J_ad.T @ (d[:, None] * J_ad)
+    np.testing.assert_allclose(H, expected, rtol=1e-9, atol=1e-9 * float(jnp.abs(expected).max()))
+
+
+def test_violating_times_are_the_peaks_beyond_tolerance(trot4):
+    a = jnp.asarray(np.random.default_rng(5).normal(size=trot4.n_params) * 0.05)
+    tol = Tolerances()
+    t = violating_times(trot4, a, tol)
+    rep = trot4.report(a)
+    worst = max(rep["equalities"] + rep["torques"], key=lambda v: v.amount)
+    assert worst.amount > tol.torque and np.any(np.isclose(t, worst.time))
+    assert np.all(np.diff(t) > 0) and t.min() >= trot4.t0 and t.max() <= trot4.tf
+
+
+def test_refinement_terminates_and_then_holds_on_the_dense_grid(trot4):
+    tol = Tolerances()
+    res = refine(trot4, tolerances=tol)
+    assert res.converged, [r._asdict() for r in res.rounds]
+    assert len(res.rounds) >= 2 and res.rounds[-1].added == 0
+    # an independent dense check on the report's own 1 ms grid
+    rep = res.problem.report(res.solution.params, step=tol.step)
+    assert rep["max_angle_violation_rad"] <= tol.angle
+    assert rep["max_torque_violation_Nm"] <= tol.torque
+    assert rep["max_equality_violation_m"] <= tol.position
+    assert dense_excess(res.problem, res.solution.params).position == pytest.approx(
+        rep["max_equality_violation_m"])
+    # the first round, on the knots only, broke the position conditions between them
+    assert res.rounds[0].excess.position > tol.position
+    assert res.problem.path_times.size == res.rounds[-1].path_times
+    assert math.isfinite(res.rounds[-1].objective)
