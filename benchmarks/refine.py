@@ -1,0 +1,120 @@
+"""Limits at every instant: jrider.refine against the same refinement driven by CasADi +
+IPOPT (exact Hessian) and SciPy SLSQP, on the default sitting trot (limits="every_instant",
+periodic boundary) at the given numbers of pieces (5: 50 parameters, 9: 90).
+
+Every solver runs the same loop on the same functions: solve from a = 0, check the 1 ms
+grid, add the times where a torque limit or position condition is broken beyond its
+tolerance (jrider.problem.refine.violating_times), solve again from the last solution,
+until the check holds or a solve fails (at most --max-rounds solves). jrider's time is
+jrider.refine's wall time, refinement rounds included: cold (compilation included) and
+the median of warm repeats. The peers' time is the sum of their solve times, their JAX
+functions compiled beforehand (reported apart).
+
+    python benchmarks/refine.py --pieces 5 9
+"""
+import argparse
+import os
+import sys
+import time
+
+import jax
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import _peers  # noqa: E402
+from _timing import print_and_save  # noqa: E402
+
+import jrider  # noqa: E402
+from jrider.problem.refine import Tolerances, dense_excess, violating_times  # noqa: E402
+
+
+def peer_refine(name, problem, *, max_rounds, tol):
+    """The refinement loop with a peer solver: its rounds, total solve seconds, the JAX
+    functions' compile seconds, and the last round's result."""
+    solver = _peers.PEERS[name]
+    prob, x, rounds, solve_s, compile_s = problem, np.zeros(problem.n_params), [], 0.0, 0.0
+    fns = None
+    for _ in range(max_rounds):
+        if fns is None or fns.nlp.stacked is not prob.nlp.stacked:   # a new structure
+            fns = _peers.jax_functions(prob.nlp, prob.params, hessians=(name == "ipopt"))
+            compile_s += fns.compile_seconds + (fns.timing["hessian_compile_seconds"] or 0.0)
+        r = solver(fns, prob.params, x)
+        solve_s += r.seconds
+        ex = dense_excess(prob, r.params, tol.step)
+        holds = ex.angle <= tol.angle and ex.torque <= tol.torque and ex.position <= tol.position
+        new = violating_times(prob, r.params, tol) if (r.success and not holds) else np.zeros(0)
+        new = new[~np.isin(np.round(new, 9), np.round(prob.path_times, 9))]
+        rounds.append(dict(path_times=int(prob.path_times.size), status=r.status,
+                           objective=r.objective, max_violation=r.max_violation,
+                           position_excess_m=ex.position, torque_excess_Nm=ex.torque,
+                           iterations=r.iterations, seconds=r.seconds, added=int(new.size)))
+        x = r.params
+        if not r.success or holds or new.size == 0:
+            break
+        prob = prob.with_path_times(np.concatenate([prob.path_times, new]))
+    return dict(name=name, rounds=rounds, holds=bool(holds), success=bool(r.success),
+                objective=float(r.objective), solve_s=solve_s, compile_s=compile_s)
+
+
+def jrider_refine(problem, *, max_rounds, tol, repeats):
+    def once():
+        return jrider.refine(problem, tolerances=tol, max_rounds=max_rounds)
+    t0 = time.perf_counter()
+    res = once()
+    cold = time.perf_counter() - t0
+    warm = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        res = once()
+        warm.append(time.perf_counter() - t0)
+    rounds = [dict(path_times=r.path_times, status=r.status.name, objective=r.objective,
+                   position_excess_m=r.excess.position, torque_excess_Nm=r.excess.torque,
+                   seconds=r.seconds, added=r.added) for r in res.rounds]
+    return dict(name="jrider", rounds=rounds, holds=res.holds, success=res.converged,
+                objective=float(res.solution.objective), cold_s=cold,
+                solve_s=float(np.median(warm)) if warm else cold)
+
+
+def bench(n_pieces, *, peers, max_rounds, repeats, tol):
+    problem = jrider.sitting_trot(n_pieces)
+    print(f"== {n_pieces} pieces, {problem.n_params} parameters", flush=True)
+    out = {"n_pieces": n_pieces, "n_params": problem.n_params,
+           "jrider": jrider_refine(problem, max_rounds=max_rounds, tol=tol, repeats=repeats)}
+    print("  jrider", out["jrider"], flush=True)
+    for name in peers:
+        out[name] = peer_refine(name, problem, max_rounds=max_rounds, tol=tol)
+        print(f"  {name}", out[name], flush=True)
+    return out
+
+
+def table(results) -> str:
+    lines = [f"{'params':>6} {'solver':>8} {'rounds':>6} {'holds':>5} {'ok':>5} {'J*':>12} "
+             f"{'time s':>8} {'compile s':>9} {'x jrider':>8}"]
+    for r in results:
+        jr = r["jrider"]["solve_s"]
+        for name in ["jrider"] + [k for k in r if k not in ("n_pieces", "n_params", "jrider")]:
+            e = r[name]
+            comp = e.get("cold_s", 0.0) - e["solve_s"] if name == "jrider" else e["compile_s"]
+            lines.append(f"{r['n_params']:>6} {name:>8} {len(e['rounds']):>6} {str(e['holds']):>5} "
+                         f"{str(e['success']):>5} {e['objective']:>12.6g} {e['solve_s']:>8.2f} "
+                         f"{comp:>9.1f} {e['solve_s'] / jr:>8.2f}")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--pieces", type=int, nargs="+", default=[5, 9])
+    ap.add_argument("--peers", nargs="*", default=["ipopt", "slsqp"], choices=["ipopt", "slsqp"])
+    ap.add_argument("--max-rounds", type=int, default=8)
+    ap.add_argument("--repeats", type=int, default=1, help="warm repeats of jrider.refine")
+    ap.add_argument("--json", default=None, help="results file (default benchmarks/results/refine.json)")
+    args = ap.parse_args(argv)
+    print(f"jax {jax.__version__} on {jax.devices()[0].platform}, {os.cpu_count()} CPU cores")
+    tol = Tolerances()
+    results = [bench(k, peers=args.peers, max_rounds=args.max_rounds, repeats=args.repeats, tol=tol)
+               for k in args.pieces]
+    return print_and_save(results, table, args.json)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
