@@ -97,20 +97,30 @@ def test_path_rows_are_the_limits_at_the_path_times(trot4):
     np.testing.assert_allclose(g[half + n_t:], -band - 2 * c, atol=1e-12)
 
 
-def test_path_rows_derivatives_match_autodiff(trot4):
+def test_path_rows_derivatives_match_central_differences(trot4):
+    # in a random direction (a wrong entry shows in one), by central differences of the
+    # NLP's own F and J, jitted (jitted autodiff of the whole stack, jax.hessian or jvp
+    # of its gradient, costs minutes to compile)
     q = trot4.with_path_times([0.111, 0.5, 0.87])
     p, nlp = q.params, q.nlp
-    a = jnp.asarray(np.random.default_rng(0).normal(size=q.n_params) * 0.05)
-    F, J = nlp.stack_and_jacobian(a, p)
-    J_ad = jax.jacfwd(lambda x: nlp.stack(x, p))(a)
-    np.testing.assert_allclose(F, nlp.stack(a, p), rtol=1e-12, atol=1e-9)
-    np.testing.assert_allclose(J, J_ad, rtol=1e-9, atol=1e-8 * float(jnp.abs(J_ad).max()))
-    rng = np.random.default_rng(1)
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=q.n_params) * 0.05
+    v = rng.normal(size=q.n_params)
+    v /= np.linalg.norm(v)
+    sj = jax.jit(nlp.stack_and_jacobian)
+    der = jax.jit(lambda x, w, d: nlp.derivatives(x, p, lambda F: (w, d)))
+    F, J = (np.asarray(x) for x in sj(jnp.asarray(a), p))
+    eps = 1e-5
+    Fp, Jp = (np.asarray(x) for x in sj(jnp.asarray(a + eps * v), p))
+    Fm, Jm = (np.asarray(x) for x in sj(jnp.asarray(a - eps * v), p))
+    Jv = (Fp - Fm) / (2 * eps)
+    np.testing.assert_allclose(J @ v, Jv, rtol=1e-6, atol=1e-7 * np.abs(Jv).max())
     w, d = rng.normal(size=F.size), np.abs(rng.normal(size=F.size))
-    H_ad = jax.hessian(lambda x: jnp.dot(w, nlp.stack(x, p)))(a)
-    _, _, H = nlp.derivatives(a, p, lambda F: (jnp.asarray(w), jnp.asarray(d)))
-    expected = H_ad + J_ad.T @ (d[:, None] * J_ad)
-    np.testing.assert_allclose(H, expected, rtol=1e-9, atol=1e-9 * float(jnp.abs(expected).max()))
+    F1, J1, H = (np.asarray(x) for x in der(jnp.asarray(a), jnp.asarray(w), jnp.asarray(d)))
+    np.testing.assert_allclose(F1, F, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(J1, J, rtol=1e-12, atol=1e-12 * np.abs(J).max())
+    Hv = (Jp - Jm).T @ w / (2 * eps) + J.T @ (d * (J @ v))
+    np.testing.assert_allclose(H @ v, Hv, rtol=1e-6, atol=1e-7 * np.abs(Hv).max())
 
 
 def test_violating_times_are_the_peaks_beyond_tolerance(trot4):
@@ -139,3 +149,14 @@ def test_refinement_terminates_and_then_holds_on_the_dense_grid(trot4):
     assert res.rounds[0].excess.position > tol.position
     assert res.problem.path_times.size == res.rounds[-1].path_times
     assert math.isfinite(res.rounds[-1].objective)
+
+
+def test_hull_rows_are_kept_once(trot4):
+    # the Bernstein coefficients at a knot, shared by the pieces on either side (and at
+    # t0 and tf of a periodic trot), are one row each: copies make active sets degenerate
+    A = np.asarray(trot4.nlp.linear_A)
+    half = A[:A.shape[0] // 2]
+    assert np.unique(np.round(half, 10), axis=0).shape[0] == half.shape[0]
+    spec = trot4.spec
+    # 4 coefficients per piece, one shared at each of the 4 knots of the periodic circle
+    assert half.shape[0] == spec.n_joints * spec.n_pieces * spec.degree

@@ -96,7 +96,8 @@ def test_trot_np8_is_a_local_optimum_slsqp_cannot_improve(trot8):
 def _first_order(nlp, sol):
     """The strict tests recomputed from the Solution with jax.jacfwd of the NLP's own
     functions (not the solver's): (stationarity, feasibility, complementarity), scaled
-    as the solver scales them (f~ = J / cost_scale)."""
+    as the solver scales them (f~ = J / cost_scale). Complementarity: the lesser of the
+    two measures of SolverOptions.tol_complementarity."""
     p, a = nlp.params, sol.params
     J0 = float(sol.cost_scale)
     grad_f = np.asarray(jax.grad(lambda x: nlp.objective(x, p))(a)) / J0
@@ -110,7 +111,10 @@ def _first_order(nlp, sol):
     stat = np.abs(r_d).max() / max(1.0, np.abs(grad_f).max())
     c = np.concatenate([g, A @ np.asarray(a) - b])
     feas = max(np.abs(h).max(), c.max(), 0.0)
-    comp = np.abs(np.minimum(-c, np.concatenate([z, zl]))).max()
+    mult = np.concatenate([z, zl])
+    # the augmented Lagrangian's test |min(-c, mu)| or the interior point's products
+    # (-c)+ mu (SolverOptions.tol_complementarity): a CONVERGED solve meets one of them
+    comp = min(np.abs(np.minimum(-c, mult)).max(), (np.maximum(-c, 0.0) * mult).max())
     return stat, feas, comp
 
 

@@ -142,9 +142,17 @@ def all_sampling(lay: Layout, p) -> Sampling:
 
 
 def angle_limits(angles: AffineMap) -> AngleLimits:
-    """The AngleLimits of the angle map on the grid."""
+    """The AngleLimits of the angle map on the grid (or of the Bernstein coefficients).
+    Rows that repeat another (to 1e-10 of the largest entry) are kept once: the hull's
+    coefficients at a knot, shared by the pieces on either side, are one condition, and a
+    copy of an active row makes the active gradients dependent (no unique multipliers;
+    the interior point then stalls short of its tests)."""
     G, H = angles
     keep = np.flatnonzero(np.abs(G).sum(axis=1) > _ZERO_TOL)
+    scale = max(float(np.abs(G).max(initial=0.0)), float(np.abs(H).max(initial=0.0)), 1.0)
+    _, first = np.unique(np.round(np.hstack([G[keep], H[keep]]) / scale, 10), axis=0,
+                         return_index=True)
+    keep = keep[np.sort(first)]
     Gk = G[keep]
     return AngleLimits(A=np.vstack([Gk, -Gk]), H=H[keep], joint=keep % 10)
 

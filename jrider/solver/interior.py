@@ -35,12 +35,19 @@ below 10 mu, and each fall empties the filter.
 
 Termination: the scaled first-order residuals pass the augmented Lagrangian's strict
 tests (stationarity, feasibility, |min(-c, z)| <= tol_complementarity), which is why mu
-goes down to 1e-6 of the tolerances: a weakly active constraint has s and z both about
-sqrt(mu). The tests are made with the iterate's multipliers and, at a feasible point
-where those fail, with least-squares multipliers of the active set it points to (z > s,
-:func:`_certify`): near the end the barrier system is too ill-conditioned
-(Sigma ~ z^2 / mu) for its own multipliers to meet the stationarity test while x no
-longer moves.
+goes down to 1e-6 of the tolerances. Once mu can fall no further (:func:`_can_lower`:
+the barrier problem's error stays above 10 mu, or mu is at its floor), complementarity
+may pass instead as IPOPT's products, max((-c)+ z) <= tol_complementarity. A weakly
+active constraint, whose value and multiplier both vanish at the solution (a limit
+touched where the hull's coefficients of two pieces meet), keeps s and z both about
+sqrt(mu), above the tolerance of the first form unless mu falls below its square; where
+stationarity stalls near its tolerance, mu stops falling first. Where mu keeps falling
+the first form decides, and the solution is that much more exact. The tests are made
+with the iterate's multipliers and, at a feasible point where those fail, with
+least-squares multipliers of the active set it points to (z > s, :func:`_certify`;
+tested with |min(-c, z)|, which also asks them to be >= 0): near the end the barrier
+system is too ill-conditioned (Sigma ~ z^2 / mu) for its own multipliers to meet the
+stationarity test while x no longer moves.
 
 Feasibility restoration (IPOPT's phase, in the augmented Lagrangian's form;
 :func:`_restoration_step`). When the line search finds no acceptable step, the iterate
@@ -229,7 +236,8 @@ class Residuals(NamedTuple):
     r_d: jax.Array      # (n,) gradient of the Lagrangian
     stat: jax.Array     # the strict tests
     feas: jax.Array
-    comp: jax.Array
+    comp: jax.Array     # max |min(-c, z)|
+    comp_product: jax.Array   # max (-c)+ z, IPOPT's measure
 
 
 # ------------------------------------------------------------------ measures ---
@@ -254,11 +262,14 @@ def _dominated(filt, th, ph):
     return jnp.any((th >= filt[:, 0]) & (ph >= filt[:, 1]))
 
 
-def _dual_tests(grad_f, r_d, c, z):
+def _dual_tests(grad_f, r_d, c, z, *, product: bool = False):
     """(stationarity, complementarity) of the strict tests, for the multipliers z that
-    give the Lagrangian's gradient r_d."""
+    give the Lagrangian's gradient r_d. Complementarity: max |min(-c, z)|, or with
+    ``product`` (an interior iterate, z > 0) max((-c)+ z), IPOPT's measure."""
     scale = jnp.maximum(1.0, jnp.max(jnp.abs(grad_f), initial=0.0))
     stat = jnp.max(jnp.abs(r_d), initial=0.0) / scale
+    if product:
+        return stat, jnp.max(jnp.maximum(-c, 0.0) * z, initial=0.0)
     return stat, jnp.max(jnp.abs(jnp.minimum(-c, z)), initial=0.0)
 
 
@@ -271,9 +282,10 @@ def _residuals(ctx: Context, F, JF, x, s, y, z, inv_J0) -> Residuals:
     grad_f = 2.0 * inv_J0 * (Jr.T @ r)
     r_d = grad_f + Jh.T @ y + Jc.T @ z
     stat, comp = _dual_tests(grad_f, r_d, c, z)
+    _, comp_product = _dual_tests(grad_f, r_d, c, z, product=True)
     feas = feasibility(F, x, ctx.A, ctx.b, ctx.sz)
     return Residuals(r=r, h=h, c=c, Jr=Jr, Jh=Jh, Jc=Jc, grad_f=grad_f, r_d=r_d, stat=stat,
-                     feas=feas, comp=comp)
+                     feas=feas, comp=comp, comp_product=comp_product)
 
 
 def _barrier_error(stat, h, c, s, z, mu):
@@ -415,9 +427,12 @@ def postprocess(ctx: Context, st: IPState) -> tuple[Solution, LoopEnd]:
 def _barrier_step(ctx: Context, st: IPState, F, JF, finite, H) -> IPState:
     """The strict tests at the iterate (with its multipliers, then, at a feasible point,
     with the least-squares certificate's), and unless they pass, one Newton step."""
-    opt, it = ctx.opt, st.iterate
+    opt, it, mu = ctx.opt, st.iterate, st.barrier.mu
     res = _residuals(ctx, F, JF, it.x, it.s, it.y, it.z, st.book.inv_J0)
-    stat, feas, comp = res.stat, res.feas, res.comp
+    # the products count only once mu can fall no further (the module's docstring)
+    stuck = ~_can_lower(ctx, res, it.s, it.z, mu)
+    stat, feas = res.stat, res.feas
+    comp = jnp.where(stuck, jnp.minimum(res.comp, res.comp_product), res.comp)
     conv = ((stat <= opt.tol_stationarity) & (feas <= opt.tol_feasibility)
             & (comp <= opt.tol_complementarity))
     here = st._replace(book=st.book._replace(
@@ -438,11 +453,17 @@ def _barrier_step(ctx: Context, st: IPState, F, JF, finite, H) -> IPState:
                         lambda: _newton_step(ctx, here, F, res, H))
 
 
+def _can_lower(ctx: Context, res: Residuals, s, z, mu):
+    """Whether IPOPT's monotone rule lowers mu here: the barrier problem's error is
+    below 10 mu, and mu is above its floor."""
+    return (_barrier_error(res.stat, res.h, res.c, s, z, mu) <= 10.0 * mu) & (mu > ctx.mu_min)
+
+
 def _lower_barrier(ctx: Context, mu, n_mu, res: Residuals, s, z):
     """(mu, n_mu): IPOPT's monotone rule, several decreases in one iteration if the
     barrier problem's error allows."""
     for _ in range(4):
-        dec = (_barrier_error(res.stat, res.h, res.c, s, z, mu) <= 10.0 * mu) & (mu > ctx.mu_min)
+        dec = _can_lower(ctx, res, s, z, mu)
         mu = jnp.where(dec, jnp.maximum(ctx.mu_min, jnp.minimum(0.2 * mu, mu ** 1.5)), mu)
         n_mu = n_mu + dec
     return mu, n_mu
