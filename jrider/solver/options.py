@@ -14,10 +14,9 @@ class SolverOptions:
     tol_stationarity:    ||grad_a L||_inf <= tol * max(1, ||grad f~||_inf), L the scaled
                          Lagrangian f~ + lam.h + mu.g + nu.(A a - b), f~ = |r|^2 / J0.
     tol_feasibility:     max(|h|, g+, (A a - b)+) <= tol.
-    tol_complementarity: max(|min(-g, mu)|, |min(b - A a, nu)|) <= tol (the augmented
-                         Lagrangian, and the interior point's least-squares certificate);
-                         the interior point's own iterate: max((-g)+ mu, (b - A a)+ nu)
-                         <= tol, IPOPT's products.
+    tol_complementarity: max(|min(-g, mu)|, |min(b - A a, nu)|) <= tol; the interior
+                         point, once its barrier parameter can fall no further, accepts
+                         IPOPT's products max((-g)+ mu, (b - A a)+ nu) <= tol instead.
 
     method:               "auto" (default): the interior-point method
                           (:mod:`jrider.solver.interior`, IPOPT's algorithm with exact
