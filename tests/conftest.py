@@ -1,8 +1,19 @@
-"""Suite-wide fixtures."""
+"""Suite-wide fixtures, and the ``slow`` marker: tests that repeat on the real problem
+what quicker tests check (minutes each on 2 cores) run only with ``JRIDER_SLOW=1``."""
 import gc
+import os
 
 import jax
 import pytest
+
+
+def pytest_collection_modifyitems(config, items):
+    if os.environ.get("JRIDER_SLOW"):
+        return
+    skip = pytest.mark.skip(reason="slow: set JRIDER_SLOW=1")
+    for item in items:
+        if "slow" in item.keywords:
+            item.add_marker(skip)
 
 
 @pytest.fixture(autouse=True, scope="module")

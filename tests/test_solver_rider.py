@@ -158,6 +158,7 @@ def test_interior_point_ends_a_feasible_stall_with_the_kkt_polish(trot8, member)
     assert np.all(np.asarray(sol.multipliers_linear) >= -1e-8)
 
 
+@pytest.mark.slow
 def test_host_side_polish_is_the_traced_polish(trot8):
     # Untraced, solve runs the polish as a program of its own, only where the loop's end
     # needs it; traced (sweep, jit, vmap), it is a lax.cond in the solve's program. Member
@@ -233,6 +234,7 @@ def test_coarse_start_checks_its_arguments(trot8):
         jrider.coarse_start(problem.nlp)
 
 
+@pytest.mark.slow
 def test_thesis_default_is_infeasible_no_worse_than_slsqp():
     problem = jrider.sitting_trot(limits="grid")                     # n_p = 4: 10 parameters
     sol = jrider.solve(problem)
@@ -248,6 +250,7 @@ def test_thesis_default_is_infeasible_no_worse_than_slsqp():
         assert int(sol.inner_iterations) < 100, int(sol.inner_iterations)
 
 
+@pytest.mark.slow
 def test_restoration_from_the_start_rescues_a_stalled_weighting(trot8):
     # Member 11 of 16 log-uniform weightings (seed 0, as benchmarks/sweep.py draws them):
     # the augmented Lagrangian stalls at violation 2.2e-3 where the violation itself has a
@@ -266,6 +269,7 @@ def test_restoration_from_the_start_rescues_a_stalled_weighting(trot8):
     assert not (viol <= 1e-6 and J < float(sol.objective) * (1 - 1e-6)), (J, viol, float(sol.objective))
 
 
+@pytest.mark.slow
 def test_full_dual_step_converges_where_the_primal_step_gave_a_false_verdict(trot8):
     # Random start 10 of 16 (feasible_starts, seed 0, spread 0.5), n_p = 8: with the
     # equality multipliers moved by the primal step length (the default) the interior point

@@ -2,8 +2,8 @@
 local, sharded == unsharded, chunk padding, multistart, designs, bad input, CLI.
 
 Most tests use a tiny synthetic NLP (4 parameters, ProblemParams leaves) so that the
-solver compiles in seconds; the sitting-trot multistart is marked ``slow`` (it compiles
-the real problem, minutes on 2 cores): run it with ``JRIDER_SLOW=1``.
+solver compiles in seconds; the tests on the sitting trot are marked ``slow`` (they compile
+the real problem, minutes on 2 cores): run them with ``JRIDER_SLOW=1``.
 """
 from __future__ import annotations
 
@@ -37,7 +37,7 @@ from jrider.sweep import (
 from jrider.sweep.core import DEFAULT_CHUNK
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-slow = pytest.mark.skipif(not os.environ.get("JRIDER_SLOW"), reason="slow: set JRIDER_SLOW=1")
+slow = pytest.mark.slow
 
 _RNG = np.random.default_rng(42)
 _M = _RNG.normal(size=(10, 4)) * 0.3          # theta = posture + M a
@@ -521,6 +521,7 @@ def test_default_chunk_is_one_slot_per_cpu_device():
     assert default_chunk(1000, mesh) == 1
 
 
+@slow
 def test_fallback_members_get_their_cost_terms():
     """The thesis default (n_p = 4) is infeasible; capped at 3 Newton iterations the
     interior point gives no verdict on any member, the augmented Lagrangian's refill stage
@@ -540,6 +541,7 @@ def test_fallback_members_get_their_cost_terms():
         np.testing.assert_allclose(np.sum(r.terms[i]), r.solution.objective[i], rtol=1e-8)
 
 
+@slow
 def test_sweep_from_coarse_starts_projects_each_members_coarse_solution():
     # x0="coarse": a sweep of the same members on the 4-piece problem, each member's
     # solution projected with its own boundary values (postures vary here); 4 pieces
@@ -565,6 +567,7 @@ def test_sweep_from_coarse_starts_projects_each_members_coarse_solution():
         sweep(problem.nlp, weights=np.ones((2, 12)), x0="coarse")
 
 
+@slow
 def test_multistart_with_the_coarse_start_is_no_worse_than_it():
     # include_coarse: start 1 is jrider.coarse_start's, so the best member is at most the
     # coarse-start solve's objective (and at most a = 0's, start 0)
