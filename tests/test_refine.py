@@ -67,6 +67,9 @@ def test_traced_design_matrices_equal_the_static_ones(boundary):
 def test_path_times_keep_the_structure_and_double_the_slots_once(trot4):
     q = trot4.with_path_times(np.linspace(0.05, 1.15, 10))
     assert q.path_slots == PATH_SLOTS and q.nlp.stacked is trot4.nlp.stacked   # no recompile
+    # ... and the same abstract values (a weak-typed leaf would recompile the solver)
+    avals = lambda p: [(x.shape, x.dtype, x.weak_type) for x in jax.tree.leaves(p)]
+    assert avals(q.params) == avals(trot4.params)
     np.testing.assert_allclose(q.path_times, np.linspace(0.05, 1.15, 10))
     r = q.with_path_times(np.linspace(0.05, 1.15, PATH_SLOTS + 1))
     assert r.path_slots == 2 * PATH_SLOTS and r.nlp.stacked is not trot4.nlp.stacked

@@ -322,7 +322,8 @@ class Problem:
                                     self.torque_constraints, self.n_gauss, self.angle_bounds,
                                     limits=self.limits, path_slots=int(slots))
         prob = self if slots == self.path_slots else self._fns[key]
-        return prob._at(self.params.replace(path_times=jnp.full((int(slots),), self.t0)))
+        return prob._at(self.params.replace(
+            path_times=jnp.full((int(slots),), self.t0, dtype=jnp.float64)))
 
     def with_pieces(self, n_pieces: int) -> "Problem":
         """The same problem (params, grid rule, angle bounds, constraints, quadrature) with the angles in
@@ -333,7 +334,7 @@ class Problem:
         if key not in self._fns:     # shared by with_params copies: one compile per structure
             spec = dataclasses.replace(self.spec, n_pieces=n_pieces)
             self._fns[key] = _build(self.name, spec, self.params.replace(path_times=jnp.full(
-                                        (self.path_slots,), spec.t0)), self.grid_rule,
+                                        (self.path_slots,), spec.t0, dtype=jnp.float64)), self.grid_rule,
                                     self.torque_constraints, self.n_gauss, self.angle_bounds,
                                     limits=self.limits, path_slots=self.path_slots)
         return self._fns[key]._at(self.params.replace(path_times=self._fns[key].params.path_times))
@@ -393,7 +394,9 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss,
     tg = _grid_times(grid, spec, n_gauss)
     lay = _fn.layout(spec, tg, n_gauss, torque_constraints, path_slots)
     if np.shape(params.path_times) != (path_slots,):
-        params = params.replace(path_times=jnp.full((path_slots,), spec.t0))
+        # dtype given: a weak-typed fill is another abstract value than the times that
+        # with_path_times pads, and the solver's program would compile again
+        params = params.replace(path_times=jnp.full((path_slots,), spec.t0, dtype=jnp.float64))
     angle_rows = _fn.angle_limits(angle_bounds.angles(spec, lay.grid.maps[0]))
     rows = _fn.equality_rows(lay, spec.n_params, params)
     fns = {"objective": jax.jit(partial(_fn.objective, lay)),
