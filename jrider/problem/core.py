@@ -322,8 +322,7 @@ class Problem:
                                     self.torque_constraints, self.n_gauss, self.angle_bounds,
                                     limits=self.limits, path_slots=int(slots))
         prob = self if slots == self.path_slots else self._fns[key]
-        return prob._at(self.params.replace(
-            path_times=jnp.full((int(slots),), self.t0, dtype=jnp.float64)))
+        return prob._at(self.params.replace(path_times=_void_path_times(slots, self.t0)))
 
     def with_pieces(self, n_pieces: int) -> "Problem":
         """The same problem (params, grid rule, angle bounds, constraints, quadrature) with the angles in
@@ -333,8 +332,8 @@ class Problem:
         key = ("with_pieces", n_pieces)
         if key not in self._fns:     # shared by with_params copies: one compile per structure
             spec = dataclasses.replace(self.spec, n_pieces=n_pieces)
-            self._fns[key] = _build(self.name, spec, self.params.replace(path_times=jnp.full(
-                                        (self.path_slots,), spec.t0, dtype=jnp.float64)), self.grid_rule,
+            self._fns[key] = _build(self.name, spec, self.params.replace(
+                                        path_times=_void_path_times(self.path_slots, spec.t0)), self.grid_rule,
                                     self.torque_constraints, self.n_gauss, self.angle_bounds,
                                     limits=self.limits, path_slots=self.path_slots)
         return self._fns[key]._at(self.params.replace(path_times=self._fns[key].params.path_times))
@@ -382,6 +381,12 @@ def limit_violations(ev: Evaluation, p: ProblemParams) -> dict:
     return out
 
 
+def _void_path_times(slots, t0):
+    """(slots,) path times all void (at t0). float64 given: a weak-typed fill is another
+    abstract value than the times that with_path_times pads, and would recompile."""
+    return jnp.full((int(slots),), t0, dtype=jnp.float64)
+
+
 def _build(name, spec, params, grid, torque_constraints, n_gauss,
            angle_bounds: AngleBounds, *, limits: str = "grid", path_slots: int = 0) -> Problem:
     """The Problem of angles ``spec`` with its limits on ``grid`` (a GRIDS name or times)
@@ -394,9 +399,7 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss,
     tg = _grid_times(grid, spec, n_gauss)
     lay = _fn.layout(spec, tg, n_gauss, torque_constraints, path_slots)
     if np.shape(params.path_times) != (path_slots,):
-        # dtype given: a weak-typed fill is another abstract value than the times that
-        # with_path_times pads, and the solver's program would compile again
-        params = params.replace(path_times=jnp.full((path_slots,), spec.t0, dtype=jnp.float64))
+        params = params.replace(path_times=_void_path_times(path_slots, spec.t0))
     angle_rows = _fn.angle_limits(angle_bounds.angles(spec, lay.grid.maps[0]))
     rows = _fn.equality_rows(lay, spec.n_params, params)
     fns = {"objective": jax.jit(partial(_fn.objective, lay)),

@@ -262,14 +262,11 @@ def _dominated(filt, th, ph):
     return jnp.any((th >= filt[:, 0]) & (ph >= filt[:, 1]))
 
 
-def _dual_tests(grad_f, r_d, c, z, *, product: bool = False):
+def _dual_tests(grad_f, r_d, c, z):
     """(stationarity, complementarity) of the strict tests, for the multipliers z that
-    give the Lagrangian's gradient r_d. Complementarity: max |min(-c, z)|, or with
-    ``product`` (an interior iterate, z > 0) max((-c)+ z), IPOPT's measure."""
+    give the Lagrangian's gradient r_d."""
     scale = jnp.maximum(1.0, jnp.max(jnp.abs(grad_f), initial=0.0))
     stat = jnp.max(jnp.abs(r_d), initial=0.0) / scale
-    if product:
-        return stat, jnp.max(jnp.maximum(-c, 0.0) * z, initial=0.0)
     return stat, jnp.max(jnp.abs(jnp.minimum(-c, z)), initial=0.0)
 
 
@@ -282,7 +279,7 @@ def _residuals(ctx: Context, F, JF, x, s, y, z, inv_J0) -> Residuals:
     grad_f = 2.0 * inv_J0 * (Jr.T @ r)
     r_d = grad_f + Jh.T @ y + Jc.T @ z
     stat, comp = _dual_tests(grad_f, r_d, c, z)
-    _, comp_product = _dual_tests(grad_f, r_d, c, z, product=True)
+    comp_product = jnp.max(jnp.maximum(-c, 0.0) * z, initial=0.0)
     feas = feasibility(F, x, ctx.A, ctx.b, ctx.sz)
     return Residuals(r=r, h=h, c=c, Jr=Jr, Jh=Jh, Jc=Jc, grad_f=grad_f, r_d=r_d, stat=stat,
                      feas=feas, comp=comp, comp_product=comp_product)
