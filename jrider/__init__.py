@@ -22,6 +22,7 @@ from jrider.physics import (
 )
 from jrider.problem import (
     CoarseStart,
+    Conditions,
     PiecewisePolynomial,
     Problem,
     ProblemParams,
@@ -53,5 +54,6 @@ __all__ = [
     "rider_com_offset", "foot_com_offset", "DynamicsResult", "inverse_dynamics", "rnea",
     "to_urdf", "to_mjcf", "saddle", "PiecewisePolynomial", "boundary_values", "Problem",
     "ProblemParams", "sitting_trot", "sudden_stop", "solve", "Solution", "SolverOptions",
-    "Status", "KKT", "data", "sweep", "multistart", "coarse_start", "CoarseStart", "refine", "Refined", "Tolerances", "__version__",
+    "Status", "KKT", "data", "sweep", "multistart", "coarse_start", "CoarseStart", "refine", "Refined", "Tolerances",
+    "Conditions", "__version__",
 ]

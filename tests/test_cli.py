@@ -91,6 +91,12 @@ def test_case_writes_every_file(runs, case):
     bounds = "hull" if case == "trot" else "grid"
     assert s["problem"]["angle_bounds"] == s["options"]["angle_bounds"] == bounds
     assert s["options"]["limits"] == ("every_instant" if case == "trot" else "grid")
+    assert s["options"]["formulation"] == s["problem"]["formulation"] == "thesis"
+    cond = s["problem"]["conditions"]
+    assert {"seat", "stirrup", "rein", "gaze"} <= set(cond)
+    assert cond["seat"]["imposed"] and cond["stirrup"]["form"] == "vertical"
+    assert not cond["rein"]["imposed"] and not cond["gaze"]["imposed"]
+    assert s["limits"]["bands"] == []
     ref = s["refinement"]
     if case == "stop":
         assert ref is None
@@ -165,6 +171,12 @@ BAD = {
     "negative torque tolerance": lambda d: ["stop", "--torque-tol", "-1"],
     "NaN position tolerance": lambda d: ["trot", "--position-tol-mm", "nan"],
     "no refinement rounds": lambda d: ["trot", "--max-rounds", "0"],
+    "unknown formulation": lambda d: ["trot", "--formulation", "comfort"],
+    "unknown stirrup condition": lambda d: ["trot", "--stirrup", "both"],
+    "zero rein band": lambda d: ["trot", "--rein-band-mm", "0"],
+    "negative gaze band": lambda d: ["stop", "--gaze-band-deg", "-5"],
+    "a bit the arm cannot reach": lambda d: ["trot", "--formulation", "riding", "--bit-m", "3,0"],
+    "a bit of one number": lambda d: ["trot", "--bit-m", "0.9"],
 }
 
 

@@ -28,7 +28,8 @@ from jrider.cli.common import (
     use_cpu_devices,
 )
 from jrider.physics.data import JOINT_NAMES
-from jrider.problem.core import ANGLE_BOUNDS, GRIDS, LIMITS, TERM_NAMES, AngleBounds
+from jrider.problem.conditions import STIRRUP, Conditions
+from jrider.problem.core import ANGLE_BOUNDS, FORMULATIONS, GRIDS, LIMITS, TERM_NAMES, AngleBounds
 from jrider.problem.core import DEFAULT_BOUNDARY as _PROBLEM_BOUNDARY
 
 CASES = {"trot": "sitting_trot", "stop": "sudden_stop"}
@@ -47,6 +48,7 @@ EPILOG = """\
 examples:
   jrider trot                          # 6 pieces (60 parameters), limits at every instant -> results/trot/
   jrider trot --limits grid --pieces 4 --out thesis   # the thesis' 10-parameter problem
+  jrider trot --formulation riding     # the stirrup in x and y, rein contact, gaze
   jrider stop --weights normalised     # sudden stop, torque terms / limit^2
   jrider trot --markers saddle.csv     # your own saddle marker recording (M1..M4)
   jrider trot --weights w.json --posture-deg 51,69,-110,0,0,70,-35,0,0,0
@@ -60,6 +62,7 @@ def add_arguments(p: argparse.ArgumentParser, case: str):
     """The options of ``jrider trot`` / ``jrider stop`` (case "trot" or "stop")."""
     _trajectory_arguments(p.add_argument_group("trajectory parameterisation"), case)
     _data_arguments(p.add_argument_group("problem data"), case)
+    _condition_arguments(p.add_argument_group("riding conditions"))
     _solver_arguments(p.add_argument_group("solver"))
     _output_arguments(p.add_argument_group("output"), case)
 
@@ -89,6 +92,11 @@ def _trajectory_arguments(g, case: str):
                             "starts pitched 1.5 deg, so at tf the fixed posture puts the "
                             "centre of mass 5 mm off")
                          + ")"))
+    g.add_argument("--formulation", choices=tuple(FORMULATIONS), default="thesis",
+                   help="thesis (default: unit weights, the seat and the stirrup along y; "
+                        "with --limits grid the seed's problem) or riding (normalised "
+                        "weights, the seat, the stirrup in x and y, rein contact and gaze); "
+                        "sets the defaults of --weights and the riding conditions")
     g.add_argument("--limits", choices=LIMITS, default="every_instant",
                    help="where the limits hold: every_instant (default: the angle limits "
                         "through the Bernstein hull, the torque limits and position "
@@ -110,12 +118,13 @@ def _trajectory_arguments(g, case: str):
 
 
 def _data_arguments(g, case: str):
-    g.add_argument("--weights", default="unit", metavar="W",
+    g.add_argument("--weights", default=None, metavar="W",
                    help="12 cost weights in the order T_A,T_B,T_C,T_L5,T_T12,T_D,T_E,T_F,T_T1,"
                         "T_CS1,M_horse,F_horse: comma-separated numbers, a file (.txt/.csv: 12 "
                         "numbers; .json: a list of 12 or {name: value}), 'unit' (all 1: the "
-                        "thesis' formula literally; default) or 'normalised' (each torque / its "
-                        "limit^2, the horse force and moment / the rider's weight^2)")
+                        "thesis' formula literally; the default of --formulation thesis) or "
+                        "'normalised' (each torque / its limit^2, the horse force and moment / "
+                        "the rider's weight^2; the default of --formulation riding)")
     g.add_argument("--posture-deg", default=None, metavar="DEG",
                    help="boundary posture: 10 comma-separated joint angles in degrees, order "
                         "A,B,C,L5,T12,D,E,F,T1,CS1 (default Table A.21: 51,69,-110,0,0,70,-35,0,0,0)")
@@ -129,6 +138,25 @@ def _data_arguments(g, case: str):
                    help="with --markers: the recording is one period of a steady gait")
     g.add_argument("--no-loads", action="store_true",
                    help="switch off the stirrup (260 N), knee friction and rein forces")
+
+
+def _condition_arguments(g):
+    g.add_argument("--stirrup", choices=STIRRUP, default=None,
+                   help="the foot's CoM relative to M4: vector (x and y, seed eq. 6.18 as "
+                        "written; riding), vertical (y only, as its text says; thesis) or off")
+    for name, what in (("rein", "the wrist keeps its distance to the bit within the rein band"),
+                       ("gaze", "the head's pitch in the world stays within the gaze band")):
+        g.add_argument(f"--{name}", dest=name, action="store_true", default=None,
+                       help=f"{what} (riding: on; thesis: off)")
+        g.add_argument(f"--no-{name}", dest=name, action="store_false", help=f"no {name} condition")
+    g.add_argument("--rein-band-mm", type=float, default=7.5, metavar="MM",
+                   help="half-width of the rein band (default 7.5: the 15 mm range of riders "
+                        "in sitting trot, Terada et al. 2006)")
+    g.add_argument("--gaze-band-deg", type=float, default=10.0, metavar="DEG",
+                   help="half-width of the gaze band (default 10)")
+    g.add_argument("--bit-m", default=None, metavar="X,Y",
+                   help="the bit in the saddle frame relative to M4, m (default 0.55 m ahead "
+                        "of the wrist in the boundary posture)")
 
 
 def _solver_arguments(g):
@@ -278,8 +306,31 @@ def resolve_out(args) -> str:
     return out
 
 
+def conditions(args) -> Conditions:
+    """The riding conditions of --formulation, --stirrup, --rein/--no-rein, --gaze/--no-gaze."""
+    base = FORMULATIONS[args.formulation]["conditions"]
+    pick = lambda v, d: d if v is None else v
+    return Conditions(seat=base.seat, stirrup=pick(args.stirrup, base.stirrup),
+                      rein=pick(args.rein, base.rein), gaze=pick(args.gaze, base.gaze))
+
+
+def parse_bit(value: Optional[str]):
+    """--bit-m -> (x, y) in m, or None."""
+    if value is None:
+        return None
+    vals = numbers(value, "--bit-m")
+    if len(vals) != 2:
+        raise UsageError(f"--bit-m: expected 2 numbers X,Y in m, got {len(vals)}")
+    return vals
+
+
 def validate(args) -> dict:
     """Check every option before any heavy work; returns the resolved settings."""
+    if args.weights is None:
+        args.weights = FORMULATIONS[args.formulation]["weights"]
+    for opt, v in (("--rein-band-mm", args.rein_band_mm), ("--gaze-band-deg", args.gaze_band_deg)):
+        if not (math.isfinite(v) and v > 0):
+            raise UsageError(f"{opt} must be finite and > 0, got {v:g}")
     if args.pieces is None:
         args.pieces = DEFAULT_PIECES[args.case, args.limits]
     if args.pieces < 1:
@@ -318,7 +369,8 @@ def validate(args) -> dict:
         raise UsageError("--starts needs jrider.multistart, which this jrider does not have "
                          "yet; run without --starts")
     settings = dict(out=resolve_out(args), weights=parse_weights(args.weights),
-                    posture_deg=parse_posture(args.posture_deg))
+                    posture_deg=parse_posture(args.posture_deg), bit_m=parse_bit(args.bit_m),
+                    conditions=conditions(args))
     settings["cpu_devices"] = use_cpu_devices(args, wanted=args.starts > 1)
     settings["device"] = check_device(args)
     settings["cache"] = use_cache(args)
@@ -350,7 +402,10 @@ def build_problem(args, settings):
                   settings["weights"], str) else np.asarray(settings["weights"]),
               grid=args.grid, saddle=saddle, loads=not args.no_loads,
               t0=float(saddle.t0), tf=float(saddle.tf),
-              angle_bounds=AngleBounds(args.angle_bounds, args.hull_subdivisions))
+              angle_bounds=AngleBounds(args.angle_bounds, args.hull_subdivisions),
+              formulation=args.formulation, conditions=settings["conditions"],
+              rein_bit=settings["bit_m"], rein_band=args.rein_band_mm * 1e-3,
+              gaze_band=math.radians(args.gaze_band_deg))
     if settings["posture_deg"] is not None:
         kw["posture"] = np.deg2rad(np.asarray(settings["posture_deg"]))
     maker = jrider.sitting_trot if args.case == "trot" else jrider.sudden_stop
@@ -471,6 +526,8 @@ def refinement_record(refined) -> Optional[dict]:
 def _options_record(args, settings) -> dict:
     return dict(case=args.case, pieces=args.pieces, degree=args.degree,
                 continuity=args.continuity, boundary=args.boundary, grid=args.grid,
+                formulation=args.formulation, conditions=settings["conditions"].as_dict(),
+                rein_band_mm=args.rein_band_mm, gaze_band_deg=args.gaze_band_deg, bit_m=settings["bit_m"],
                 limits=args.limits, angle_tol_deg=args.angle_tol_deg, torque_tol_Nm=args.torque_tol,
                 position_tol_mm=args.position_tol_mm, max_rounds=args.max_rounds,
                 angle_bounds=args.angle_bounds, hull_subdivisions=args.hull_subdivisions,
@@ -537,11 +594,11 @@ def run(args, settings, command: str) -> int:
     ctx = contextlib.nullcontext() if device is None else __import__("jax").default_device(device)
     t_all = time.perf_counter()
     with ctx:
-        progress(f"building the {CASES[args.case].replace('_', ' ')} problem "
-                 f"({args.pieces} pieces, degree {args.degree})")
         t0 = time.perf_counter()
-        problem = build_problem(args, settings)
+        problem = build_problem(args, settings)      # its errors are bad input: print nothing first
         build_s = time.perf_counter() - t0
+        progress(f"built the {CASES[args.case].replace('_', ' ')} problem "
+                 f"({args.pieces} pieces, degree {args.degree}, formulation {args.formulation})")
         progress(f"{problem.n_params} parameters; compiling and solving (the first solve "
                  "compiles the solver: 10-60 s on 2 CPU cores, less when "
                  + ("the compilation cache has it)" if settings.get("cache") else

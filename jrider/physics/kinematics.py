@@ -237,6 +237,14 @@ def com_offsets(model: RiderModel, base_angle, q):
     return jnp.stack([ox + ex, oy + ey], axis=-1)
 
 
+def link_origin_offsets(model: RiderModel, base_angle, q):
+    """Link origins (the joints, link 1's at M4) relative to M4, (..., 11, 2) [m], from
+    posture alone."""
+    phi = link_angles(model, base_angle, q)
+    _, _, ox, oy = _origins(model, jnp.cos(phi), jnp.sin(phi))
+    return jnp.stack([ox, oy], axis=-1)
+
+
 def rider_com_offset(model: RiderModel, base_angle, q):
     """The rider's centre of mass relative to M4, (..., 2) [m].
 

@@ -6,9 +6,12 @@ derivatives in :mod:`~jrider.problem.derivatives` and :mod:`~jrider.problem.bloc
 trajectory at static times in :mod:`~jrider.problem.trajectory`) and starting points
 (:mod:`~jrider.problem.start`); :mod:`~jrider.problem.bernstein` bounds the angles at every
 instant, :mod:`~jrider.problem.refine` refines the other limits until they hold at every
-instant."""
+instant; :mod:`~jrider.problem.conditions` holds the riding conditions (seat, stirrup,
+rein, gaze)."""
+from jrider.problem.conditions import Conditions
 from jrider.problem.core import (
     ANGLE_BOUNDS,
+    FORMULATIONS,
     GRIDS,
     LIMITS,
     PATH_SLOTS,
@@ -32,4 +35,4 @@ __all__ = ["ANGLE_BOUNDS", "AngleBounds", "GRIDS", "TERM_NAMES", "Problem", "Pro
            "check_params", "limit_violations", "normalised_weights", "sitting_trot", "sudden_stop",
            "unit_weights", "Boundary", "PiecewisePolynomial", "boundary_values", "COARSE_PIECES",
            "CoarseStart", "coarse_start", "projected", "LIMITS", "PATH_SLOTS", "POSITION_BAND",
-           "Refined", "Round", "Tolerances", "refine"]
+           "Refined", "Round", "Tolerances", "refine", "Conditions", "FORMULATIONS"]

@@ -37,10 +37,12 @@ import numpy as np
 from jrider.physics import data
 from jrider.physics import model as _m
 from jrider.physics.model import RiderModel, default_model
+from jrider.problem import conditions as _cd
 from jrider.problem import derivatives as _dv
 from jrider.problem import functions as _fn
 from jrider.problem import trajectory as _tr
 from jrider.problem.bernstein import bernstein_map
+from jrider.problem.conditions import Conditions
 from jrider.problem.parameterisation import PiecewisePolynomial
 from jrider.problem.quadrature import piecewise_rule
 from jrider.problem.trajectory import Evaluation
@@ -71,9 +73,11 @@ class ProblemParams:
     """Traced inputs of a problem. weights (12,); posture (10,) rad (boundary angles);
     rate, acceleration: boundary rates, scalars or (10,) [rad/s, rad/s^2]; angle_limits
     (10, 2) rad (min, max); torque_limits (10,) N m; model: RiderModel; saddle: SaddleMotion;
-    path_times (K,) s: the extra times where the torque limits hold and the position
+    path_times (K,) s: the extra times where the torque limits hold and the drift
     conditions hold within +- position_band [m] (K = Problem.path_slots; slots not in use
-    hold t0, where they are void)."""
+    hold t0, where they are void); rein_bit (2,) m, the bit in the saddle frame relative
+    to M4; rein_length, rein_band: m; gaze_pitch, gaze_band: rad (the riding conditions,
+    :mod:`jrider.problem.conditions`; used where the problem imposes them)."""
 
     weights: jax.Array
     posture: jax.Array
@@ -85,6 +89,11 @@ class ProblemParams:
     saddle: Any
     path_times: jax.Array = dataclasses.field(default_factory=lambda: jnp.zeros((0,)))
     position_band: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray(POSITION_BAND))
+    rein_bit: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray([_cd.DEFAULT_REIN_LENGTH, 0.0]))
+    rein_length: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray(_cd.DEFAULT_REIN_LENGTH))
+    rein_band: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray(_cd.DEFAULT_REIN_BAND))
+    gaze_pitch: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray(0.0))
+    gaze_band: jax.Array = dataclasses.field(default_factory=lambda: jnp.asarray(_cd.DEFAULT_GAZE_BAND))
 
     def replace(self, **changes) -> "ProblemParams":
         return dataclasses.replace(self, **changes)
@@ -151,9 +160,14 @@ def check_params(p: ProblemParams) -> None:
         v = np.asarray(getattr(p, name), dtype=np.float64)
         if not np.all(np.isfinite(v)) or v.shape not in ((), (10,)):
             raise ValueError(f"{name} must be a finite scalar or (10,), got {v!r}")
-    band = np.asarray(p.position_band, dtype=np.float64)
-    if band.shape != () or not np.isfinite(band) or band <= 0:
-        raise ValueError(f"position_band must be a positive scalar [m], got {band!r}")
+    for name in ("position_band", "rein_band", "rein_length", "gaze_band"):
+        band = np.asarray(getattr(p, name), dtype=np.float64)
+        if band.shape != () or not np.isfinite(band) or band <= 0:
+            raise ValueError(f"{name} must be a positive scalar, got {band!r}")
+    for name, shape in (("rein_bit", (2,)), ("gaze_pitch", ())):
+        v = np.asarray(getattr(p, name), dtype=np.float64)
+        if v.shape != shape or not np.all(np.isfinite(v)):
+            raise ValueError(f"{name} must be a finite array of shape {shape}, got {v!r}")
     pt = np.asarray(p.path_times, dtype=np.float64)
     if pt.ndim != 1 or not np.all(np.isfinite(pt)):
         raise ValueError(f"path_times must be a finite (K,) array, got {pt!r}")
@@ -233,6 +247,8 @@ class Problem:
     _fns: dict = dataclasses.field(repr=False)
     limits: str = "grid"
     path_slots: int = 0
+    conditions: Conditions = Conditions.thesis()
+    formulation: Optional[str] = None
 
     # -- sizes --------------------------------------------------------------------------
     @property
@@ -320,7 +336,8 @@ class Problem:
         if slots != self.path_slots and key not in self._fns:
             self._fns[key] = _build(self.name, self.spec, self.params, self.grid_rule,
                                     self.torque_constraints, self.n_gauss, self.angle_bounds,
-                                    limits=self.limits, path_slots=int(slots))
+                                    limits=self.limits, path_slots=int(slots),
+                                    conditions=self.conditions, formulation=self.formulation)
         prob = self if slots == self.path_slots else self._fns[key]
         return prob._at(self.params.replace(path_times=_void_path_times(slots, self.t0)))
 
@@ -335,7 +352,8 @@ class Problem:
             self._fns[key] = _build(self.name, spec, self.params.replace(
                                         path_times=_void_path_times(self.path_slots, spec.t0)), self.grid_rule,
                                     self.torque_constraints, self.n_gauss, self.angle_bounds,
-                                    limits=self.limits, path_slots=self.path_slots)
+                                    limits=self.limits, path_slots=self.path_slots,
+                                    conditions=self.conditions, formulation=self.formulation)
         return self._fns[key]._at(self.params.replace(path_times=self._fns[key].params.path_times))
 
     def initial_guess(self):
@@ -346,17 +364,26 @@ class Problem:
         """Worst violation of every limit on a dense grid (default 1 ms), with its time.
 
         Returns {"angles": [Violation x 20], "torques": [Violation x 20], "equalities":
-        [Violation x 2], "max_angle_violation_rad", "max_torque_violation_Nm",
-        "max_equality_violation_m"}; amounts > 0 mean violated."""
+        [Violation per drift condition], "bands": [Violation per band condition],
+        "max_angle_violation_rad", "max_torque_violation_Nm", "max_equality_violation_m",
+        "max_band_violation": {name: amount}}; amounts > 0 mean violated (a drift's
+        amount is its distance from its t0 value, a band's how far it is passed)."""
         p = self._p(params)
         n = int(round((self.tf - self.t0) / step))
         t = np.linspace(self.t0, self.tf, n + 1)
-        return limit_violations(jax.device_get(_tr.evaluate(self.spec, t, a, p)), p)
+        return limit_violations(jax.device_get(_tr.evaluate(self.spec, t, a, p)), p, self.conditions)
 
 
-def limit_violations(ev: Evaluation, p: ProblemParams) -> dict:
-    """Worst violation of every limit over the times of an :class:`Evaluation` (the
-    dictionary :meth:`Problem.report` returns; amounts > 0 mean violated)."""
+#: the name of each drift condition in reports, as the thesis' equalities were named
+DRIFT_LABELS = {"seat x": "rider CoM x - M4 x", "stirrup x": "foot CoM x - M4 x",
+                "stirrup y": "foot CoM y - M4 y"}
+BAND_LABELS = {"rein": "wrist-to-bit distance - rein length", "gaze": "head pitch - gaze pitch"}
+
+
+def limit_violations(ev: Evaluation, p: ProblemParams, conditions: Conditions = Conditions.thesis()) -> dict:
+    """Worst violation of every limit and condition over the times of an
+    :class:`Evaluation` (the dictionary :meth:`Problem.report` returns; amounts > 0 mean
+    violated)."""
     t = np.asarray(ev.t)
     lim = np.asarray(p.angle_limits)
     tl = np.asarray(p.torque_limits)
@@ -372,12 +399,17 @@ def limit_violations(ev: Evaluation, p: ProblemParams) -> dict:
                           worst(f"theta_{name} min", lim[j, 0] - th, th, lim[j, 0])]
         out["torques"] += [worst(f"T_{name} max", T - tl[j], T, tl[j]),
                            worst(f"T_{name} min", -tl[j] - T, T, -tl[j])]
-    for name, x in (("rider CoM x - M4 x", np.asarray(ev.rider_com[:, 0])),
-                    ("foot CoM y - M4 y", np.asarray(ev.foot_com[:, 1]))):
-        out["equalities"].append(worst(name, np.abs(x - x[0]), x, x[0]))
+    ex = _cd.excursions(conditions, p.model, np.asarray(ev.base.angle), np.asarray(ev.theta), p)
+    for k, name in enumerate(conditions.drifts):
+        x = ex.drift_value[:, k]
+        out["equalities"].append(worst(DRIFT_LABELS[name], ex.drift[:, k], x, x[0]))
+    widths = np.asarray(_cd.band_widths(conditions, p))
+    out["bands"] = [worst(BAND_LABELS[name], ex.band[:, k], ex.band_value[:, k], widths[k])
+                    for k, name in enumerate(conditions.bands)]
     out["max_angle_violation_rad"] = max(0.0, max(v.amount for v in out["angles"]))
     out["max_torque_violation_Nm"] = max(0.0, max(v.amount for v in out["torques"]))
-    out["max_equality_violation_m"] = max(v.amount for v in out["equalities"])
+    out["max_equality_violation_m"] = max([v.amount for v in out["equalities"]], default=0.0)
+    out["max_band_violation"] = {name: max(0.0, v.amount) for name, v in zip(conditions.bands, out["bands"])}
     return out
 
 
@@ -388,16 +420,19 @@ def _void_path_times(slots, t0):
 
 
 def _build(name, spec, params, grid, torque_constraints, n_gauss,
-           angle_bounds: AngleBounds, *, limits: str = "grid", path_slots: int = 0) -> Problem:
+           angle_bounds: AngleBounds, *, limits: str = "grid", path_slots: int = 0,
+           conditions: Conditions = Conditions.thesis(), formulation=None) -> Problem:
     """The Problem of angles ``spec`` with its limits on ``grid`` (a GRIDS name or times)
-    or, for the angles, as ``angle_bounds`` says, n_gauss Gauss points per piece and
-    ``path_slots`` path times, at the (checked) parameters ``params``."""
+    or, for the angles, as ``angle_bounds`` says, n_gauss Gauss points per piece,
+    ``path_slots`` path times and the riding ``conditions``, at the (checked) parameters
+    ``params``."""
     if spec.n_params == 0:
         raise ValueError(f"n_pieces={spec.n_pieces} leaves no free parameter with degree "
                          f"{spec.degree}, continuity {spec.continuity} and boundary "
                          f"{spec.boundary[0].kind!r}: every angle is fixed; use more pieces")
     tg = _grid_times(grid, spec, n_gauss)
-    lay = _fn.layout(spec, tg, n_gauss, torque_constraints, path_slots)
+    lay = _fn.layout(spec, tg, n_gauss, torque_constraints, path_slots, conditions)
+    lay = lay._replace(band_grid=_fn.band_grid(lay, spec.n_params, params))
     if np.shape(params.path_times) != (path_slots,):
         params = params.replace(path_times=_void_path_times(path_slots, spec.t0))
     angle_rows = _fn.angle_limits(angle_bounds.angles(spec, lay.grid.maps[0]))
@@ -409,7 +444,8 @@ def _build(name, spec, params, grid, torque_constraints, n_gauss,
     return Problem(name=name, spec=spec, params=params, grid=tg, torque_constraints=torque_constraints,
                    n_gauss=n_gauss, nlp=_nlp(spec, lay, angle_rows, rows, params), _fns=fns,
                    angle_bounds=angle_bounds, limits=limits, path_slots=int(path_slots),
-                   grid_rule=grid if isinstance(grid, str) else tg)
+                   grid_rule=grid if isinstance(grid, str) else tg, conditions=conditions,
+                   formulation=formulation)
 
 
 def _nlp(spec, lay: _fn.Layout, limits: _fn.AngleLimits, rows: _fn.EqualityRows, params) -> NLP:
@@ -438,6 +474,51 @@ DEFAULT_BOUNDARY = {("sitting_trot", "every_instant"): "periodic",
                     ("sudden_stop", "grid"): "fixed_periodic"}
 
 
+#: The named formulations (see _DOC_OPTIONS): the defaults each gives to the weights
+#: and conditions left None. Where the limits hold is the ``limits`` option, apart.
+FORMULATIONS = {
+    "thesis": {"weights": "unit", "conditions": Conditions.thesis()},
+    "riding": {"weights": "normalised", "conditions": Conditions.riding()},
+}
+
+
+def _formulation_options(formulation, weights, conditions):
+    """(weights, Conditions) of ``formulation`` with the options given."""
+    if formulation not in FORMULATIONS:
+        raise ValueError(f"unknown formulation {formulation!r}; choose one of {tuple(FORMULATIONS)}")
+    d = FORMULATIONS[formulation]
+    conditions = d["conditions"] if conditions is None else conditions
+    if not isinstance(conditions, Conditions):
+        raise TypeError(f"conditions must be a Conditions, got {conditions!r}")
+    return d["weights"] if weights is None else weights, conditions
+
+
+def _condition_params(params: ProblemParams, conditions: Conditions, t0: float, *, rein_bit,
+                      rein_length, rein_band, gaze_band, posture_fixed: bool) -> ProblemParams:
+    """params with the rein and gaze references of its posture (the saddle at t0), the
+    values given overriding them. Where the rein is imposed: its reach checked, and, if
+    the boundary fixes the posture at t0 (posture_fixed), the posture's own distance."""
+    ang0 = float(np.asarray(params.saddle.state(jnp.asarray([t0], jnp.float64)).angle)[0])
+    bit = None if rein_bit is None else _check_vector("rein_bit", rein_bit, 2)
+    for name, v in (("rein_length", rein_length), ("rein_band", rein_band), ("gaze_band", gaze_band)):
+        if v is not None and not (np.ndim(v) == 0 and np.isfinite(v) and float(v) > 0):
+            raise ValueError(f"{name} must be a positive number, got {v!r}")
+    ref = _cd.default_references(params.model, ang0, params.posture, rein_length, bit)
+    out = params.replace(rein_bit=jnp.asarray(ref["rein_bit"], jnp.float64),
+                         rein_length=jnp.asarray(ref["rein_length"], jnp.float64),
+                         rein_band=jnp.asarray(rein_band, jnp.float64),
+                         gaze_pitch=jnp.asarray(ref["gaze_pitch"], jnp.float64),
+                         gaze_band=jnp.asarray(gaze_band, jnp.float64))
+    if conditions.rein:
+        _cd.check_reach(params.model, ref["rein_bit"], ref["rein_length"], float(rein_band))
+        if posture_fixed and abs(ref["posture_distance"] - ref["rein_length"]) > float(rein_band):
+            raise ValueError(
+                f"the boundary posture puts the wrist {ref['posture_distance']:.4f} m from the "
+                f"bit, outside the rein length {ref['rein_length']:.4f} +- {float(rein_band):.4f} m; "
+                f"move rein_bit or set rein_length")
+    return out
+
+
 def _limits_options(name, limits, boundary, angle_bounds):
     """(boundary, AngleBounds, path slots) of a problem with ``limits``."""
     if limits not in LIMITS:
@@ -450,7 +531,9 @@ def _limits_options(name, limits, boundary, angle_bounds):
 
 def _make(name, saddle_default, torque_constraints, *, n_pieces, degree, continuity, boundary,
           weights, posture, rate, acceleration, grid, saddle, model, loads, n_gauss,
-          angle_limits, torque_limits, t0, tf, angle_bounds, limits) -> Problem:
+          angle_limits, torque_limits, t0, tf, angle_bounds, limits, formulation, conditions,
+          rein_bit, rein_length, rein_band, gaze_band) -> Problem:
+    weights, conditions = _formulation_options(formulation, weights, conditions)
     boundary, angle_bounds, path_slots = _limits_options(name, limits, boundary, angle_bounds)
     if model is None:
         model = default_model(loads=loads)
@@ -479,11 +562,28 @@ def _make(name, saddle_default, torque_constraints, *, n_pieces, degree, continu
         angle_limits=jnp.asarray(angle_limits, jnp.float64),
         torque_limits=jnp.asarray(torque_limits, jnp.float64), model=model, saddle=saddle)
     check_params(params)
+    params = _condition_params(params, conditions, float(t0), rein_bit=rein_bit, rein_length=rein_length,
+                               rein_band=rein_band, gaze_band=gaze_band,
+                               posture_fixed=any(b.kind in ("fixed", "fixed_periodic") and b.at != "end"
+                                                 for b in spec.boundary))
     return _build(name, spec, params, grid, torque_constraints, int(n_gauss), angle_bounds,
-                  limits=limits, path_slots=path_slots)
+                  limits=limits, path_slots=path_slots, conditions=conditions,
+                  formulation=formulation)
 
 
 _DOC_OPTIONS = """
+    formulation: "thesis" (default) or "riding": the defaults of the weights and the
+        conditions left None. "thesis": weights "unit", the seat and the stirrup along y
+        (Conditions.thesis()); with limits="grid" and the other defaults it is the seed's
+        problem as published (J* 976 905.05 for the trot at 8 pieces). "riding": weights
+        "normalised" and every riding condition (Conditions.riding()): seat, stirrup x
+        and y, rein, gaze.
+    conditions: a :class:`jrider.problem.conditions.Conditions` (seat, stirrup "vector" /
+        "vertical" / "off", rein, gaze); None: the formulation's.
+    rein_bit: (2,) m, the bit in the saddle frame relative to M4 (default
+        DEFAULT_REIN_LENGTH ahead of the wrist in the boundary posture, the saddle at
+        t0); rein_length: m (default the bit's distance from the wrist there);
+        rein_band: m (7.5 mm); gaze_band: rad (10 deg); used where imposed.
     limits: "every_instant" (default) or "grid". "every_instant": the angle limits hold at
         every instant (angle_bounds "hull"), and the problem has PATH_SLOTS path times
         where :func:`jrider.refine` adds the times at which the torque limits or the
@@ -497,8 +597,9 @@ _DOC_OPTIONS = """
         None (default): DEFAULT_BOUNDARY of the problem and its limits (every instant:
         "periodic" for the trot, "fixed" (the posture at t0 and tf, rates free) for the
         stop; grid: "fixed_periodic").
-    weights: (12,) array, "unit" (default, the thesis' formula literally) or "normalised"
-        (see :func:`normalised_weights`); ordered T_A..T_CS1, M_horse, F_horse.
+    weights: (12,) array, "unit" (the thesis' formula literally) or "normalised" (see
+        :func:`normalised_weights`), ordered T_A..T_CS1, M_horse, F_horse; None: the
+        formulation's.
     posture: (10,) rad boundary angles (default Table A.21); rate, acceleration: boundary
         rates (default 0.5 rad/s, 0.5 rad/s^2, Table A.21).
     grid: where the limits and equalities are imposed: "knots" (the seed), "frames"
@@ -518,14 +619,19 @@ def sitting_trot(n_pieces: int = 4, degree: int = 3, continuity: int = 2, *,
                  acceleration=data.BOUNDARY_ACCELERATION, grid="knots", saddle=None, model=None,
                  loads: bool = True, n_gauss: int = 6, angle_limits=None, torque_limits=None,
                  t0: float = 0.0, tf: Optional[float] = None, angle_bounds=None,
-                 limits: str = "every_instant") -> Problem:
+                 limits: str = "every_instant", formulation: str = "thesis",
+                 conditions: Optional[Conditions] = None, rein_bit=None, rein_length=None,
+                 rein_band: float = _cd.DEFAULT_REIN_BAND,
+                 gaze_band: float = _cd.DEFAULT_GAZE_BAND) -> Problem:
     from jrider import saddle as _saddle
     return _make("sitting_trot", _saddle.trot, True, n_pieces=n_pieces, degree=degree,
                  continuity=continuity, boundary=boundary, weights=weights, posture=posture,
                  rate=rate, acceleration=acceleration, grid=grid, saddle=saddle, model=model,
                  loads=loads, n_gauss=n_gauss, angle_limits=angle_limits,
                  torque_limits=torque_limits, t0=t0, tf=tf, angle_bounds=angle_bounds,
-                 limits=limits)
+                 limits=limits, formulation=formulation, conditions=conditions,
+                 rein_bit=rein_bit, rein_length=rein_length, rein_band=rein_band,
+                 gaze_band=gaze_band)
 
 
 def sudden_stop(n_pieces: int = 4, degree: int = 3, continuity: int = 2, *,
@@ -533,14 +639,19 @@ def sudden_stop(n_pieces: int = 4, degree: int = 3, continuity: int = 2, *,
                 acceleration=data.BOUNDARY_ACCELERATION, grid="knots", saddle=None, model=None,
                 loads: bool = True, n_gauss: int = 6, angle_limits=None, torque_limits=None,
                 t0: float = 0.0, tf: Optional[float] = None, angle_bounds=None,
-                 limits: str = "every_instant") -> Problem:
+                limits: str = "every_instant", formulation: str = "thesis",
+                conditions: Optional[Conditions] = None, rein_bit=None, rein_length=None,
+                rein_band: float = _cd.DEFAULT_REIN_BAND,
+                gaze_band: float = _cd.DEFAULT_GAZE_BAND) -> Problem:
     from jrider import saddle as _saddle
     return _make("sudden_stop", _saddle.sudden_stop, False, n_pieces=n_pieces, degree=degree,
                  continuity=continuity, boundary=boundary, weights=weights, posture=posture,
                  rate=rate, acceleration=acceleration, grid=grid, saddle=saddle, model=model,
                  loads=loads, n_gauss=n_gauss, angle_limits=angle_limits,
                  torque_limits=torque_limits, t0=t0, tf=tf, angle_bounds=angle_bounds,
-                 limits=limits)
+                 limits=limits, formulation=formulation, conditions=conditions,
+                 rein_bit=rein_bit, rein_length=rein_length, rein_band=rein_band,
+                 gaze_band=gaze_band)
 
 
 sitting_trot.__doc__ = ("The seed's sitting trot (§7.1): one 1.2 s period on the default "

@@ -17,8 +17,8 @@ So:
   rows_oᵀ diag(e) rows_o (each row of r and g is one output at one time times a
   constant), added to the second-order blocks before the one map to a.
 
-The position bands at the traced path times (functions.path_positions: kinematics only,
-cheap) are differentiated by automatic differentiation: their Jacobian by reverse mode,
+The band rows (functions.band_rows: the conditions at the traced path times and the
+bands on the grid, kinematics only, cheap) are differentiated by automatic differentiation: their Jacobian by reverse mode,
 their weighted Hessian by forward over reverse; the path times' joint blocks of dz/da are
 built from their traced design maps.
 
@@ -134,16 +134,16 @@ def joint_state(dd: DerivativeData, a, p) -> JointState:
 
 
 def _band_jacobian(dd: DerivativeData, a, p):
-    """The position bands u (2K,) and their Jacobian (2K, n), by reverse mode."""
-    u, vjp = jax.vjp(lambda x: _fn.path_positions(dd.layout, x, p), a)
+    """The band rows u (n_band,) and their Jacobian (n_band, n), by reverse mode."""
+    u, vjp = jax.vjp(lambda x: _fn.band_rows(dd.layout, x, p), a)
     return u, jax.vmap(lambda c: vjp(c)[0])(jnp.eye(u.shape[0], dtype=u.dtype))
 
 
 def _band_hessian(dd: DerivativeData, a, p, w_band):
-    """The Hessian (n, n) of w·[u - c; -u - c] in a, w_band (4K,) in those halves."""
-    K2 = 2 * dd.layout.path_slots
-    w_u = w_band[:K2] - w_band[K2:]
-    return jax.hessian(lambda x: jnp.dot(w_u, _fn.path_positions(dd.layout, x, p)))(a)
+    """The Hessian (n, n) of w·[u - c; -u - c] in a, w_band (2 n_band,) in those halves."""
+    nb = dd.layout.n_band
+    w_u = w_band[:nb] - w_band[nb:]
+    return jax.hessian(lambda x: jnp.dot(w_u, _fn.band_rows(dd.layout, x, p)))(a)
 
 
 def first_order(dd: DerivativeData, a, p) -> FirstOrder:
@@ -163,9 +163,9 @@ def first_order(dd: DerivativeData, a, p) -> FirstOrder:
     J_res, J_tl = jax.vmap(rows_jvp, in_axes=-1, out_axes=-1)(*d_da)
     h, eq_vjp = jax.vjp(lambda x: _fn.live_equality(lay, dd.rows, x, p), a)
     J_h = jax.vmap(lambda c: eq_vjp(c)[0])(jnp.eye(h.shape[0], dtype=h.dtype))
-    if lay.path_slots:
+    if lay.n_band:
         u, J_u = _band_jacobian(dd, a, p)
-        tl, J_tl = _fn.join_inequality(tl, u, _fn.band_offset(p)), _fn.join_inequality(J_tl, J_u)
+        tl, J_tl = _fn.join_inequality(tl, u, _fn.band_bounds(lay, p)), _fn.join_inequality(J_tl, J_u)
     F, JF = jnp.concatenate([res, h, tl]), jnp.concatenate([J_res, J_h, J_tl])
     return FirstOrder(F, JF, coef, state, rows_o, rows_jvp, outs)
 
@@ -203,7 +203,7 @@ def second_order(dd: DerivativeData, a, p, w, coef, state, extra=None):
     H = sum_over_times(Hz if extra is None else Hz + extra, state_blocks(dd, p))
     if n_eq:
         H = H + equality_hessian(dd, a, p, w_h)
-    if dd.layout.path_slots:
+    if dd.layout.n_band:
         H = H + _band_hessian(dd, a, p, w_band)
     return H
 
@@ -235,7 +235,7 @@ def stacked_derivatives(dd: DerivativeData, a, p, weights):
     if n_eq:
         J_h = fo.JF[n_res:n_res + n_eq]
         H = H + J_h.T @ (d_h[:, None] * J_h)
-    if dd.layout.path_slots:
+    if dd.layout.n_band:
         J_band = _fn.split_inequality(dd.layout, fo.JF[n_res + n_eq:])[1]
         H = H + J_band.T @ (d_band[:, None] * J_band)
     return fo.F, fo.JF, H

@@ -9,12 +9,15 @@ data to give the (a, p) callables of :class:`jrider.solver.nlp.NLP`.
 Row layouts:
     r (13 n_q,):  [sqrt(w_i) T_i; sqrt(w_11) M_horse; sqrt(w_12) F_x; sqrt(w_12) F_y],
                   output-major, each row times sqrt(quadrature weight): J = |r|^2.
-    h (n_eq,):    rider CoM x - M4 x, then foot CoM y - M4 y, at the grid times after t0,
-                  minus their t0 values, divided by EQUALITY_SCALE.
-    g:            [T/T_max - 1; u - 1; -T/T_max - 1; -u - 1]: the torque limits (if
+    h (n_eq,):    the drift conditions (:mod:`jrider.problem.conditions`: seat x, then
+                  stirrup x and y as imposed) at the grid times after t0, minus their t0
+                  values, divided by EQUALITY_SCALE, condition-major.
+    g:            [T/T_max - 1; u - c; -T/T_max - 1; -u - c]: the torque limits (if
                   constrained) joint-major over the grid then the path times (10 (n_g +
-                  K) rows a half), and the position bands u = h(t_k) / band at the K path
-                  times (2 K rows a half): two-sided limits in +- halves.
+                  K) rows a half), and the band rows u (Layout.n_band rows a half, bounds
+                  c: :func:`band_bounds`): the drifts at the K path times, then the band
+                  conditions (rein, gaze) at the grid and the path times; two-sided
+                  limits in +- halves.
 
 The path times (K,) are traced (``ProblemParams.path_times``, K = Layout.path_slots
 static): a refinement round that moves or adds times within the K slots recompiles
@@ -22,6 +25,7 @@ nothing. With K = 0 every function is the grid-only problem's.
 """
 from __future__ import annotations
 
+import dataclasses
 from typing import NamedTuple
 
 import jax
@@ -29,7 +33,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from jrider.physics.dynamics import rnea_rows_compact
-from jrider.physics.kinematics import foot_com_offset, rider_com_offset
+from jrider.problem import conditions as _cd
+from jrider.problem.conditions import Conditions
 from jrider.problem.parameterisation import AffineMap, PiecewisePolynomial, boundary_values
 from jrider.problem.quadrature import piecewise_rule
 from jrider.problem.trajectory import dynamics_at
@@ -60,7 +65,10 @@ class Layout(NamedTuple):
                   the inverse dynamics for [r; h; g] (then the K path times, traced);
     torque_constraints: whether g holds the torque limits;
     spec:         the angles' PiecewisePolynomial (for the traced path times' maps);
-    path_slots:   K, the number of path times (static; 0: none).
+    path_slots:   K, the number of path times (static; 0: none);
+    conditions:   the riding conditions imposed (:class:`Conditions`);
+    band_grid:    the indices of the grid times where the band conditions hold (None:
+                  all; :func:`band_grid` drops a time whose rows repeat another's).
     """
 
     quadrature: Sampling
@@ -71,6 +79,13 @@ class Layout(NamedTuple):
     torque_constraints: bool
     spec: PiecewisePolynomial = None
     path_slots: int = 0
+    conditions: Conditions = Conditions.thesis()
+    band_grid: np.ndarray = None
+
+    @property
+    def band_times(self) -> np.ndarray:
+        """The grid times where the band conditions hold."""
+        return self.grid.times if self.band_grid is None else self.grid.times[self.band_grid]
 
     @property
     def n_quadrature(self) -> int:
@@ -82,8 +97,14 @@ class Layout(NamedTuple):
         return (self.grid.times.size + self.path_slots) if self.torque_constraints else 0
 
     @property
+    def n_band(self) -> int:
+        """Band rows u: the drifts at the path times, the bands at the grid and path times."""
+        c = self.conditions
+        return len(c.drifts) * self.path_slots + len(c.bands) * (self.band_times.size + self.path_slots)
+
+    @property
     def has_inequality(self) -> bool:
-        return self.torque_constraints or self.path_slots > 0
+        return self.torque_constraints or self.n_band > 0
 
 
 class AngleLimits(NamedTuple):
@@ -116,9 +137,9 @@ class OutputRows(NamedTuple):
 
 # ------------------------------------------------------------------ static data
 def layout(spec: PiecewisePolynomial, grid: np.ndarray, n_gauss: int, torque_constraints: bool,
-           path_slots: int = 0) -> Layout:
+           path_slots: int = 0, conditions: Conditions = Conditions.thesis()) -> Layout:
     """The Layout of a problem with angles ``spec``, limits on the times ``grid`` (n_g,),
-    n_gauss Gauss points per piece and ``path_slots`` traced path times."""
+    n_gauss Gauss points per piece, ``path_slots`` traced path times and ``conditions``."""
     tq, wq = piecewise_rule(spec.knots, n_gauss)
     t_eq = np.concatenate([[spec.t0], grid[grid > spec.t0 + _T0_TOL]])
     t_all = np.concatenate([tq, grid])
@@ -127,7 +148,7 @@ def layout(spec: PiecewisePolynomial, grid: np.ndarray, n_gauss: int, torque_con
                   equality=Sampling(t_eq, spec.design_matrices(t_eq, orders=(0,))),
                   all=Sampling(t_all, spec.design_matrices(t_all)),
                   torque_constraints=bool(torque_constraints), spec=spec,
-                  path_slots=int(path_slots))
+                  path_slots=int(path_slots), conditions=conditions)
 
 
 def all_sampling(lay: Layout, p) -> Sampling:
@@ -204,9 +225,8 @@ def objective(lay: Layout, a, p):
 def equality_of(lay: Layout, th, p):
     """All the equality rows (n_all,) from the angles th (T_eq, 10) at Layout.equality."""
     ang = p.saddle.state(jnp.asarray(lay.equality.times)).angle
-    xc = rider_com_offset(p.model, ang, th)[:, 0]
-    yf = foot_com_offset(p.model, ang, th)[:, 1]
-    return jnp.concatenate([xc[1:] - xc[0], yf[1:] - yf[0]]) / EQUALITY_SCALE
+    q = _cd.drift_quantities(lay.conditions, p.model, ang, th)
+    return (q[1:] - q[0]).T.reshape(-1) / EQUALITY_SCALE
 
 
 def equality(lay: Layout, a, p):
@@ -243,30 +263,70 @@ def path_mask(lay: Layout, p):
     return (jnp.asarray(p.path_times) > lay.spec.t0 + _T0_TOL).astype(jnp.float64)
 
 
-def path_positions(lay: Layout, a, p):
-    """u (2 K,): rider CoM x - M4 x, then foot CoM y - M4 y, at the path times minus
+def band_rows(lay: Layout, a, p):
+    """u (Layout.n_band,), condition-major: the drift conditions at the path times minus
     their t0 values, divided by EQUALITY_SCALE (as h: the rows' gradients then have the
-    equalities' size, not 1/band times it): |u| <= band_offset(p) holds the position
-    conditions within p.position_band there."""
+    equalities' size, not 1/band times it), then the band conditions' excursions at the
+    grid then the path times, divided by their scales (conditions.band_scales). The void
+    path slots' rows are 0. |u| <= band_bounds(lay, p) holds the conditions."""
     b = boundary_values(p.posture, p.rate, p.acceleration)
+    cond, m = lay.conditions, path_mask(lay, p)
     t = jnp.concatenate([jnp.full((1,), lay.spec.t0), jnp.asarray(p.path_times, jnp.float64)])
     th = lay.spec.traced_design_matrices(t, (0,))[0](a, b)
     ang = p.saddle.state(t).angle
-    xc = rider_com_offset(p.model, ang, th)[:, 0]
-    yf = foot_com_offset(p.model, ang, th)[:, 1]
-    m = path_mask(lay, p)
-    return jnp.concatenate([(xc[1:] - xc[0]) * m, (yf[1:] - yf[0]) * m]) / EQUALITY_SCALE
+    q = _cd.drift_quantities(cond, p.model, ang, th)
+    parts = [((q[1:] - q[0]) * m[:, None]).T.reshape(-1) / EQUALITY_SCALE]
+    if cond.bands:
+        tg = jnp.asarray(lay.band_times)
+        G, H = lay.grid.maps[0]
+        if lay.band_grid is not None:
+            rows = (lay.band_grid[:, None] * 10 + np.arange(10)).reshape(-1)
+            G, H = G[rows], H[rows]
+        thg = AffineMap(G, H)(a, b)
+        vg = _cd.band_quantities(cond, p.model, p.saddle.state(tg).angle, thg, p)
+        vp = _cd.band_quantities(cond, p.model, ang[1:], th[1:], p) * m[:, None]
+        parts.append((jnp.concatenate([vg, vp]) / _cd.band_scales(cond)).T.reshape(-1))
+    return jnp.concatenate(parts)
 
 
-def band_offset(p):
-    """The bound on |u| of :func:`path_positions`: p.position_band / EQUALITY_SCALE."""
-    return p.position_band / EQUALITY_SCALE
+def band_bounds(lay: Layout, p):
+    """The bounds c (Layout.n_band,) on |u| of :func:`band_rows`: position_band /
+    EQUALITY_SCALE for the drifts, each band's half-width over its scale."""
+    cond = lay.conditions
+    drift = jnp.full((len(cond.drifts) * lay.path_slots,), p.position_band / EQUALITY_SCALE)
+    if not cond.bands:
+        return drift
+    width = _cd.band_widths(cond, p) / _cd.band_scales(cond)
+    return jnp.concatenate([drift, jnp.repeat(width, lay.band_times.size + lay.path_slots)])
+
+
+def band_grid(lay: Layout, n_params: int, params) -> np.ndarray:
+    """The grid times (indices) where the band conditions are imposed: every grid time
+    but those whose band rows equal an earlier time's, in value and gradient, at two
+    random points (a ~ N(0, 0.01), seeds 0 and 1), as tf's do t0's in a periodic trot
+    (a repeated row makes the active constraints' gradients dependent)."""
+    n_g = lay.grid.times.size
+    if not lay.conditions.bands or n_g == 0:
+        return np.arange(n_g)
+    full = lay._replace(path_slots=0, band_grid=None, conditions=dataclasses.replace(
+        lay.conditions, seat=False, stirrup="off"))
+    params = params.replace(path_times=jnp.zeros((0,), jnp.float64))
+    fn = jax.jit(lambda x, p: (band_rows(full, x, p), jax.jacfwd(band_rows, argnums=1)(full, x, p)))
+    sig = []
+    for seed in (0, 1):
+        x = jnp.asarray(np.random.default_rng(seed).normal(size=n_params) * 0.1)
+        v, J = jax.device_get(fn(x, params))
+        nb = len(lay.conditions.bands)
+        sig.append(np.concatenate([v.reshape(nb, n_g, 1), J.reshape(nb, n_g, -1)], axis=2).transpose(1, 0, 2).reshape(n_g, -1))
+    sig = np.round(np.hstack(sig) / max(1.0, float(np.abs(np.hstack(sig)).max())), 10)
+    _, first = np.unique(sig, axis=0, return_index=True)
+    return np.sort(first)
 
 
 def join_inequality(torque_pairs, band, offset=0.0):
     """g = [T+; u - c; T-; -u - c] from the torque rows' pairs [T+; T-] (2 n_t, ...) and
-    the bands u (2 K, ...), c = offset: one +- pair layout over both
-    (NLP.inequality_pairs). offset 0 joins Jacobians the same way."""
+    the band rows u (n_band, ...), c = offset (n_band,) or 0: one +- pair layout over
+    both (NLP.inequality_pairs). offset 0 joins Jacobians the same way."""
     if band is None or band.shape[0] == 0:
         return torque_pairs
     n_t = torque_pairs.shape[0] // 2
@@ -274,9 +334,9 @@ def join_inequality(torque_pairs, band, offset=0.0):
 
 
 def split_inequality(lay: Layout, g):
-    """(torque part (2 n_t, ...), band part (2 (2K), ...)) of rows, weights or Jacobians
+    """(torque part (2 n_t, ...), band part (2 n_band, ...)) of rows, weights or Jacobians
     laid out as g (the inverse of join_inequality, each part in +- halves)."""
-    n_t, n_b = 10 * lay.n_torque_times, 2 * lay.path_slots
+    n_t, n_b = 10 * lay.n_torque_times, lay.n_band
     if n_b == 0:
         return g, g[:0]
     half = n_t + n_b
@@ -287,18 +347,19 @@ def split_inequality(lay: Layout, g):
 
 def torque_inequality(lay: Layout, a, p):
     """The nonlinear inequalities g(a), feasible when <= 0: the torque limits on the grid
-    and the path times (if constrained), and the position bands at the path times."""
+    and the path times (if constrained), and the band rows."""
     b = boundary_values(p.posture, p.rate, p.acceleration)
-    band = path_positions(lay, a, p) if lay.path_slots else None
+    band = band_rows(lay, a, p) if lay.n_band else None
     if not lay.torque_constraints:
-        return join_inequality(jnp.zeros((0,)), band, band_offset(p))
+        return join_inequality(jnp.zeros((0,)), band, band_bounds(lay, p))
     if lay.path_slots == 0:
-        return torque_rows(dynamics_at(lay.grid.maps, lay.grid.times, a, b, p).result.torques, p)
+        T = dynamics_at(lay.grid.maps, lay.grid.times, a, b, p).result.torques
+        return join_inequality(torque_rows(T, p), band, band_bounds(lay, p))
     s = all_sampling(lay, p)
     nq = lay.n_quadrature
     maps = tuple(type(m)(m.G[10 * nq:], m.H[10 * nq:]) for m in s.maps)
     out = dynamics_at(maps, s.times[nq:], a, b, p).result
-    return join_inequality(torque_rows(masked_torques(lay, out.torques, p), p), band, band_offset(p))
+    return join_inequality(torque_rows(masked_torques(lay, out.torques, p), p), band, band_bounds(lay, p))
 
 
 def linear_b(lim: AngleLimits, p):
@@ -335,5 +396,5 @@ def stacked(lay: Layout, rows: EqualityRows, a, p):
     s = all_sampling(lay, p)
     out = dynamics_at(s.maps, s.times, a, b, p, rnea_rows_compact).result
     res, tl = output_rows(lay, out.torques, out.horse_force, out.horse_moment, p)
-    g = join_inequality(tl, path_positions(lay, a, p) if lay.path_slots else None, band_offset(p))
+    g = join_inequality(tl, band_rows(lay, a, p) if lay.n_band else None, band_bounds(lay, p))
     return jnp.concatenate([res, live_equality(lay, rows, a, p), g])

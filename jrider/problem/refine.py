@@ -26,6 +26,7 @@ from typing import NamedTuple, Optional
 import jax
 import numpy as np
 
+from jrider.problem import conditions as _cd
 from jrider.problem import trajectory as _tr
 from jrider.solver import Solution, SolverOptions, Status, solve
 
@@ -36,8 +37,9 @@ __all__ = ["Tolerances", "Round", "Refined", "refine", "dense_excess", "violatin
 class Tolerances:
     """How far the dense check lets each limit be passed, and how dense it is.
 
-    angle: rad (default 0.01 deg); torque: N m (0.1); position: m (0.5 mm, the position
-    conditions' drift from their t0 values); step: s, the dense grid (1 ms)."""
+    angle: rad (default 0.01 deg; also the gaze band's excess); torque: N m (0.1);
+    position: m (0.5 mm: the drift conditions' drift from their t0 values, and the rein
+    band's excess); step: s, the dense grid (1 ms)."""
 
     angle: float = math.radians(0.01)
     torque: float = 0.1
@@ -102,8 +104,8 @@ class Refined(NamedTuple):
 class _Dense(NamedTuple):
     t: np.ndarray
     torque: np.ndarray      # (T, 20) |T| - limit, + then - sides
-    position: np.ndarray    # (T, 2)  |drift|
-    angle: np.ndarray       # (T, 20) theta - max, min - theta
+    position: np.ndarray    # (T, n) |drift|, then the rein band's excess [m]
+    angle: np.ndarray       # (T, 20 + n) theta - max, min - theta, then the gaze band's excess
 
 
 def _dense(problem, a, step: float) -> _Dense:
@@ -113,10 +115,13 @@ def _dense(problem, a, step: float) -> _Dense:
     ev = jax.device_get(_tr.evaluate(problem.spec, t, a, p))
     T, tl = np.asarray(ev.torques), np.asarray(p.torque_limits)
     th, lim = np.asarray(ev.theta), np.asarray(p.angle_limits)
-    xc, yf = np.asarray(ev.rider_com[:, 0]), np.asarray(ev.foot_com[:, 1])
-    pos = np.stack([np.abs(xc - xc[0]), np.abs(yf - yf[0])], axis=1)
-    return _Dense(t, np.concatenate([T - tl, -tl - T], axis=1), pos,
-                  np.concatenate([th - lim[:, 1], lim[:, 0] - th], axis=1))
+    cond = problem.conditions
+    ex = _cd.excursions(cond, p.model, np.asarray(ev.base.angle), th, p)
+    rein = [ex.band[:, [cond.bands.index("rein")]]] if cond.rein else []
+    gaze = [ex.band[:, [cond.bands.index("gaze")]]] if cond.gaze else []
+    return _Dense(t, np.concatenate([T - tl, -tl - T], axis=1),
+                  np.concatenate([ex.drift] + rein + [np.full((t.size, 1), -np.inf)], axis=1),
+                  np.concatenate([th - lim[:, 1], lim[:, 0] - th] + gaze, axis=1))
 
 
 def dense_excess(problem, a, step: float = 1e-3) -> Excess:
@@ -136,10 +141,13 @@ def _local_maxima(t, x, tol):
 
 
 def violating_times(problem, a, tolerances: Tolerances = Tolerances()) -> np.ndarray:
-    """The dense-grid times (sorted) where a torque limit (if constrained) or a position
-    condition of ``a`` has a local maximum of its excess beyond its tolerance."""
+    """The dense-grid times (sorted) where a torque limit (if constrained), a drift
+    condition, the rein or the gaze band of ``a`` has a local maximum of its excess
+    beyond its tolerance (the joint-angle limits hold through the hull)."""
     d = _dense(problem, a, tolerances.step)
     out = [_local_maxima(d.t, d.position, tolerances.position)]
+    if problem.conditions.gaze:
+        out.append(_local_maxima(d.t, d.angle[:, 20:], tolerances.angle))
     if problem.torque_constraints:
         out.append(_local_maxima(d.t, d.torque, tolerances.torque))
     return np.unique(np.concatenate(out))

@@ -89,6 +89,8 @@ def limits_summary(report: dict) -> dict:
         "max_angle_violation_deg": deg(report["max_angle_violation_rad"]),
         "max_torque_violation_Nm": report["max_torque_violation_Nm"],
         "max_equality_violation_m": report["max_equality_violation_m"],
+        "bands": [dict(name=v.name, amount=v.amount, time_s=v.time, value=v.value, half_width=v.bound)
+                  for v in report.get("bands", [])],
     }
 
 
@@ -100,7 +102,9 @@ def problem_summary(problem) -> dict:
         "name": problem.name, "n_params": int(problem.n_params), "n_pieces": int(spec.n_pieces),
         "degree": int(spec.degree), "continuity": int(spec.continuity),
         "n_grid_points": int(np.asarray(problem.grid).size),
-        "limits": problem.limits, "boundary": [b.kind for b in spec.boundary],
+        "formulation": problem.formulation, "limits": problem.limits,
+        "boundary": [b.kind for b in spec.boundary],
+        "conditions": condition_summary(problem),
         "path_times_s": [float(t) for t in problem.path_times],
         "position_band_m": float(np.asarray(p.position_band)),
         "angle_bounds": problem.angle_bounds.mode,
@@ -110,6 +114,28 @@ def problem_summary(problem) -> dict:
         "posture_deg": [math.degrees(float(v)) for v in np.asarray(p.posture)],
         "loads_N": [float(v) for v in np.asarray(p.model.load_magnitude)],
         "saddle": getattr(p.saddle, "kind", type(p.saddle).__name__),
+    }
+
+
+def condition_summary(problem) -> dict:
+    """Every riding condition: whether (and how) it is imposed, with its numbers and
+    source (jrider.problem.conditions)."""
+    c, p = problem.conditions, problem.params
+    f = lambda x: float(np.asarray(x))
+    return {
+        "seat": {"imposed": bool(c.seat), "source": "seed eq. 6.17",
+                 "what": "rider CoM x - M4 x kept at its t0 value"},
+        "stirrup": {"imposed": c.stirrup != "off", "form": c.stirrup, "source": "seed eq. 6.18",
+                    "what": "foot CoM - M4 kept at its t0 value (vector: x and y; vertical: y)"},
+        "rein": {"imposed": bool(c.rein), "bit_m": [f(v) for v in np.asarray(p.rein_bit)],
+                 "length_m": f(p.rein_length), "band_m": f(p.rein_band),
+                 "source": "Terada, Clayton & Kato 2006: 15 +- 3 mm range in sitting trot",
+                 "what": "|wrist - bit| within rein_length +- band; bit fixed in the saddle frame"},
+        "gaze": {"imposed": bool(c.gaze), "pitch_deg": math.degrees(f(p.gaze_pitch)),
+                 "band_deg": math.degrees(f(p.gaze_band)),
+                 "source": "Pozzo, Berthoz & Lefort 1990: head pitch within about 20 deg peak to peak",
+                 "what": "head pitch in the world within gaze_pitch +- band"},
+        "position_band_m": f(p.position_band),
     }
 
 

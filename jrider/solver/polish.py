@@ -34,6 +34,10 @@ from jrider.solver.options import SolverOptions
 from jrider.solver.result import KKT, Solution, Status
 
 
+#: the regularisation of the active rows' block of the KKT matrix
+_DELTA_C = 1e-10
+
+
 def kkt_polish(nlp, sol: Solution, params, opt: SolverOptions) -> Solution:
     """Up to ``opt.kkt_newton_steps`` Newton steps on the active-set KKT system, from
     ``sol`` (its params, multipliers, active sets and cost scale); returns ``sol``
@@ -81,8 +85,12 @@ def kkt_polish(nlp, sol: Solution, params, opt: SolverOptions) -> Solution:
 
         def newton(_):
             F = jnp.concatenate([grad_f + C.T @ (nu * m), m * c + (1.0 - m) * nu])
+            # -delta on the active rows (IPOPT's delta_c): active rows that depend on
+            # each other (a joint resting on its limit over a whole piece makes all its
+            # Bernstein coefficients active, more rows than the piece has parameters)
+            # leave K singular; regularised, the multipliers' step is the least-norm one
             K = jnp.block([[hessian(x, r, Jr, nu * m), C.T * m[None, :]],
-                           [C * m[:, None], jnp.diag(1.0 - m)]])
+                           [C * m[:, None], jnp.diag(1.0 - m - _DELTA_C * m)]])
             d = jnp.linalg.solve(K, -F)
             x_new, nu_new = x + d[:n], nu + d[n:]
             ok = jnp.all(jnp.isfinite(x_new)) & jnp.all(jnp.isfinite(nu_new))
