@@ -110,6 +110,7 @@ def test_structured_jacobian_equals_forward_mode(trot8):
                                    atol=1e-12 * float(jnp.max(jnp.abs(JF_b[i]))))
 
 
+@pytest.mark.slow
 def test_stacked_equals_the_walk_form(trot8):
     """NLP.stacked (the inverse dynamics on whole link arrays, rnea_rows_compact, once
     for all times) against the problem's residual, equality and torque limits (the
@@ -127,6 +128,7 @@ def test_stacked_equals_the_walk_form(trot8):
     np.testing.assert_allclose(JF, JF_ref, rtol=1e-12, atol=1e-12 * float(jnp.max(jnp.abs(JF_ref))))
 
 
+@pytest.mark.slow
 def test_structured_hessian_equals_jax_hessian(trot8):
     """NLP.stacked_hessian (10 per-time tangents of the gradient along the angles, the
     rates' curvature through the squared link rates, mapped to a) against jax.hessian of
@@ -239,6 +241,7 @@ def test_joint_blocks_map_like_the_dense_design(trot8):
         joint_blocks(D_bad, spec.joint_slices)
 
 
+@pytest.mark.slow
 def test_check_grads_second_order(trot4):
     a = jnp.asarray(np.random.default_rng(2).normal(size=10) * 0.2)
     p = trot4.params

@@ -48,6 +48,7 @@ def trot8():
     return problem, jrider.solve(problem)
 
 
+@pytest.mark.slow
 def test_trot_np8_interior_point_is_no_worse_than_the_augmented_lagrangian(trot8):
     # both from a = 0: the interior point's optimum (976 905) is no higher than the
     # augmented Lagrangian's (983 779); IPOPT from a = 0: 996 381
@@ -71,6 +72,7 @@ def test_trot_np8_converges(trot8):
     assert float(sol.objective) == pytest.approx(976905.0538012155, rel=1e-9)
 
 
+@pytest.mark.slow
 def test_trot_np8_angle_hull_holds_the_limits_at_every_instant(trot8):
     """With angle_bounds="hull" the optimum keeps every angle within its limits on the
     1 ms grid (with the limits at the knots only, it does not), for a small rise of J."""
@@ -187,6 +189,7 @@ def trot12():
     return problem, jrider.solve(problem, options=SolverOptions(method="interior"))
 
 
+@pytest.mark.slow
 def test_trot_np12_interior_point_restores_feasibility_and_converges(trot12):
     # 90 parameters from a = 0: the filter line search fails far from feasibility
     # (theta ~ 10 after 101 iterations, where a method without restoration stalls); the

@@ -193,6 +193,7 @@ def test_refill_with_3_slots_equals_unchunked(al8):
     assert r2.compile_seconds == 0.0 and r2.size == 7
 
 
+@pytest.mark.slow
 def test_static_chunks_with_padding_equal_unchunked(sweep8, al8):
     seen = []
     r = sweep(NLP_TINY, weights=W8, overrides={"torque_limits": TL8}, chunk=3,

@@ -3,9 +3,10 @@ broken, solve again from the last solution, until the dense check holds.
 
 The joint-angle limits of a problem built with ``limits="every_instant"`` hold at every
 instant by construction (the Bernstein hull, :mod:`jrider.problem.bernstein`). The torque
-limits and the position conditions are nonlinear: they are imposed on the constraint grid
-(the knots) and at the problem's *path times* (``ProblemParams.path_times``, traced), the
-torque limits exactly and the position conditions within ``position_band`` (0.25 mm).
+limits and the riding conditions (:mod:`jrider.problem.conditions`) are nonlinear: they
+are imposed on the constraint grid (the knots) and at the problem's *path times*
+(``ProblemParams.path_times``, traced), the torque limits and the rein and gaze bands
+exactly and the drift conditions (seat, stirrup) within ``position_band`` (0.25 mm).
 :func:`refine` adds path times as GPOPS-II's mesh refinement adds mesh points: after each
 solve it evaluates the solution every ``Tolerances.step`` (1 ms) and adds, for every limit
 broken by more than its tolerance, the times of its local maxima there. The path times

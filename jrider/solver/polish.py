@@ -33,7 +33,6 @@ import jax.numpy as jnp
 from jrider.solver.options import SolverOptions
 from jrider.solver.result import KKT, Solution, Status
 
-
 #: the regularisation of the active rows' block of the KKT matrix
 _DELTA_C = 1e-10
 
