@@ -2,10 +2,10 @@
 against the forward kinematics, derivatives against central differences, bad input."""
 import math
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _derivative_checks import assert_derivatives_match_central_differences
 
 import jrider
 from jrider.problem import conditions as _cd
@@ -89,27 +89,9 @@ def test_default_references_are_the_boundary_posture(ride4):
 
 
 def test_riding_derivatives_match_central_differences(ride4):
-    # in a random direction, by central differences of the NLP's own F and J, jitted
     q = ride4.with_path_times([0.111, 0.5, 0.87])
     p, nlp = q.params, q.nlp
-    rng = np.random.default_rng(0)
-    a = rng.normal(size=q.n_params) * 0.05
-    v = rng.normal(size=q.n_params)
-    v /= np.linalg.norm(v)
-    sj = jax.jit(nlp.stack_and_jacobian)
-    der = jax.jit(lambda x, w, d: nlp.derivatives(x, p, lambda F: (w, d)))
-    F, J = (np.asarray(x) for x in sj(jnp.asarray(a), p))
-    eps = 1e-5
-    Fp, Jp = (np.asarray(x) for x in sj(jnp.asarray(a + eps * v), p))
-    Fm, Jm = (np.asarray(x) for x in sj(jnp.asarray(a - eps * v), p))
-    Jv = (Fp - Fm) / (2 * eps)
-    np.testing.assert_allclose(J @ v, Jv, rtol=1e-6, atol=1e-7 * np.abs(Jv).max())
-    w, d = rng.normal(size=F.size), np.abs(rng.normal(size=F.size))
-    F1, J1, H = (np.asarray(x) for x in der(jnp.asarray(a), jnp.asarray(w), jnp.asarray(d)))
-    np.testing.assert_allclose(F1, F, rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(J1, J, rtol=1e-12, atol=1e-12 * np.abs(J).max())
-    Hv = (Jp - Jm).T @ w / (2 * eps) + J.T @ (d * (J @ v))
-    np.testing.assert_allclose(H @ v, Hv, rtol=1e-6, atol=1e-7 * np.abs(Hv).max())
+    a = assert_derivatives_match_central_differences(nlp, p)
     # and the stack is the problem's own functions: g's band part is band_rows - bounds
     lay = nlp.stacked.args[0]
     g = np.asarray(nlp.inequality(jnp.asarray(a), p))

@@ -150,3 +150,27 @@ def test_summary_keys_and_json(stop, tmp_path):
     assert len(s["limits"]["angles"]) == 20 and len(s["limits"]["torques"]) == 20
     summary.write_json(tmp_path / "s.json", s)
     assert json.load(open(tmp_path / "s.json"))["problem"]["n_params"] == 10
+
+
+def test_riding_stop_verdict_judges_every_condition():
+    """Under the riding formulation the verdict judges the stirrup in x too, and says how
+    far the rein and gaze bands are passed, at the times of the 1 ms check."""
+    ride = jrider.sudden_stop(n_pieces=4, limits="grid", formulation="riding")
+    a = np.asarray(np.random.default_rng(4).normal(size=ride.n_params) * 0.3)
+    f = verdict.limit_findings(ride, a)
+    assert [e["name"] for e in f["equalities"]] == ["rider CoM x - M4 x", "foot CoM x - M4 x",
+                                                    "foot CoM y - M4 y"]
+    rep = ride.report(a)
+    for e, r in zip(f["equalities"], rep["equalities"]):
+        assert e["dense_amount_m"] == pytest.approx(r.amount, rel=1e-9, abs=1e-12)
+    assert [b["name"] for b in f["bands"]] == [r.name for r in rep["bands"]]
+    for b, r in zip(f["bands"], rep["bands"]):
+        assert b["dense_amount"] == pytest.approx(r.amount, rel=1e-9, abs=1e-12)
+        assert b["dense_time_s"] == pytest.approx(r.time)
+    broken = [b for b in f["bands"] if b["dense_amount"] > 0]
+    assert broken, "a random trajectory of this size passes a band"
+    v = verdict.stop_verdict(ride, fake_solution(ride, a, Status.INFEASIBLE, 0.5), f)
+    assert "Bands on the 1 ms grid" in v["text"]
+    for b in broken:
+        assert f"{b['meaning']} within" in v["text"] and "passed by" in v["text"]
+    json.dumps(v)

@@ -19,6 +19,8 @@ import numpy as np
 
 from jrider.physics.model import JOINT_NAMES
 from jrider.plotting.trajectory import evaluations
+from jrider.problem import conditions as _cd
+from jrider.problem.core import BAND_LABELS, DRIFT_LABELS
 
 TOUCH_DEG = 0.5            # an angle "touches" its limit within 0.5 deg
 TOUCH_TORQUE = 0.005       # a torque is "at" its limit within 0.5 % of it
@@ -29,9 +31,12 @@ FEASIBLE_TOL = 1e-6        # solver max_violation (scaled: 1 = 1 cm or 100 % of 
 EQ_HELD_ELSEWHERE_M = 2e-3  # 2 mm: "held" at the grid points the boundary leaves free
 DRIFT_WARN_M = 0.01        # a drift between grid points above 1 cm is worth a warning
 EQ_TOL_M = 1e-5            # a position condition is "missed" on the grid beyond 0.01 mm
-EQ_NAMES = ("rider CoM x - M4 x", "foot CoM y - M4 y")
-EQ_PLAIN = ("the rider's centre of mass keeping its fore-aft place over marker M4",
-            "the foot keeping its height below M4 (constant stirrup length)")
+#: each drift condition's meaning in words (jrider.problem.conditions; names as in reports)
+EQ_PLAIN = {"seat x": "the rider's centre of mass keeping its fore-aft place over marker M4",
+            "stirrup x": "the foot keeping its fore-aft place relative to M4 (in the stirrup)",
+            "stirrup y": "the foot keeping its height below M4 (constant stirrup length)"}
+BAND_PLAIN = {"rein": "the wrist keeping its distance to the bit",
+              "gaze": "the head keeping its pitch"}
 
 
 def _intervals(t, mask):
@@ -108,12 +113,16 @@ def limit_findings(problem, a) -> dict:
            "equalities": []}
     d, g = evs["dense"], evs["grid"]
     fixed = _posture_fixed_times(problem)
-    for i, (name, plain) in enumerate(zip(EQ_NAMES, EQ_PLAIN)):
-        xd = (d.rider_com[:, 0], d.foot_com[:, 1])[i]
+    cond, p = problem.conditions, problem.params
+    q_d = _cd.excursions(cond, p.model, np.asarray(d.base.angle), np.asarray(d.theta), p)
+    q_g = _cd.excursions(cond, p.model, np.asarray(g.base.angle), np.asarray(g.theta), p)
+    for i, key in enumerate(cond.drifts):
+        name, plain = DRIFT_LABELS[key], EQ_PLAIN[key]
+        xd = q_d.drift_value[:, i]
         ref = xd[0]                                  # the value at t0 (dense grid starts there)
         dev = np.abs(xd - ref)
         k = int(np.argmax(dev))
-        gdev = np.abs((g.rider_com[:, 0], g.foot_com[:, 1])[i] - ref)
+        gdev = np.abs(q_g.drift_value[:, i] - ref)
         kg = int(np.argmax(gdev))
         is_fixed = np.array([np.any(np.abs(fixed - tg) < 1e-12) for tg in np.asarray(g.t)], bool)
         stuck = [dict(time_s=float(tg), amount_m=float(dv))
@@ -125,7 +134,25 @@ def limit_findings(problem, a) -> dict:
             dense_amount_m=float(dev[k]), dense_time_s=float(d.t[k]),
             grid_amount_m=float(gdev[kg]), grid_time_s=float(g.t[kg]), fixed_by_boundary_s=stuck,
             grid_amount_elsewhere_m=free_dev))
+    widths = np.asarray(_cd.band_widths(cond, p))
+    out["bands"] = []
+    for i, key in enumerate(cond.bands):
+        k = int(np.argmax(q_d.band[:, i]))
+        out["bands"].append(dict(name=BAND_LABELS[key], meaning=BAND_PLAIN[key],
+                                 half_width=float(widths[i]), dense_amount=float(q_d.band[k, i]),
+                                 dense_time_s=float(d.t[k]), unit="m" if key == "rein" else "rad"))
     return out
+
+
+def _band_sentence(findings) -> str:
+    """How far the band conditions (rein, gaze) are passed on the 1 ms grid, or ''."""
+    out = []
+    for b in findings.get("bands", []):
+        amt, w = b["dense_amount"], b["half_width"]
+        size = (lambda x: f"{1e3 * x:.1f} mm") if b["unit"] == "m" else (lambda x: f"{np.degrees(x):.2f} deg")
+        out.append(f"{b['meaning']} within {size(w)}: " + (
+            f"passed by {size(amt)} at {b['dense_time_s']:.3f} s" if amt > 0 else "held"))
+    return ("Bands on the 1 ms grid: " + "; ".join(out) + ".") if out else ""
 
 
 def _torque_phrase(e):
@@ -258,8 +285,11 @@ def _between_grid_sentences(problem, findings) -> str:
             f"T_{e['joint']} {e['side']} ({e['bound_Nm']:+.0f} N m at {e['time_s']:.3f} s)"
             for e in d["torques_at_limit"]) + ".")
     eqs = findings["equalities"]
-    s.append("Between the grid points the position conditions drift by at most "
-             + " and ".join(f"{1e3 * e['dense_amount_m']:.1f} mm ({e['name']})" for e in eqs) + ".")
+    if eqs:
+        s.append("Between the grid points the position conditions drift by at most "
+                 + " and ".join(f"{1e3 * e['dense_amount_m']:.1f} mm ({e['name']})" for e in eqs) + ".")
+    if _band_sentence(findings):
+        s.append(_band_sentence(findings))
     return " ".join(s)
 
 
@@ -313,7 +343,7 @@ def stop_verdict(problem, sol, findings: dict) -> dict:
         parts.append(f"The solver kept the centre of mass and the stirrup length on its grid "
                      f"({solver_phrase(sol)}); between the grid points they drift by at most "
                      + " and ".join(f"{1e3 * e['dense_amount_m']:.1f} mm" for e in eqs) + ".")
-        if max(e["dense_amount_m"] for e in eqs) > DRIFT_WARN_M:
+        if max((e["dense_amount_m"] for e in eqs), default=0.0) > DRIFT_WARN_M:
             parts.append("That drift is large: the position is held at the grid points only, "
                          "so read the verdict with care (more --pieces or a denser --grid "
                          "constrain the motion between them).")
@@ -339,6 +369,8 @@ def stop_verdict(problem, sol, findings: dict) -> dict:
                   + [_angle_phrase(e, False) for e in d["angles_at_limit"]])
     parts.append("Joint angles at or past their limits: " + "; ".join(angle_bits) + "."
                  if angle_bits else "No joint angle comes within 0.5 deg of its limits.")
+    if _band_sentence(findings):
+        parts.append(_band_sentence(findings))
     if d["angles_exceeding"]:
         parts.append("(Angles pass their limits only between the grid points"
                      + ("; --grid frames imposes them every 1/30 s.)" if _sparse_grid(problem) else ".)"))
