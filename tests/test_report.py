@@ -164,6 +164,12 @@ def test_riding_stop_verdict_judges_every_condition():
     for e, r in zip(f["equalities"], rep["equalities"]):
         assert e["dense_amount_m"] == pytest.approx(r.amount, rel=1e-9, abs=1e-12)
     assert [b["name"] for b in f["bands"]] == [r.name for r in rep["bands"]]
+    # summary.json's limits are the same report, with every condition
+    dense = summary.dense_report(ride, a)
+    assert [v.name for v in dense["equalities"]] == [v.name for v in rep["equalities"]]
+    assert [v.name for v in dense["bands"]] == [v.name for v in rep["bands"]]
+    np.testing.assert_allclose([v.amount for v in dense["bands"]], [v.amount for v in rep["bands"]],
+                               rtol=1e-9, atol=1e-12)
     for b, r in zip(f["bands"], rep["bands"]):
         assert b["dense_amount"] == pytest.approx(r.amount, rel=1e-9, abs=1e-12)
         assert b["dense_time_s"] == pytest.approx(r.time)

@@ -380,10 +380,10 @@ DRIFT_LABELS = {"seat x": "rider CoM x - M4 x", "stirrup x": "foot CoM x - M4 x"
 BAND_LABELS = {"rein": "wrist-to-bit distance - rein length", "gaze": "head pitch - gaze pitch"}
 
 
-def limit_violations(ev: Evaluation, p: ProblemParams, conditions: Conditions = Conditions.thesis()) -> dict:
-    """Worst violation of every limit and condition over the times of an
-    :class:`Evaluation` (the dictionary :meth:`Problem.report` returns; amounts > 0 mean
-    violated)."""
+def limit_violations(ev: Evaluation, p: ProblemParams, conditions: Conditions) -> dict:
+    """Worst violation of every limit and of the riding ``conditions`` (the problem's)
+    over the times of an :class:`Evaluation` (the dictionary :meth:`Problem.report`
+    returns; amounts > 0 mean violated)."""
     t = np.asarray(ev.t)
     lim = np.asarray(p.angle_limits)
     tl = np.asarray(p.torque_limits)

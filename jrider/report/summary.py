@@ -60,7 +60,7 @@ def dense_report(problem, a) -> dict:
     the trajectory evaluation once."""
     from jrider.plotting.trajectory import dense_evaluation
     from jrider.problem.core import limit_violations
-    return limit_violations(dense_evaluation(problem, a), problem.params)
+    return limit_violations(dense_evaluation(problem, a), problem.params, problem.conditions)
 
 
 def cost_terms(problem, sol) -> np.ndarray:
