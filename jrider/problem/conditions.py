@@ -39,7 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jrider.physics import model as _m
-from jrider.physics.kinematics import link_angles, link_origin_offsets, rider_com_offset
+from jrider.physics.kinematics import foot_com_offset, link_angles, link_origin_offsets, rider_com_offset
 
 STIRRUP = ("vector", "vertical", "off")
 #: m: the default distance from the wrist to the bit (a forearm-and-rein length ahead).
@@ -53,7 +53,8 @@ HEAD = _m.LINK_NAMES.index("head")
 #: links from the base to the hand: the arm's reach from the L5 joint is their lengths
 _REACH_JOINTS = tuple(_m.JOINT_NAMES.index(j) for j in ("T12", "D", "E", "F"))
 _L5 = _m.JOINT_NAMES.index("L5")
-#: the scale rows are divided by: drifts and the rein in 1 cm, the gaze in 0.1 rad
+#: the scale rows are divided by: drifts (functions.EQUALITY_SCALE is this) and the rein
+#: in 1 cm, the gaze in 0.1 rad
 POSITION_SCALE = 0.01
 GAZE_SCALE = 0.1
 
@@ -106,12 +107,6 @@ class Conditions:
 
 
 # ------------------------------------------------------------------ the quantities
-def foot_offset(model, saddle_angle, th):
-    """The foot's CoM relative to M4 (T, 2) [m], world frame."""
-    from jrider.physics.kinematics import com_offsets
-    return com_offsets(model, saddle_angle, th)[..., 3, :]
-
-
 def drift_quantities(conditions: Conditions, model, saddle_angle, th):
     """(T, n_drift) [m]: the quantities whose drift from t0 the drift conditions bound,
     at the saddle angles (T,) and joint angles th (T, 10)."""
@@ -119,7 +114,7 @@ def drift_quantities(conditions: Conditions, model, saddle_angle, th):
     if conditions.seat:
         cols.append(rider_com_offset(model, saddle_angle, th)[..., 0])
     if conditions.stirrup != "off":
-        f = foot_offset(model, saddle_angle, th)
+        f = foot_com_offset(model, saddle_angle, th)
         if conditions.stirrup == "vector":
             cols.append(f[..., 0])
         cols.append(f[..., 1])
@@ -173,8 +168,7 @@ def band_widths(conditions: Conditions, p):
 def default_references(model, saddle_angle0: float, posture, rein_length=None, bit=None) -> dict:
     """The rein and gaze references of the posture (10,) with the saddle at angle
     saddle_angle0: {"rein_bit" (2,) saddle frame [m], "rein_length" [m], "gaze_pitch"
-    [rad], "posture_distance" [m]: the wrist's distance to the bit in the posture}.
-    rein_length defaults to DEFAULT_REIN_LENGTH, the bit to that far ahead of the wrist
+    [rad]}. rein_length defaults to DEFAULT_REIN_LENGTH, the bit to that far ahead of the wrist
     along the saddle's x axis."""
     th = jnp.asarray(posture, jnp.float64)[None]
     ang = jnp.asarray([saddle_angle0], jnp.float64)
@@ -184,8 +178,7 @@ def default_references(model, saddle_angle0: float, posture, rein_length=None, b
     length = DEFAULT_REIN_LENGTH if rein_length is None else float(rein_length)
     bit = wrist_saddle + np.array([length, 0.0]) if bit is None else np.asarray(bit, np.float64)
     return {"rein_bit": bit, "rein_length": length,
-            "gaze_pitch": float(np.asarray(head_pitch(model, ang, th))[0]),
-            "posture_distance": float(np.linalg.norm(wrist_saddle - bit))}
+            "gaze_pitch": float(np.asarray(head_pitch(model, ang, th))[0])}
 
 
 def check_reach(model, bit, rein_length, rein_band) -> None:

@@ -493,30 +493,36 @@ def _formulation_options(formulation, weights, conditions):
     return d["weights"] if weights is None else weights, conditions
 
 
-def _condition_params(params: ProblemParams, conditions: Conditions, t0: float, *, rein_bit,
-                      rein_length, rein_band, gaze_band, posture_fixed: bool) -> ProblemParams:
+def _saddle_angle(params: ProblemParams, t: float) -> float:
+    return float(np.asarray(params.saddle.state(jnp.asarray([t], jnp.float64)).angle)[0])
+
+
+def _condition_params(params: ProblemParams, t0: float, *, rein_bit, rein_length, rein_band,
+                      gaze_band) -> ProblemParams:
     """params with the rein and gaze references of its posture (the saddle at t0), the
-    values given overriding them. Where the rein is imposed: its reach checked, and, if
-    the boundary fixes the posture at t0 (posture_fixed), the posture's own distance."""
-    ang0 = float(np.asarray(params.saddle.state(jnp.asarray([t0], jnp.float64)).angle)[0])
-    bit = None if rein_bit is None else _check_vector("rein_bit", rein_bit, 2)
-    for name, v in (("rein_length", rein_length), ("rein_band", rein_band), ("gaze_band", gaze_band)):
-        if v is not None and not (np.ndim(v) == 0 and np.isfinite(v) and float(v) > 0):
-            raise ValueError(f"{name} must be a positive number, got {v!r}")
-    ref = _cd.default_references(params.model, ang0, params.posture, rein_length, bit)
-    out = params.replace(rein_bit=jnp.asarray(ref["rein_bit"], jnp.float64),
-                         rein_length=jnp.asarray(ref["rein_length"], jnp.float64),
-                         rein_band=jnp.asarray(rein_band, jnp.float64),
-                         gaze_pitch=jnp.asarray(ref["gaze_pitch"], jnp.float64),
-                         gaze_band=jnp.asarray(gaze_band, jnp.float64))
-    if conditions.rein:
-        _cd.check_reach(params.model, ref["rein_bit"], ref["rein_length"], float(rein_band))
-        if posture_fixed and abs(ref["posture_distance"] - ref["rein_length"]) > float(rein_band):
+    values given overriding them (checked by check_params after)."""
+    bit = None if rein_bit is None else np.asarray(rein_bit, np.float64)
+    ref = _cd.default_references(params.model, _saddle_angle(params, t0), params.posture,
+                                 rein_length, bit)
+    return params.replace(rein_bit=jnp.asarray(ref["rein_bit"], jnp.float64),
+                          rein_length=jnp.asarray(ref["rein_length"], jnp.float64),
+                          rein_band=jnp.asarray(rein_band, jnp.float64),
+                          gaze_pitch=jnp.asarray(ref["gaze_pitch"], jnp.float64),
+                          gaze_band=jnp.asarray(gaze_band, jnp.float64))
+
+
+def _check_rein(params: ProblemParams, t0: float, posture_fixed: bool) -> None:
+    """The rein within reach of the trunk and arm, and, if the boundary fixes the posture
+    at t0 (posture_fixed), held by that posture itself (ValueError otherwise)."""
+    length, band = float(params.rein_length), float(params.rein_band)
+    _cd.check_reach(params.model, np.asarray(params.rein_bit), length, band)
+    if posture_fixed:
+        d = float(_cd.rein_distance(params.model, jnp.asarray([_saddle_angle(params, t0)]),
+                                    params.posture[None], params.rein_bit)[0])
+        if abs(d - length) > band:
             raise ValueError(
-                f"the boundary posture puts the wrist {ref['posture_distance']:.4f} m from the "
-                f"bit, outside the rein length {ref['rein_length']:.4f} +- {float(rein_band):.4f} m; "
-                f"move rein_bit or set rein_length")
-    return out
+                f"the boundary posture puts the wrist {d:.4f} m from the bit, outside the "
+                f"rein length {length:.4f} +- {band:.4f} m; move rein_bit or set rein_length")
 
 
 def _limits_options(name, limits, boundary, angle_bounds):
@@ -561,11 +567,12 @@ def _make(name, saddle_default, torque_constraints, *, n_pieces, degree, continu
         rate=jnp.asarray(rate, jnp.float64), acceleration=jnp.asarray(acceleration, jnp.float64),
         angle_limits=jnp.asarray(angle_limits, jnp.float64),
         torque_limits=jnp.asarray(torque_limits, jnp.float64), model=model, saddle=saddle)
+    params = _condition_params(params, float(t0), rein_bit=rein_bit, rein_length=rein_length,
+                               rein_band=rein_band, gaze_band=gaze_band)
     check_params(params)
-    params = _condition_params(params, conditions, float(t0), rein_bit=rein_bit, rein_length=rein_length,
-                               rein_band=rein_band, gaze_band=gaze_band,
-                               posture_fixed=any(b.kind in ("fixed", "fixed_periodic") and b.at != "end"
-                                                 for b in spec.boundary))
+    if conditions.rein:
+        _check_rein(params, float(t0), any(b.kind in ("fixed", "fixed_periodic") and b.at != "end"
+                                           for b in spec.boundary))
     return _build(name, spec, params, grid, torque_constraints, int(n_gauss), angle_bounds,
                   limits=limits, path_slots=path_slots, conditions=conditions,
                   formulation=formulation)

@@ -39,7 +39,7 @@ from jrider.problem.parameterisation import AffineMap, PiecewisePolynomial, boun
 from jrider.problem.quadrature import piecewise_rule
 from jrider.problem.trajectory import dynamics_at
 
-EQUALITY_SCALE = 0.01          # m: the equalities are divided by 1 cm
+EQUALITY_SCALE = _cd.POSITION_SCALE   # m: the equalities are divided by 1 cm
 #: a grid time within this of t0 [s] is t0 (its equality rows would be identically 0)
 _T0_TOL = 1e-12
 #: design-matrix rows and equality rows below this are zero

@@ -121,7 +121,7 @@ def _dense(problem, a, step: float) -> _Dense:
     rein = [ex.band[:, [cond.bands.index("rein")]]] if cond.rein else []
     gaze = [ex.band[:, [cond.bands.index("gaze")]]] if cond.gaze else []
     return _Dense(t, np.concatenate([T - tl, -tl - T], axis=1),
-                  np.concatenate([ex.drift] + rein + [np.full((t.size, 1), -np.inf)], axis=1),
+                  np.concatenate([ex.drift] + rein, axis=1),
                   np.concatenate([th - lim[:, 1], lim[:, 0] - th] + gaze, axis=1))
 
 
@@ -130,7 +130,7 @@ def dense_excess(problem, a, step: float = 1e-3) -> Excess:
     the problem constrains them)."""
     d = _dense(problem, a, step)
     torque = float(d.torque.max()) if problem.torque_constraints else -np.inf
-    return Excess(float(d.angle.max()), torque, float(d.position.max()))
+    return Excess(float(d.angle.max()), torque, float(d.position.max(initial=-np.inf)))
 
 
 def _local_maxima(t, x, tol):
