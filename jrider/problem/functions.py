@@ -178,13 +178,20 @@ def angle_limits(angles: AffineMap) -> AngleLimits:
     return AngleLimits(A=np.vstack([Gk, -Gk]), H=H[keep], joint=keep % 10)
 
 
+def _probe(fn, n_params: int, params):
+    """(values (2, m), Jacobians (2, m, n)) of rows fn(a, p) at two random points
+    (a ~ N(0, 0.01), seeds 0 and 1) at the parameters ``params``: what tells which rows
+    of a problem vanish or repeat whatever a is."""
+    points = [jnp.asarray(np.random.default_rng(s).normal(size=n_params) * 0.1) for s in (0, 1)]
+    value_and_jac = jax.jit(lambda x, p: (fn(x, p), jax.jacfwd(fn)(x, p)))
+    vals, jacs = (np.stack(v) for v in zip(*[jax.device_get(value_and_jac(x, params)) for x in points]))
+    return vals, jacs
+
+
 def equality_rows(lay: Layout, n_params: int, params) -> EqualityRows:
     """The live rows of h: those nonzero, or with a nonzero Jacobian, at one of two
-    random points (a ~ N(0, 0.01), seeds 0 and 1) at the parameters ``params``."""
-    fn = lambda x, p: equality(lay, x, p)
-    probe = [jnp.asarray(np.random.default_rng(s).normal(size=n_params) * 0.1) for s in (0, 1)]
-    eq_and_jac = jax.jit(lambda x, p: (fn(x, p), jax.jacfwd(fn)(x, p)))
-    vals, jacs = (np.stack(v) for v in zip(*[jax.device_get(eq_and_jac(x, params)) for x in probe]))
+    random points (:func:`_probe`) at the parameters ``params``."""
+    vals, jacs = _probe(lambda x, p: equality(lay, x, p), n_params, params)
     live = np.flatnonzero((np.abs(vals).max(0) > _LIVE_TOL) | (np.abs(jacs).max(axis=(0, 2)) > _LIVE_TOL))
     return EqualityRows(live, int(vals.shape[1]))
 
@@ -280,7 +287,8 @@ def band_rows(lay: Layout, a, p):
         tg = jnp.asarray(lay.band_times)
         G, H = lay.grid.maps[0]
         if lay.band_grid is not None:
-            rows = (lay.band_grid[:, None] * 10 + np.arange(10)).reshape(-1)
+            n_j = lay.spec.n_joints
+            rows = (lay.band_grid[:, None] * n_j + np.arange(n_j)).reshape(-1)
             G, H = G[rows], H[rows]
         thg = AffineMap(G, H)(a, b)
         vg = _cd.band_quantities(cond, p.model, p.saddle.state(tg).angle, thg, p)
@@ -303,22 +311,19 @@ def band_bounds(lay: Layout, p):
 def band_grid(lay: Layout, n_params: int, params) -> np.ndarray:
     """The grid times (indices) where the band conditions are imposed: every grid time
     but those whose band rows equal an earlier time's, in value and gradient, at two
-    random points (a ~ N(0, 0.01), seeds 0 and 1), as tf's do t0's in a periodic trot
-    (a repeated row makes the active constraints' gradients dependent)."""
-    n_g = lay.grid.times.size
-    if not lay.conditions.bands or n_g == 0:
+    random points (:func:`_probe`), as tf's do t0's in a periodic trot (a repeated row
+    makes the active constraints' gradients dependent)."""
+    n_g, nb = lay.grid.times.size, len(lay.conditions.bands)
+    if not nb or n_g == 0:
         return np.arange(n_g)
     full = lay._replace(path_slots=0, band_grid=None, conditions=dataclasses.replace(
         lay.conditions, seat=False, stirrup="off"))
-    params = params.replace(path_times=jnp.zeros((0,), jnp.float64))
-    fn = jax.jit(lambda x, p: (band_rows(full, x, p), jax.jacfwd(band_rows, argnums=1)(full, x, p)))
-    sig = []
-    for seed in (0, 1):
-        x = jnp.asarray(np.random.default_rng(seed).normal(size=n_params) * 0.1)
-        v, J = jax.device_get(fn(x, params))
-        nb = len(lay.conditions.bands)
-        sig.append(np.concatenate([v.reshape(nb, n_g, 1), J.reshape(nb, n_g, -1)], axis=2).transpose(1, 0, 2).reshape(n_g, -1))
-    sig = np.round(np.hstack(sig) / max(1.0, float(np.abs(np.hstack(sig)).max())), 10)
+    vals, jacs = _probe(lambda x, p: band_rows(full, x, p), n_params,
+                        params.replace(path_times=jnp.zeros((0,), jnp.float64)))
+    # one row per grid time: its bands' values and gradients at both points
+    sig = np.concatenate([vals.reshape(2, nb, n_g, 1), jacs.reshape(2, nb, n_g, -1)], axis=3)
+    sig = sig.transpose(2, 0, 1, 3).reshape(n_g, -1)
+    sig = np.round(sig / max(1.0, float(np.abs(sig).max())), 10)
     _, first = np.unique(sig, axis=0, return_index=True)
     return np.sort(first)
 
