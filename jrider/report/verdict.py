@@ -288,8 +288,9 @@ def _between_grid_sentences(problem, findings) -> str:
     if eqs:
         s.append("Between the grid points the position conditions drift by at most "
                  + " and ".join(f"{1e3 * e['dense_amount_m']:.1f} mm ({e['name']})" for e in eqs) + ".")
-    if _band_sentence(findings):
-        s.append(_band_sentence(findings))
+    bands = _band_sentence(findings)
+    if bands:
+        s.append(bands)
     return " ".join(s)
 
 
@@ -369,8 +370,9 @@ def stop_verdict(problem, sol, findings: dict) -> dict:
                   + [_angle_phrase(e, False) for e in d["angles_at_limit"]])
     parts.append("Joint angles at or past their limits: " + "; ".join(angle_bits) + "."
                  if angle_bits else "No joint angle comes within 0.5 deg of its limits.")
-    if _band_sentence(findings):
-        parts.append(_band_sentence(findings))
+    bands = _band_sentence(findings)
+    if bands:
+        parts.append(bands)
     if d["angles_exceeding"]:
         parts.append("(Angles pass their limits only between the grid points"
                      + ("; --grid frames imposes them every 1/30 s.)" if _sparse_grid(problem) else ".)"))
