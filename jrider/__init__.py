@@ -42,7 +42,8 @@ def solve(problem, *, x0=None, params=None, options=None) -> Solution:
     """Solve a :class:`Problem` (or a bare :class:`NLP`) with jrider's solver (the interior
     point, with the augmented Lagrangian as its fallback); see :func:`jrider.solver.solve`.
     x0 defaults to a = 0 (:func:`coarse_start` gives another start). Check ``sol.status`` /
-    ``sol.converged``."""
+    ``sol.converged``. Differentiable in ``params`` (jvp, grad, jacfwd, vjp, under jit and
+    vmap; :mod:`jrider.solver.implicit`): NaN derivatives where it did not converge."""
     nlp = problem.nlp if isinstance(problem, Problem) else problem
     if params is None and isinstance(problem, Problem):
         params = problem.params

@@ -17,6 +17,7 @@ the boundary), :mod:`~jrider.solver.qp` (the step QP, the projected start),
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -26,7 +27,7 @@ from jrider.solver.nlp import NLP
 from jrider.solver.options import SolverOptions
 from jrider.solver.result import KKT, Solution, Status, decided
 
-__all__ = ["solve", "NLP", "SolverOptions", "Solution", "Status", "KKT"]
+__all__ = ["solve", "degeneracy", "NLP", "SolverOptions", "Solution", "Status", "KKT"]
 
 
 class _Structure:
@@ -100,25 +101,8 @@ def _solve_interior_host(handle, options, x0, params) -> Solution:
     return sol
 
 
-def solve(nlp, *, x0=None, params=None, options: SolverOptions | None = None) -> Solution:
-    """Solve min |r(a,p)|^2 s.t. h = 0, g <= 0, A a <= b(p) (a :class:`jrider.solver.nlp.NLP`).
-
-    x0: (n,) start (default zeros; projected onto A a <= b if outside); params: the
-    parameter pytree (default ``nlp.params``); options: :class:`SolverOptions`.
-    Returns a :class:`Solution`; check ``status`` / ``converged``. The method is
-    ``options.method`` ("auto": interior point, then the augmented Lagrangian from the
-    same start if that ended neither CONVERGED nor INFEASIBLE; see SolverOptions).
-
-    Called with concrete arrays, the interior point's end-of-loop KKT polish is compiled
-    as a program of its own, only by a solve whose loop ends undecided and nearly feasible
-    (results bit-identical to the traced path, which keeps it in the program): most
-    solves then compile only the loop's program.
-    """
-    nlp = getattr(nlp, "nlp", nlp)          # a jrider Problem carries its NLP
-    options = SolverOptions() if options is None else options
-    params = nlp.params if params is None else params
-    x0 = jnp.zeros((nlp.n_params,), jnp.float64) if x0 is None else x0
-    handle = _Structure(nlp)
+def _dispatch(handle, options, x0, params) -> Solution:
+    """The solve by ``options.method``, from concrete or traced inputs."""
     if options.method == "augmented_lagrangian":
         return _solve_jit(handle, options, x0, params)
     traced = _traced((x0, params))
@@ -132,3 +116,83 @@ def solve(nlp, *, x0=None, params=None, options: SolverOptions | None = None) ->
     if np.all(decided(np.asarray(sol.status))):
         return sol
     return _solve_jit(handle, options, x0, params)
+
+
+def _tangent(handle, sol, params, dparams):
+    from jrider.solver.implicit import factors, tangent
+    return tangent(handle.obj, sol, params, factors(handle.obj, sol, params), dparams)
+
+
+_tangent_jit = jax.jit(_tangent, static_argnums=0)
+
+
+def _degeneracy(handle, sol, params):
+    from jrider.solver.implicit import factors
+    return factors(handle.obj, sol, params).degeneracy
+
+
+_degeneracy_jit = jax.jit(_degeneracy, static_argnums=0)
+
+
+def degeneracy(nlp, sol: Solution, *, params=None):
+    """What makes the derivative of ``sol`` ill-defined: a
+    :class:`~jrider.solver.implicit.Degeneracy` (weakly active constraints, a dependent
+    active set, a singular or indefinite reduced Hessian; ``.degenerate`` any of them).
+    Costs one Hessian of the Lagrangian and an SVD of the active Jacobian, which is why
+    a solve does not compute it. vmap it over a batched Solution."""
+    nlp = getattr(nlp, "nlp", nlp)
+    params = nlp.params if params is None else params
+    return _degeneracy_jit(_Structure(nlp), sol, params)
+
+
+def _zero_tangent(x):
+    x = jnp.asarray(x)
+    if jnp.issubdtype(x.dtype, jnp.inexact):
+        return jnp.zeros_like(x)
+    return np.zeros(x.shape, jax.dtypes.float0)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1))
+def _differentiable(handle, options, x0, params) -> Solution:
+    return _dispatch(handle, options, x0, params)
+
+
+@_differentiable.defjvp
+def _differentiable_jvp(handle, options, primals, tangents):
+    """The tangent of a solution by the implicit function theorem
+    (:mod:`jrider.solver.implicit`); the start's tangent does not enter (a* is locally
+    independent of x0). Diagnostic fields (max_violation, kkt, cost_scale, counts,
+    status, active sets) carry zero tangents."""
+    x0, params = primals
+    sol = _dispatch(handle, options, x0, params)
+    tan = _tangent_jit(handle, sol, params, tangents[1])
+    zero = jax.tree_util.tree_map(_zero_tangent, sol)
+    return sol, zero._replace(**tan._asdict())
+
+
+def solve(nlp, *, x0=None, params=None, options: SolverOptions | None = None) -> Solution:
+    """Solve min |r(a,p)|^2 s.t. h = 0, g <= 0, A a <= b(p) (a :class:`jrider.solver.nlp.NLP`).
+
+    x0: (n,) start (default zeros; projected onto A a <= b if outside); params: the
+    parameter pytree (default ``nlp.params``); options: :class:`SolverOptions`.
+    Returns a :class:`Solution`; check ``status`` / ``converged``. The method is
+    ``options.method`` ("auto": interior point, then the augmented Lagrangian from the
+    same start if that ended neither CONVERGED nor INFEASIBLE; see SolverOptions).
+
+    Differentiable in ``params`` (``jax.jvp``, ``jacfwd``, ``grad``, ``vjp``, under
+    ``jit`` and ``vmap``): the tangents of params, objective, residual and multipliers
+    come from the implicit function theorem on the KKT system of the active set found
+    (:mod:`jrider.solver.implicit`); they are NaN where status is not CONVERGED, and
+    :func:`degeneracy` says where they are one-sided or not unique. The other fields
+    (diagnostics, counts, status, active sets) and x0 carry no derivative.
+
+    Called with concrete arrays, the interior point's end-of-loop KKT polish is compiled
+    as a program of its own, only by a solve whose loop ends undecided and nearly feasible
+    (results bit-identical to the traced path, which keeps it in the program): most
+    solves then compile only the loop's program.
+    """
+    nlp = getattr(nlp, "nlp", nlp)          # a jrider Problem carries its NLP
+    options = SolverOptions() if options is None else options
+    params = nlp.params if params is None else params
+    x0 = jnp.zeros((nlp.n_params,), jnp.float64) if x0 is None else x0
+    return _differentiable(_Structure(nlp), options, jnp.asarray(x0, jnp.float64), params)

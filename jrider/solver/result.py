@@ -78,8 +78,9 @@ class Solution(NamedTuple):
     max_violation: max(|h|, g+, (A a - b)+) at a* (constraints as the NLP scales them).
     kkt:           KKT residuals of the scaled problem.
     active_ineq, active_linear: (ni,), (nl,) bool, inequalities active at a*
-                   (g >= -active_tol or multiplier > 0): with the multipliers, what an
-                   implicit differentiation of a* through the KKT system needs.
+                   (g >= -active_tol or multiplier > 0): with the multipliers, what the
+                   implicit differentiation of a* through the KKT system uses
+                   (:mod:`jrider.solver.implicit`).
     cost_scale:    what the solver divided J by: J0, the cost at the (projected) start
                    (augmented Lagrangian), or J0 / 2 (interior point, whose scaled
                    objective is 2 J / J0).
