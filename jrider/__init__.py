@@ -34,7 +34,8 @@ from jrider.problem import (
     sitting_trot,
     sudden_stop,
 )
-from jrider.solver import KKT, NLP, Solution, SolverOptions, Status
+from jrider.report.sensitivity import Sensitivity, sensitivity
+from jrider.solver import KKT, NLP, Solution, SolverOptions, Status, degeneracy, objective_gradient
 from jrider.sweep import multistart
 
 
@@ -56,5 +57,5 @@ __all__ = [
     "to_urdf", "to_mjcf", "saddle", "PiecewisePolynomial", "boundary_values", "Problem",
     "ProblemParams", "sitting_trot", "sudden_stop", "solve", "Solution", "SolverOptions",
     "Status", "KKT", "data", "sweep", "multistart", "coarse_start", "CoarseStart", "refine", "Refined", "Tolerances",
-    "Conditions", "__version__",
+    "Conditions", "sensitivity", "Sensitivity", "degeneracy", "objective_gradient", "__version__",
 ]

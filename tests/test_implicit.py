@@ -192,3 +192,12 @@ def test_derivatives_agree_with_casadi_parametric_ipopt(toy):
     grad = jax.grad(lambda v: _optimum(_unflat(v)).objective)(_flat(P0))
     np.testing.assert_allclose(jac, np.asarray(d["jac_x_p"]), rtol=1e-6, atol=1e-9)
     np.testing.assert_allclose(grad, np.ravel(d["jac_f_p"]), rtol=1e-6, atol=1e-9)
+
+
+def test_objective_gradient_by_the_envelope_theorem_equals_grad_through_the_solve(toy):
+    from jrider.solver import objective_gradient
+    env = objective_gradient(NLP_TOY, toy)
+    through = jax.grad(lambda p: _optimum(p).objective)(P0)
+    for key in P0:
+        np.testing.assert_allclose(env[key], through[key], rtol=1e-10, atol=1e-12)
+    assert abs(float(env["bound"][0])) > 1.0      # the active row's shadow price

@@ -215,6 +215,10 @@ def _output_arguments(g, case: str):
     g.add_argument("--fps", type=float, default=30.0,
                    help="frame rate of trajectory.csv and the animation (default 30)")
     g.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    g.add_argument("--sensitivities", action="store_true",
+                   help="write sensitivities.json and sensitivities.png: dJ*/dθ and "
+                        "elasticities of the body, loads, saddle and weights, and the limits' "
+                        "shadow prices (docs/sensitivity.md)")
 
 
 # --------------------------------------------------------------------------- validation
@@ -582,6 +586,21 @@ def write_results(folder, problem, sol, args, progress):
     return files, figures_s, animation_s
 
 
+def write_sensitivities(folder, problem, sol, args, progress):
+    """sensitivities.json (and .png unless --no-figures) into ``folder``; the file names."""
+    from jrider.report import summary as _summary
+    from jrider.report.sensitivity import sensitivity
+    progress("computing the sensitivities (envelope theorem)")
+    sens = sensitivity(problem, sol)
+    _summary.write_json(os.path.join(folder, "sensitivities.json"), sens.to_dict())
+    files = ["sensitivities.json"]
+    if not args.no_figures:
+        from jrider.plotting import plot_sensitivities
+        plot_sensitivities(sens).savefig(os.path.join(folder, "sensitivities.png"), dpi=110)
+        files.append("sensitivities.png")
+    return files
+
+
 def _replace_folder(tmp: str, out: str):
     """Move the finished temporary folder to ``out`` (replacing it only at the very end)."""
     if os.path.exists(out):
@@ -635,6 +654,8 @@ def run(args, settings, command: str) -> int:
             n_rows = _summary.write_trajectory_csv(os.path.join(tmp, "trajectory.csv"), problem, a,
                                                    fps=args.fps)
             files, figures_s, animation_s = write_results(tmp, problem, sol, args, progress)
+            if args.sensitivities:
+                files += write_sensitivities(tmp, problem, sol, args, progress)
             timings = dict(build_s=build_s, **timings, figures_s=figures_s,
                            animation_s=animation_s, total_s=time.perf_counter() - t_all)
             files = ["summary.json", "trajectory.csv"] + files

@@ -27,7 +27,7 @@ from jrider.solver.nlp import NLP
 from jrider.solver.options import SolverOptions
 from jrider.solver.result import KKT, Solution, Status, decided
 
-__all__ = ["solve", "degeneracy", "NLP", "SolverOptions", "Solution", "Status", "KKT"]
+__all__ = ["solve", "degeneracy", "objective_gradient", "NLP", "SolverOptions", "Solution", "Status", "KKT"]
 
 
 class _Structure:
@@ -134,14 +134,32 @@ def _degeneracy(handle, sol, params):
 _degeneracy_jit = jax.jit(_degeneracy, static_argnums=0)
 
 
+def _objective_gradient(handle, sol, params):
+    from jrider.solver.implicit import objective_gradient as _gradient
+    return _gradient(handle.obj, sol, params)
+
+
+_objective_gradient_jit = jax.jit(_objective_gradient, static_argnums=0)
+
+
+def objective_gradient(nlp, sol: Solution, *, params=None):
+    """dJ*/dparams of a solution (a pytree like params) by the envelope theorem: the
+    gradient of the Lagrangian in the parameters at the optimum, equal to
+    ``jax.grad`` of ``solve(...).objective`` for the cost of one gradient of the
+    problem's functions (no Hessian). NaN where ``sol`` did not converge."""
+    params = nlp.params if params is None else params      # a Problem's own, or the NLP's
+    nlp = getattr(nlp, "nlp", nlp)
+    return _objective_gradient_jit(_Structure(nlp), sol, params)
+
+
 def degeneracy(nlp, sol: Solution, *, params=None):
     """What makes the derivative of ``sol`` ill-defined: a
     :class:`~jrider.solver.implicit.Degeneracy` (weakly active constraints, a dependent
     active set, a singular or indefinite reduced Hessian; ``.degenerate`` any of them).
     Costs one Hessian of the Lagrangian and an SVD of the active Jacobian, which is why
     a solve does not compute it. vmap it over a batched Solution."""
+    params = nlp.params if params is None else params      # a Problem's own, or the NLP's
     nlp = getattr(nlp, "nlp", nlp)
-    params = nlp.params if params is None else params
     return _degeneracy_jit(_Structure(nlp), sol, params)
 
 

@@ -119,20 +119,25 @@ def _active(sol, sz: Sizes) -> jax.Array:
     return jnp.concatenate([jnp.ones((sz.ne,), bool), sol.active_ineq, sol.active_linear])
 
 
+def _constraints(nlp, sz: Sizes, a, p):
+    """(c (M,) = [h; g; A a - b(p)], r (m,)) at (a, p)."""
+    A, b = _affine(nlp, sz, p)
+    F = nlp.stack_compact(a, p)
+    return jnp.concatenate([F[sz.m:], A @ a - b]), F[:sz.m]
+
+
 def kkt_functions(nlp, sol, p):
     """(grad_a L (n,), c (M,), r (m,)) at (a*, p) with the solution's multipliers held:
     the functions of p whose tangents make the implicit system's right-hand side."""
     sz = sizes(nlp, p)
-    a, y = sol.params, _multipliers(sol)
+    y = jnp.concatenate([_multipliers(sol), sol.multipliers_linear])
 
     def lagrangian(x):
-        F = nlp.stack_compact(x, p)
-        return jnp.sum(F[:sz.m] ** 2) + jnp.dot(F[sz.m:], y)
+        c, r = _constraints(nlp, sz, x, p)
+        return jnp.sum(r * r) + jnp.dot(c, y)
 
-    A, b = _affine(nlp, sz, p)
-    F = nlp.stack_compact(a, p)
-    grad = jax.grad(lagrangian)(a) + A.T @ sol.multipliers_linear
-    return grad, jnp.concatenate([F[sz.m:], A @ a - b]), F[:sz.m]
+    c, r = _constraints(nlp, sz, sol.params, p)
+    return jax.grad(lagrangian)(sol.params), c, r
 
 
 def _hessian(nlp, sz: Sizes, sol, p):
@@ -207,3 +212,20 @@ def tangent(nlp, sol, p, fac: Factors, dp) -> Tangent:
                    multipliers_eq=nan * dy[:sz.ne],
                    multipliers_ineq=nan * dy[sz.ne:sz.ne + sz.ni],
                    multipliers_linear=nan * dy[sz.ne + sz.ni:])
+
+
+def objective_gradient(nlp, sol, p):
+    """dJ*/dp (a pytree like p) by the envelope theorem: the gradient in p of the
+    Lagrangian |r|^2 + y . c at (a*, y) fixed, y of the active rows only. Equal to the
+    gradient of ``solve(...).objective`` (whose tangent uses the same formula) for a
+    fraction of its cost: no Hessian, no factorisation. NaN where not CONVERGED."""
+    sz = sizes(nlp, p)
+    y = jnp.concatenate([_multipliers(sol), sol.multipliers_linear])
+    y = jnp.where(_active(sol, sz), y, 0.0)
+
+    def lagrangian(q):
+        c, r = _constraints(nlp, sz, sol.params, q)
+        return jnp.sum(r * r) + jnp.dot(y, c)
+
+    nan = jnp.where(sol.status == 0, 1.0, jnp.nan)
+    return jax.tree_util.tree_map(lambda g: nan * g, jax.grad(lagrangian)(p))
