@@ -1,0 +1,162 @@
+"""Derivatives of the rider's optimum: da*/dθ through jrider.solve against central
+differences of warm-started re-solves at 10 and 50 parameters (a weight, a link mass, a
+saddle coefficient, an active torque limit); the envelope theorem dJ*/dw_i = c_i(a*);
+objective_gradient against the derivative through the solve; the named report and the
+CLI's sensitivities.json.
+
+The solves use tight tolerances: the derivative is that of the point found, and at the
+default tolerances (1e-8) the re-solves' differences agree with it only to ~3e-4 on
+these ill-conditioned problems. About a minute of compilation per problem."""
+from __future__ import annotations
+
+import json
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jrider
+from jrider import Conditions
+from jrider.solver import SolverOptions
+
+assert jax.config.jax_enable_x64
+
+TIGHT = SolverOptions(tol_stationarity=1e-11, tol_feasibility=1e-11, tol_complementarity=1e-11,
+                      method="interior")
+TRUNK = jrider.RiderModel.link_names.index("trunk")
+
+
+def _zeros(tree):
+    return jax.tree_util.tree_map(jnp.zeros_like, tree)
+
+
+class Case(NamedTuple):
+    problem: jrider.Problem
+    solution: jrider.Solution
+    directions: dict      # name -> a ProblemParams-shaped direction
+    jac_params: jax.Array      # (n, k) da*/ds along the k directions
+    jac_objective: jax.Array   # (k,) dJ*/ds
+
+
+def _directions(p, active_torque):
+    """The parameter directions checked, each a relative change of one parameter (the
+    torque limits: of the active ones), then the 12 weights one by one (unit steps)."""
+    z = _zeros(p)
+    saddle = _zeros(p.saddle.params)
+    saddle["cos"] = saddle["cos"].at[1].set(p.saddle.params["cos"][1])    # vertical range
+    out = {
+        "weight T_A": z.replace(weights=z.weights.at[0].set(p.weights[0])),
+        "mass trunk": z.replace(model=z.model.replace(mass=z.model.mass.at[TRUNK].set(p.model.mass[TRUNK]))),
+        "saddle vertical": z.replace(saddle=jax.tree_util.tree_unflatten(
+            jax.tree_util.tree_structure(p.saddle), jax.tree_util.tree_leaves(saddle))),
+        "torque limit": z.replace(torque_limits=p.torque_limits * active_torque),
+    }
+    for i in range(12):
+        out[f"w{i}"] = z.replace(weights=z.weights.at[i].set(1.0))
+    return out
+
+
+def _along(p, d, s):
+    return jax.tree_util.tree_map(lambda a, b: a + s * b, p, d)
+
+
+def _case(problem) -> Case:
+    """The solve, and the derivatives of a* and J* along every direction through it (a
+    jvp each: they share one compiled tangent program, where jacfwd's batched one takes
+    three times as long to compile)."""
+    sol = jrider.solve(problem, options=TIGHT)
+    assert sol.status_name == "CONVERGED"
+    p = problem.params
+    torques = np.abs(np.asarray(problem.evaluate(sol.params, times=problem.grid).torques))
+    active = (torques >= np.asarray(p.torque_limits) * (1 - 1e-8)).any(axis=0)
+    assert active.any(), "no torque limit is active: the check would test nothing"
+    dirs = _directions(p, jnp.asarray(active, jnp.float64))
+
+    def optimum(q):
+        out = jrider.solve(problem, params=q, options=TIGHT)
+        return out.params, out.objective
+
+    tangents = [jax.jvp(optimum, (p,), (d,))[1] for d in dirs.values()]
+    return Case(problem, sol, dirs, jnp.stack([t[0] for t in tangents], axis=1),
+                jnp.stack([t[1] for t in tangents]))
+
+
+@pytest.fixture(scope="module")
+def ten():
+    """10 parameters: the thesis' 4 pieces without the position conditions (with them
+    no 10-parameter trot is feasible), joint A's torque limit lowered to 97 % of its
+    peak there so that it is active."""
+    free = Conditions(seat=False, stirrup="off", rein=False, gaze=False)
+    base = jrider.sitting_trot(formulation="thesis", limits="grid", conditions=free)
+    sol = jrider.solve(base, options=TIGHT)
+    peak = np.abs(np.asarray(base.evaluate(sol.params, times=base.grid).torques)).max(axis=0)
+    limits = np.asarray(base.params.torque_limits).copy()
+    limits[0] = 0.97 * peak[0]
+    return _case(base.with_params(torque_limits=limits))
+
+
+@pytest.fixture(scope="module")
+def fifty():
+    """50 parameters: the thesis trot at 8 pieces, its limits on the grid (joint A's
+    torque limit is active)."""
+    return _case(jrider.sitting_trot(formulation="thesis", n_pieces=8, limits="grid"))
+
+
+def _check_directions(case: Case, rtol):
+    problem, sol, p = case.problem, case.solution, case.problem.params
+    for k, name in enumerate(list(case.directions)[:4]):
+        d, eps = case.directions[name], 1e-4
+        plus = jrider.solve(problem, params=_along(p, d, eps), x0=sol.params, options=TIGHT)
+        minus = jrider.solve(problem, params=_along(p, d, -eps), x0=sol.params, options=TIGHT)
+        assert plus.status_name == minus.status_name == "CONVERGED", name
+        fd = (plus.params - minus.params) / (2 * eps)
+        err = float(jnp.linalg.norm(fd - case.jac_params[:, k]) / jnp.linalg.norm(fd))
+        assert float(jnp.linalg.norm(fd)) > 1e-3, name           # a derivative that can be wrong
+        assert err < rtol, f"{name}: relative error {err:.2e}"
+        fd_J = (plus.objective - minus.objective) / (2 * eps)
+        assert float(case.jac_objective[k]) == pytest.approx(float(fd_J), rel=1e-6), name
+
+
+def test_derivatives_at_10_parameters_equal_central_differences(ten):
+    _check_directions(ten, rtol=1e-4)
+
+
+def test_derivatives_at_50_parameters_equal_central_differences(fifty):
+    _check_directions(fifty, rtol=1e-4)
+
+
+def test_envelope_theorem_on_the_weights(fifty):
+    """J = sum_i w_i c_i(a) and no constraint depends on w: dJ*/dw_i = c_i(a*)."""
+    problem, sol, p = fifty.problem, fifty.solution, fifty.problem.params
+    raw = problem.cost_terms(sol.params, p.replace(weights=jnp.ones(12)))
+    np.testing.assert_allclose(fifty.jac_objective[4:], raw, rtol=1e-10)
+    env = jrider.objective_gradient(problem, sol)
+    np.testing.assert_allclose(env.weights, raw, rtol=1e-10)
+
+
+def test_objective_gradient_equals_the_derivative_through_the_solve(ten):
+    env = jrider.objective_gradient(ten.problem, ten.solution)
+    for k, d in enumerate(ten.directions.values()):
+        along = sum(jnp.sum(a * b) for a, b in zip(jax.tree_util.tree_leaves(env),
+                                                    jax.tree_util.tree_leaves(d)))
+        assert float(along) == pytest.approx(float(ten.jac_objective[k]), rel=1e-9, abs=1e-9)
+
+
+def test_sensitivity_report_names_the_body_and_the_active_limits(fifty):
+    problem, sol = fifty.problem, fifty.solution
+    sens = jrider.sensitivity(problem, sol)
+    by_name = {(e.group, e.name): e for e in sens.parameters + sens.limits}
+    env = jrider.objective_gradient(problem, sol)
+    trunk = by_name[("mass", "trunk")]
+    assert trunk.unit == "kg" and trunk.derivative == pytest.approx(float(env.model.mass[TRUNK]))
+    assert trunk.elasticity == pytest.approx(trunk.value * trunk.derivative / sens.objective)
+    # the weights' elasticities are the terms' shares of J*
+    shares = sum(e.elasticity for e in sens.parameters if e.group == "weight")
+    assert shares == pytest.approx(1.0, rel=1e-9)
+    # joint A's torque limit holds J* up: raising it lowers J*; an inactive one is free
+    assert by_name[("torque limit", "A")].derivative < 0
+    assert by_name[("torque limit", "CS1")].derivative == 0
+    assert sens.degeneracy["degenerate"] is False
+    json.dumps(sens.to_dict(), allow_nan=False)
