@@ -9,6 +9,7 @@ default tolerances (1e-8) the re-solves' differences agree with it only to ~3e-4
 these ill-conditioned problems. About a minute of compilation per problem."""
 from __future__ import annotations
 
+import dataclasses
 import json
 from typing import NamedTuple
 
@@ -46,11 +47,11 @@ def _directions(p, active_torque):
     z = _zeros(p)
     saddle = _zeros(p.saddle.params)
     saddle["cos"] = saddle["cos"].at[1].set(p.saddle.params["cos"][1])    # vertical range
+    saddle = dataclasses.replace(p.saddle, params=saddle)
     out = {
         "weight T_A": z.replace(weights=z.weights.at[0].set(p.weights[0])),
         "mass trunk": z.replace(model=z.model.replace(mass=z.model.mass.at[TRUNK].set(p.model.mass[TRUNK]))),
-        "saddle vertical": z.replace(saddle=jax.tree_util.tree_unflatten(
-            jax.tree_util.tree_structure(p.saddle), jax.tree_util.tree_leaves(saddle))),
+        "saddle vertical": z.replace(saddle=saddle),
         "torque limit": z.replace(torque_limits=p.torque_limits * active_torque),
     }
     for i in range(12):
