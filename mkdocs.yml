@@ -18,6 +18,7 @@ nav:
   - Against measured riders: riding.md
   - The solver: solver.md
   - Sweeps and multi-starts: sweep.md
+  - Derivatives of the optimum: sensitivity.md
   - Command line: cli.md
   - API reference:
       - jrider: api/index.md
@@ -26,6 +27,7 @@ nav:
       - jrider.problem: api/problem.md
       - jrider.solver: api/solver.md
       - jrider.sweep: api/sweep.md
+      - jrider.inverse: api/inverse.md
       - jrider.report: api/report.md
       - jrider.plotting: api/plotting.md
 

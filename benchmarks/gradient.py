@@ -10,14 +10,15 @@ parameters). For each, warm medians of ``--repeats`` calls, compile (first call)
 
 - solve: ``jrider.solve`` from a = 0; a Newton iteration's time is the solve's divided
   by its iterations (the interior point's: line searches and restoration included);
-- envelope: ``jrider.objective_gradient`` (the gradient of the Lagrangian in the
-  parameters at the optimum), given the solution;
-- through the solve: ``jax.grad`` of ``solve(...).objective`` (solve, factorisation and
-  the transposed tangent) minus the solve;
-- one tangent: ``jax.jvp`` of ``solve(...).params`` along one direction (the saddle's
-  vertical range) minus the solve: da*/dθ for one θ.
+- envelope: ``jrider.objective_gradient``, dJ*/dp for every parameter (what the
+  gradient of ``solve(...).objective`` computes), given the solution;
+- tangent: the tangent program of ``solve`` (Hessian, SVD, reduced Hessian and one
+  direction, the saddle's vertical range): da*/dθ for one θ, given the solution;
+- transposed: its transpose, the gradient of a function of a* (sum(a*)) in every
+  parameter, given the solution;
+- ``jax.jit(jax.grad(J* through solve))`` against ``jax.jit(solve)``: end to end.
 
-Each is also given in Newton iterations (its time over one iteration's). The batch: a
+The first three are also given in Newton iterations (their time over one iteration's). The batch: a
 sweep of ``--size`` weightings (the normalised weights times log-uniform factors in
 [0.1, 10], seed 0) of the 50-parameter problem on the default schedule, then
 ``jrider.sweep.gradients`` of all members, timed against the sweep. Results go to
@@ -40,6 +41,7 @@ import numpy as np  # noqa: E402
 from _timing import print_and_save, timed  # noqa: E402
 
 import jrider  # noqa: E402
+from jrider import solver as _solver  # noqa: E402
 from jrider.sweep import gradients, log_uniform_weights  # noqa: E402
 
 PROBLEMS = {
@@ -55,6 +57,18 @@ def _vertical(p):
     return z.replace(saddle=dataclasses.replace(p.saddle, params=params))
 
 
+def _programs(problem, sol, d):
+    """The derivative's own programs at a solution (the solve excluded): the tangent of
+    a* along d (factorisation included) and its transpose (the gradient of a function
+    of a*, here sum(a*))."""
+    h, p = _solver._Structure(problem.nlp), problem.params
+    tangent = jax.jit(lambda s, q, dq: _solver._tangent(h, s, q, dq).params)
+    zero = jax.tree_util.tree_map(jnp.zeros_like, p)
+    transposed = jax.jit(lambda s, q: jax.linear_transpose(
+        lambda dq: _solver._tangent(h, s, q, dq).params, zero)(jnp.ones(problem.n_params)))
+    return (lambda: tangent(sol, p, d)), (lambda: transposed(sol, p))
+
+
 def one(name, repeats):
     problem = PROBLEMS[name]()
     p = problem.params
@@ -63,28 +77,26 @@ def one(name, repeats):
     sol = solve()
     iters = int(sol.inner_iterations)
     newton_s = solve_s / max(iters, 1)
-    env_first, env_s = timed(lambda: jrider.objective_gradient(problem, sol), repeats)
-    grad = lambda: jax.grad(lambda q: solve(q).objective)(p)
-    grad_first, grad_s = timed(grad, repeats)
-    d = _vertical(p)
-    jvp = lambda: jax.jvp(lambda q: solve(q).params, (p,), (d,))[1]
-    jvp_first, jvp_s = timed(jvp, repeats)
-    through = max(grad_s - solve_s, 0.0)
-    tangent = max(jvp_s - solve_s, 0.0)
-    g_env, g_thr = jrider.objective_gradient(problem, sol), grad()
-    agree = max(float(jnp.max(jnp.abs(a - b)) / (jnp.max(jnp.abs(b)) + 1e-300))
-                for a, b in zip(jax.tree_util.tree_leaves(g_env), jax.tree_util.tree_leaves(g_thr))
-                if np.size(b))
+    cell = lambda first, warm: dict(first_s=first, warm_s=warm, newton_iterations=warm / newton_s)
     out = dict(problem=name, n_params=problem.n_params, status=sol.status_name,
                objective=float(sol.objective), newton_iterations=iters,
                n_problem_parameters=int(sum(np.size(x) for x in jax.tree_util.tree_leaves(p))),
-               solve=dict(first_s=first_s, warm_s=solve_s, newton_s=newton_s),
-               envelope=dict(first_s=env_first, warm_s=env_s, newton_iterations=env_s / newton_s),
-               through_solve=dict(first_s=grad_first, warm_total_s=grad_s, warm_s=through,
-                                  newton_iterations=through / newton_s),
-               one_tangent=dict(first_s=jvp_first, warm_total_s=jvp_s, warm_s=tangent,
-                                newton_iterations=tangent / newton_s),
-               max_relative_difference_envelope_vs_through=agree)
+               solve=dict(first_s=first_s, warm_s=solve_s, newton_s=newton_s))
+    out["envelope"] = cell(*timed(lambda: jrider.objective_gradient(problem, sol), repeats))
+    tangent, transposed = _programs(problem, sol, _vertical(p))
+    out["tangent"] = cell(*timed(tangent, repeats))
+    out["transposed"] = cell(*timed(transposed, repeats))
+    grad = jax.jit(jax.grad(lambda q: jrider.solve(problem, params=q).objective))
+    g_first, g_warm = timed(lambda: grad(p), repeats)
+    solve_jit = jax.jit(lambda q: jrider.solve(problem, params=q).objective)
+    s_first, s_warm = timed(lambda: solve_jit(p), repeats)
+    out["jit_grad_vs_jit_solve"] = dict(grad_first_s=g_first, grad_s=g_warm, solve_first_s=s_first,
+                                        solve_s=s_warm, ratio=g_warm / s_warm)
+    g_env = jrider.objective_gradient(problem, sol)
+    out["max_relative_difference_envelope_vs_through"] = max(
+        float(jnp.max(jnp.abs(a - b)) / (jnp.max(jnp.abs(b)) + 1e-300))
+        for a, b in zip(jax.tree_util.tree_leaves(g_env), jax.tree_util.tree_leaves(grad(p)))
+        if np.size(b))
     print(" ", out, flush=True)
     return out
 
@@ -113,14 +125,20 @@ def batch(size):
 
 def table(results) -> str:
     lines = [f"{'problem':<10} {'n':>3} {'iters':>5} {'solve':>8} {'1 Newton':>9} "
-             f"{'envelope':>16} {'grad through':>16} {'1 tangent':>16} {'compile env/grad':>17}"]
+             f"{'dJ*/dp envelope':>17} {'da*/dθ tangent':>17} {'transposed':>17} "
+             f"{'jit(grad J*) / jit(solve)':>26}"]
     for r in results["single"]:
-        s = r["solve"]
-        cell = lambda k: f"{r[k]['warm_s'] * 1e3:7.1f} ms {r[k]['newton_iterations']:4.1f} it"
+        s, g = r["solve"], r["jit_grad_vs_jit_solve"]
+        cell = lambda k: f"{r[k]['warm_s'] * 1e3:6.2f} ms {r[k]['newton_iterations']:4.2f} it"
         lines.append(f"{r['problem']:<10} {r['n_params']:>3} {r['newton_iterations']:>5} "
                      f"{s['warm_s'] * 1e3:6.1f}ms {s['newton_s'] * 1e3:7.2f}ms "
-                     f"{cell('envelope'):>16} {cell('through_solve'):>16} {cell('one_tangent'):>16} "
-                     f"{r['envelope']['first_s']:7.1f}/{r['through_solve']['first_s']:5.1f} s")
+                     f"{cell('envelope'):>17} {cell('tangent'):>17} {cell('transposed'):>17} "
+                     f"{g['grad_s'] * 1e3:7.1f}/{g['solve_s'] * 1e3:6.1f} ms = {g['ratio']:4.2f}")
+    lines.append("compile (first call) s: " + "; ".join(
+        f"{r['problem']}: solve {r['solve']['first_s']:.1f}, envelope {r['envelope']['first_s']:.1f}, "
+        f"tangent {r['tangent']['first_s']:.1f}, transposed {r['transposed']['first_s']:.1f}, "
+        f"jit(grad) {r['jit_grad_vs_jit_solve']['grad_first_s']:.1f} vs jit(solve) "
+        f"{r['jit_grad_vs_jit_solve']['solve_first_s']:.1f}" for r in results["single"]))
     b = results.get("batch")
     if b:
         lines.append(f"\nsweep of {b['size']} ({b['schedule']}, {b['converged']} converged): "

@@ -1,10 +1,12 @@
 """jrider: a biomechanical horse-rider model and trajectory optimiser in JAX."""
 from jrider import (
     _config,  # noqa: F401  (enables float64 before anything else)
+    inverse,
     saddle,
     sweep,  # callable module: jrider.sweep(problem, ...)
 )
 from jrider import solver as _solver
+from jrider.inverse import Target, WeightFit, fit_weights
 from jrider.physics import (
     BaseState,
     DynamicsResult,
@@ -57,5 +59,5 @@ __all__ = [
     "to_urdf", "to_mjcf", "saddle", "PiecewisePolynomial", "boundary_values", "Problem",
     "ProblemParams", "sitting_trot", "sudden_stop", "solve", "Solution", "SolverOptions",
     "Status", "KKT", "data", "sweep", "multistart", "coarse_start", "CoarseStart", "refine", "Refined", "Tolerances",
-    "Conditions", "sensitivity", "Sensitivity", "degeneracy", "objective_gradient", "__version__",
+    "Conditions", "sensitivity", "Sensitivity", "degeneracy", "objective_gradient", "fit_weights", "Target", "WeightFit", "inverse", "__version__",
 ]

@@ -3,6 +3,7 @@
     jrider trot [options]     sitting trot (seed §7.1): torque and angle limits constrained
     jrider stop [options]     sudden stop (seed §7.2): torques left free, checked afterwards
     jrider sweep [options]    a batch of weightings (docs/sweep.md)
+    jrider fit TARGET.csv     the cost weights that explain a motion (docs/sensitivity.md)
 
 Each solves on the built-in defaults (or the options given) and writes a results folder:
 summary.json, trajectory.csv (30 fps), PNG figures and an animation (see docs/cli.md).
@@ -18,6 +19,7 @@ import sys
 import textwrap
 from typing import Optional, Sequence
 
+from jrider.cli import fit as _fit
 from jrider.cli import solve as _solve
 from jrider.cli import sweep as _sweep
 from jrider.cli.common import Parser, UsageError
@@ -45,7 +47,8 @@ def build_parser() -> argparse.ArgumentParser:
         sp = sub.add_parser(case, help=text, description=text + ".")
         _solve.add_arguments(sp, case)
     _sweep.register(sub)
-    sub.metavar = "{trot,stop,sweep}"
+    _fit.register(sub)
+    sub.metavar = "{trot,stop,sweep,fit}"
     return parser
 
 
@@ -58,7 +61,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             args = parser.parse_args(argv)
         except SystemExit as e:         # --help / --version
             return int(e.code or 0)
-        if args.case == "sweep":
+        if args.case in ("sweep", "fit"):
             return int(args.handler(args))
         settings = _solve.validate(args)
         return _solve.run(args, settings, "jrider " + " ".join(argv))

@@ -119,11 +119,22 @@ def _dispatch(handle, options, x0, params) -> Solution:
 
 
 def _tangent(handle, sol, params, dparams):
+    """The tangent of a*, the residual and the multipliers (objective: NaN-free zeros
+    here; its own program is :func:`_objective_tangent`)."""
     from jrider.solver.implicit import factors, tangent
-    return tangent(handle.obj, sol, params, factors(handle.obj, sol, params), dparams)
+    tan = tangent(handle.obj, sol, params, factors(handle.obj, sol, params), dparams)
+    return tan._replace(objective=jnp.zeros_like(tan.objective))
 
 
+def _objective_tangent(handle, sol, params, dparams):
+    from jrider.solver.implicit import objective_tangent
+    return objective_tangent(handle.obj, sol, params, dparams)
+
+
+# two programs: the gradient of J* alone needs no factorisation, and under jit the
+# unused one is removed
 _tangent_jit = jax.jit(_tangent, static_argnums=0)
+_objective_tangent_jit = jax.jit(_objective_tangent, static_argnums=0)
 
 
 def _degeneracy(handle, sol, params):
@@ -184,6 +195,7 @@ def _differentiable_jvp(handle, options, primals, tangents):
     x0, params = primals
     sol = _dispatch(handle, options, x0, params)
     tan = _tangent_jit(handle, sol, params, tangents[1])
+    tan = tan._replace(objective=_objective_tangent_jit(handle, sol, params, tangents[1]))
     zero = jax.tree_util.tree_map(_zero_tangent, sol)
     return sol, zero._replace(**tan._asdict())
 

@@ -187,10 +187,27 @@ def factors(nlp, sol, p) -> Factors:
                    s_inv=s_inv, vt=vt, null=null, q=q, lam_inv=lam_inv, degeneracy=deg)
 
 
+def _valid(sol):
+    """1 where the solve converged, NaN elsewhere: what every derivative is multiplied by."""
+    return jnp.where(sol.status == 0, 1.0, jnp.nan)
+
+
+def objective_tangent(nlp, sol, p, dp):
+    """dJ* along dp by the envelope theorem: dL/dp . dp at fixed (a*, y), exact at a KKT
+    point, independent of da (no factorisation: the gradient of J* alone never computes
+    one), y of the inactive rows not counted. NaN where not CONVERGED."""
+    sz = sizes(nlp, p)
+    y = jnp.concatenate([_multipliers(sol), sol.multipliers_linear])
+    y = jnp.where(_active(sol, sz), y, 0.0)
+    _, (d_c, d_r) = jax.jvp(lambda q: _constraints(nlp, sz, sol.params, q), (p,), (dp,))
+    return _valid(sol) * (2.0 * jnp.dot(sol.residual, d_r) + jnp.dot(y, d_c))
+
+
 def tangent(nlp, sol, p, fac: Factors, dp) -> Tangent:
     """The :class:`Tangent` of ``sol`` along the parameter change ``dp`` (a pytree like
-    p), linear in dp. NaN everywhere where the solve did not converge (status other than
-    CONVERGED: there is no optimum to differentiate)."""
+    p), linear in dp; its objective from :func:`objective_tangent`. NaN everywhere where
+    the solve did not converge (status other than CONVERGED: there is no optimum to
+    differentiate)."""
     sz = sizes(nlp, p)
     _, (d_grad, d_c, d_r) = jax.jvp(lambda q: kkt_functions(nlp, sol, q), (p,), (dp,))
     vt, u, H = fac.vt, fac.u, fac.hessian
@@ -203,29 +220,18 @@ def tangent(nlp, sol, p, fac: Factors, dp) -> Tangent:
     # multipliers: C^T dy = -(d grad + H da), least squares over the active rows
     dy = fac.row_scale * (u @ (fac.s_inv * (vt @ (-d_grad - H @ da))))
     dr = fac.jr @ da + d_r
-    # the envelope theorem: dJ* = dL/dp . dp at fixed (a*, y), exact at a KKT point and
-    # independent of the accuracy of da (y of the inactive rows is not counted)
-    y = jnp.concatenate([_multipliers(sol), sol.multipliers_linear])
-    dJ = 2.0 * jnp.dot(sol.residual, d_r) + jnp.dot(jnp.where(fac.row_scale > 0, y, 0.0), d_c)
-    nan = jnp.where(sol.status == 0, 1.0, jnp.nan)
-    return Tangent(params=nan * da, objective=nan * dJ, residual=nan * dr,
-                   multipliers_eq=nan * dy[:sz.ne],
+    nan = _valid(sol)
+    return Tangent(params=nan * da, objective=objective_tangent(nlp, sol, p, dp),
+                   residual=nan * dr, multipliers_eq=nan * dy[:sz.ne],
                    multipliers_ineq=nan * dy[sz.ne:sz.ne + sz.ni],
                    multipliers_linear=nan * dy[sz.ne + sz.ni:])
 
 
 def objective_gradient(nlp, sol, p):
-    """dJ*/dp (a pytree like p) by the envelope theorem: the gradient in p of the
-    Lagrangian |r|^2 + y . c at (a*, y) fixed, y of the active rows only. Equal to the
-    gradient of ``solve(...).objective`` (whose tangent uses the same formula) for a
-    fraction of its cost: no Hessian, no factorisation. NaN where not CONVERGED."""
-    sz = sizes(nlp, p)
-    y = jnp.concatenate([_multipliers(sol), sol.multipliers_linear])
-    y = jnp.where(_active(sol, sz), y, 0.0)
-
-    def lagrangian(q):
-        c, r = _constraints(nlp, sz, sol.params, q)
-        return jnp.sum(r * r) + jnp.dot(y, c)
-
-    nan = jnp.where(sol.status == 0, 1.0, jnp.nan)
-    return jax.tree_util.tree_map(lambda g: nan * g, jax.grad(lagrangian)(p))
+    """dJ*/dp (a pytree like p) by the envelope theorem: the transpose of
+    :func:`objective_tangent`, the gradient in p of the Lagrangian |r|^2 + y . c at
+    (a*, y) fixed. Equal to the gradient of ``solve(...).objective`` for a fraction of
+    its cost: no Hessian, no factorisation. NaN where not CONVERGED."""
+    zero = jax.tree_util.tree_map(jnp.zeros_like, p)
+    return jax.linear_transpose(lambda dp: objective_tangent(nlp, sol, p, dp), zero)(
+        jnp.asarray(1.0))[0]

@@ -11,8 +11,8 @@ See docs/sweep.md and :mod:`jrider.sweep.sharding` (several GPUs, several hosts)
 """
 from jrider.sweep.batch import prepare_batch
 from jrider.sweep.core import SweepResult, member_angles, run_batch, sweep
-from jrider.sweep.gradients import gradients
 from jrider.sweep.designs import grid_weights, load_design, log_uniform_weights, simplex_weights
+from jrider.sweep.gradients import gradients
 from jrider.sweep.multistart import LocalOptimum, MultistartResult, cluster_optima, feasible_starts, multistart
 from jrider.sweep.refined import RefinedSweep, refine_sweep
 from jrider.sweep.schedules import PROCESSES_FROM, SCHEDULES, default_chunk, default_workers, resolve_schedule

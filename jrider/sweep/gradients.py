@@ -14,7 +14,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jrider.solver import objective_gradient
+from jrider.solver import _Structure, objective_gradient
+
+#: the compiled batched gradient, per (NLP structure, varied fields)
+_PROGRAMS: dict = {}
+
+
+def _program(nlp, axes, varied):
+    key = (_Structure(nlp), tuple(varied))
+    if key not in _PROGRAMS:
+        one = lambda sol, p: objective_gradient(nlp, sol, params=p)
+        _PROGRAMS[key] = jax.jit(jax.vmap(one, in_axes=(0, axes)))
+    return _PROGRAMS[key]
 
 
 def _in_axes(params, varied):
@@ -29,8 +40,7 @@ def gradients(problem, result, *, chunk: int = 256):
     ``chunk`` members (one compiled program)."""
     nlp = getattr(problem, "nlp", problem)
     axes = _in_axes(result.params, result.varied)
-    one = lambda sol, p: objective_gradient(nlp, sol, params=p)
-    fn = jax.jit(jax.vmap(one, in_axes=(0, axes)))
+    fn = _program(nlp, axes, result.varied)
     B = result.size
     parts = []
     for lo in range(0, B, chunk):
