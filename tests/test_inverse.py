@@ -4,8 +4,6 @@ weights is the target, the fit starts from unit weights)."""
 from __future__ import annotations
 
 import csv
-import json
-import os
 
 import jax
 import numpy as np
@@ -108,5 +106,5 @@ def test_identifiable_weight_ratios_are_recovered(recovered):
     ratio = lambda w: np.log(w[strong] / np.exp(np.mean(np.log(w[strong]))))
     err = np.abs(ratio(fit.weights) - ratio(TRUE))
     assert np.all(err < np.log(1.1)), (err, fit.leverage_deg)
-    # T_D, trebled in the target, barely moves the optimum: flagged, and not recovered
+    # T_E, trebled in the target, barely moves the optimum: flagged, and not recovered
     assert not fit.identifiable[6]
