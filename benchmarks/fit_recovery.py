@@ -4,7 +4,7 @@ known weights is the target (37 times over the period), and ``jrider.fit_weights
 the weights from unit weights.
 
     python benchmarks/fit_recovery.py
-    python benchmarks/fit_recovery.py --steps 60 --json out.json
+    python benchmarks/fit_recovery.py --steps 30 --json out.json
 
 Prints, weight by weight, the target's and the fitted ratio (each weight over the
 geometric mean of the identifiable ones), the leverage (RMS angle change of a 10 %
@@ -67,7 +67,7 @@ def table(r) -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--steps", type=int, default=40)
+    ap.add_argument("--steps", type=int, default=60)
     ap.add_argument("--json", default=None, help="results file (default benchmarks/results/fit_recovery.json)")
     args = ap.parse_args(argv)
     return print_and_save(run(args.steps), table, args.json)

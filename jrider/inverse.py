@@ -148,8 +148,8 @@ class _Model(NamedTuple):
 
 
 def _model(problem, target: Target, w0, options) -> _Model:
-    import jrider
     from jrider.problem.parameterisation import boundary_values
+    from jrider.solver import solve
     maps = problem.spec.design_matrices(target.times)
     goal = jnp.asarray(target.angles)
 
@@ -158,7 +158,7 @@ def _model(problem, target: Target, w0, options) -> _Model:
 
     def errors(u, x0):
         p = problem.params.replace(weights=weights(u))
-        sol = jrider.solve(problem, params=p, x0=x0, options=options)
+        sol = solve(problem.nlp, params=p, x0=x0, options=options)
         b = boundary_values(p.posture, p.rate, p.acceleration)
         return jnp.ravel(maps[0](sol.params, b) - goal), sol
 

@@ -1,6 +1,6 @@
 """Inverse optimal control (jrider.fit_weights, jrider fit): bad input refused before any
-solve; recovery of known weights on the 10-parameter trot (its optimum with known
-weights is the target, the fit starts from unit weights)."""
+solve, by the library and by the command. (The recovery of known weights is in
+test_sensitivity.py, which shares the 10-parameter trot's compiled programs.)"""
 from __future__ import annotations
 
 import csv
@@ -12,15 +12,11 @@ import pytest
 import jrider
 from jrider import Conditions
 from jrider.cli import main
-from jrider.inverse import Target, check_target, target_from_csv, target_from_solution
+from jrider.inverse import Target, check_target, target_from_csv
 
 assert jax.config.jax_enable_x64
 
 FREE = Conditions(seat=False, stirrup="off", rein=False, gaze=False)
-#: the weights the target was made with: the thesis' unit weights, four of them changed
-TRUE = np.ones(12)
-TRUE[[3, 4, 6, 10]] = [4.0, 0.25, 3.0, 0.5]
-
 
 @pytest.fixture(scope="module")
 def ten():
@@ -75,36 +71,3 @@ def test_cli_fit_refuses_bad_input_and_writes_nothing(tmp_path):
     assert main(["fit", str(tmp_path / "late.csv"), "--out", str(out), "--formulation", "thesis",
                  "--limits", "grid"]) == 2
     assert not out.exists()
-
-
-@pytest.fixture(scope="module")
-def recovered(ten):
-    truth = jrider.solve(ten, params=ten.params.replace(weights=TRUE))
-    assert truth.status_name == "CONVERGED"
-    target = target_from_solution(ten, truth.params, times=np.linspace(0.0, 1.2, 37))
-    start = jrider.solve(ten)
-    return target, start, jrider.fit_weights(ten, target, max_steps=40)
-
-
-def test_the_fit_reproduces_the_target_it_was_made_from(ten, recovered):
-    target, start, fit = recovered
-    angles = np.asarray(ten.evaluate(start.params, times=target.times).theta)
-    before = np.degrees(np.sqrt(np.mean((angles - target.angles) ** 2)))
-    assert fit.solution.status_name == "CONVERGED"
-    assert fit.history[0] == pytest.approx(before, rel=1e-6)
-    assert fit.rms_deg < 0.01 * before, (fit.rms_deg, before, fit.message)
-    assert fit.rms_deg < 0.02
-    assert all(b <= a * (1 + 1e-12) for a, b in zip(fit.history, fit.history[1:]))
-
-
-def test_identifiable_weight_ratios_are_recovered(recovered):
-    """Among the weights with a leverage over 0.1 deg per 10 %, the ratios are those of
-    the target's weights within 10 %; a weight with no leverage is not identified."""
-    _, _, fit = recovered
-    strong = fit.leverage_deg > 0.1
-    assert strong.sum() >= 4, fit.leverage_deg
-    ratio = lambda w: np.log(w[strong] / np.exp(np.mean(np.log(w[strong]))))
-    err = np.abs(ratio(fit.weights) - ratio(TRUE))
-    assert np.all(err < np.log(1.1)), (err, fit.leverage_deg)
-    # T_E, trebled in the target, barely moves the optimum: flagged, and not recovered
-    assert not fit.identifiable[6]

@@ -1,8 +1,8 @@
 """Derivatives of the rider's optimum: da*/dθ through jrider.solve against central
 differences of warm-started re-solves at 10 and 50 parameters (a weight, a link mass, a
 saddle coefficient, an active torque limit); the envelope theorem dJ*/dw_i = c_i(a*);
-objective_gradient against the derivative through the solve; the named report and the
-CLI's sensitivities.json.
+objective_gradient against the derivative through the solve; the named report; the
+recovery of known weights by fit_weights (inverse optimal control).
 
 The solves use tight tolerances: the derivative is that of the point found, and at the
 default tolerances (1e-8) the re-solves' differences agree with it only to ~3e-4 on
@@ -20,6 +20,7 @@ import pytest
 
 import jrider
 from jrider import Conditions
+from jrider.inverse import target_from_solution
 from jrider.solver import SolverOptions
 
 assert jax.config.jax_enable_x64
@@ -85,12 +86,18 @@ def _case(problem) -> Case:
 
 
 @pytest.fixture(scope="module")
-def ten():
+def free10():
     """10 parameters: the thesis' 4 pieces without the position conditions (with them
-    no 10-parameter trot is feasible), joint A's torque limit lowered to 97 % of its
-    peak there so that it is active."""
+    no 10-parameter trot is feasible)."""
     free = Conditions(seat=False, stirrup="off", rein=False, gaze=False)
-    base = jrider.sitting_trot(formulation="thesis", limits="grid", conditions=free)
+    return jrider.sitting_trot(formulation="thesis", limits="grid", conditions=free)
+
+
+@pytest.fixture(scope="module")
+def ten(free10):
+    """The 10-parameter trot with joint A's torque limit lowered to 97 % of its peak
+    there, so that it is active."""
+    base = free10
     sol = jrider.solve(base, options=TIGHT)
     peak = np.abs(np.asarray(base.evaluate(sol.params, times=base.grid).torques)).max(axis=0)
     limits = np.asarray(base.params.torque_limits).copy()
@@ -161,3 +168,43 @@ def test_sensitivity_report_names_the_body_and_the_active_limits(fifty):
     assert by_name[("torque limit", "CS1")].derivative == 0
     assert sens.degeneracy["degenerate"] is False
     json.dumps(sens.to_dict(), allow_nan=False)
+
+
+#: the weights the inverse problem's target was made with: unit weights, four changed
+TRUE = np.ones(12)
+TRUE[[3, 4, 6, 10]] = [4.0, 0.25, 3.0, 0.5]
+
+
+@pytest.fixture(scope="module")
+def recovered(free10):
+    """Inverse optimal control: the optimum with known weights is the target, the fit
+    starts from unit weights (the solves with the same options as above: the same
+    compiled programs)."""
+    truth = jrider.solve(free10, params=free10.params.replace(weights=TRUE), options=TIGHT)
+    assert truth.status_name == "CONVERGED"
+    target = target_from_solution(free10, truth.params, times=np.linspace(0.0, 1.2, 37))
+    start = jrider.solve(free10, options=TIGHT)
+    return target, start, jrider.fit_weights(free10, target, max_steps=60, options=TIGHT)
+
+
+def test_the_fit_reproduces_the_target_it_was_made_from(free10, recovered):
+    target, start, fit = recovered
+    angles = np.asarray(free10.evaluate(start.params, times=target.times).theta)
+    before = np.degrees(np.sqrt(np.mean((angles - target.angles) ** 2)))
+    assert fit.solution.status_name == "CONVERGED"
+    assert fit.history[0] == pytest.approx(before, rel=1e-6)
+    assert fit.rms_deg < 1e-3, (fit.rms_deg, before, fit.message)
+    assert all(b <= a * (1 + 1e-12) for a, b in zip(fit.history, fit.history[1:]))
+
+
+def test_identifiable_weight_ratios_are_recovered(recovered):
+    """Among the weights with a leverage over 0.1 deg per 10 %, the ratios are those of
+    the target's weights within 10 %; a weight with no leverage is not identified."""
+    _, _, fit = recovered
+    strong = fit.leverage_deg > 0.1
+    assert strong.sum() >= 4, fit.leverage_deg
+    ratio = lambda w: np.log(w[strong] / np.exp(np.mean(np.log(w[strong]))))
+    err = np.abs(ratio(fit.weights) - ratio(TRUE))
+    assert np.all(err < np.log(1.1)), (err, fit.leverage_deg)
+    # T_E, trebled in the target, barely moves the optimum: flagged, and not recovered
+    assert not fit.identifiable[6]
