@@ -1,8 +1,9 @@
-"""Derivatives of the rider's optimum: da*/dθ through jrider.solve against central
-differences of warm-started re-solves at 10 and 50 parameters (a weight, a link mass, a
-saddle coefficient, an active torque limit); the envelope theorem dJ*/dw_i = c_i(a*);
-objective_gradient against the derivative through the solve; the named report; the
-recovery of known weights by fit_weights (inverse optimal control).
+"""Derivatives of the rider's optimum at 10 parameters: da*/dθ through jrider.solve
+against central differences of warm-started re-solves (a weight, a link mass, a saddle
+coefficient, an active torque limit); objective_gradient against the derivative through
+the solve; the recovery of known weights by fit_weights (inverse optimal control; slow:
+benchmarks/fit_recovery.py measures it). The 50-parameter checks, the envelope theorem
+and the named report are in test_sensitivity_50.py.
 
 The solves use tight tolerances: the derivative is that of the point found, and at the
 default tolerances (1e-8) the re-solves' differences agree with it only to ~3e-4 on
@@ -10,7 +11,6 @@ these ill-conditioned problems. About a minute of compilation per problem."""
 from __future__ import annotations
 
 import dataclasses
-import json
 from typing import NamedTuple
 
 import jax
@@ -105,13 +105,6 @@ def ten(free10):
     return _case(base.with_params(torque_limits=limits))
 
 
-@pytest.fixture(scope="module")
-def fifty():
-    """50 parameters: the thesis trot at 8 pieces, its limits on the grid (joint A's
-    torque limit is active)."""
-    return _case(jrider.sitting_trot(formulation="thesis", n_pieces=8, limits="grid"))
-
-
 def _check_directions(case: Case, rtol):
     problem, sol, p = case.problem, case.solution, case.problem.params
     for k, name in enumerate(list(case.directions)[:4]):
@@ -131,43 +124,12 @@ def test_derivatives_at_10_parameters_equal_central_differences(ten):
     _check_directions(ten, rtol=1e-4)
 
 
-def test_derivatives_at_50_parameters_equal_central_differences(fifty):
-    _check_directions(fifty, rtol=1e-4)
-
-
-def test_envelope_theorem_on_the_weights(fifty):
-    """J = sum_i w_i c_i(a) and no constraint depends on w: dJ*/dw_i = c_i(a*)."""
-    problem, sol, p = fifty.problem, fifty.solution, fifty.problem.params
-    raw = problem.cost_terms(sol.params, p.replace(weights=jnp.ones(12)))
-    np.testing.assert_allclose(fifty.jac_objective[4:], raw, rtol=1e-10)
-    env = jrider.objective_gradient(problem, sol)
-    np.testing.assert_allclose(env.weights, raw, rtol=1e-10)
-
-
 def test_objective_gradient_equals_the_derivative_through_the_solve(ten):
     env = jrider.objective_gradient(ten.problem, ten.solution)
     for k, d in enumerate(ten.directions.values()):
         along = sum(jnp.sum(a * b) for a, b in zip(jax.tree_util.tree_leaves(env),
                                                     jax.tree_util.tree_leaves(d)))
         assert float(along) == pytest.approx(float(ten.jac_objective[k]), rel=1e-9, abs=1e-9)
-
-
-def test_sensitivity_report_names_the_body_and_the_active_limits(fifty):
-    problem, sol = fifty.problem, fifty.solution
-    sens = jrider.sensitivity(problem, sol)
-    by_name = {(e.group, e.name): e for e in sens.parameters + sens.limits}
-    env = jrider.objective_gradient(problem, sol)
-    trunk = by_name[("mass", "trunk")]
-    assert trunk.unit == "kg" and trunk.derivative == pytest.approx(float(env.model.mass[TRUNK]))
-    assert trunk.elasticity == pytest.approx(trunk.value * trunk.derivative / sens.objective)
-    # the weights' elasticities are the terms' shares of J*
-    shares = sum(e.elasticity for e in sens.parameters if e.group == "weight")
-    assert shares == pytest.approx(1.0, rel=1e-9)
-    # joint A's torque limit holds J* up: raising it lowers J*; an inactive one is free
-    assert by_name[("torque limit", "A")].derivative < 0
-    assert by_name[("torque limit", "CS1")].derivative == 0
-    assert sens.degeneracy["degenerate"] is False
-    json.dumps(sens.to_dict(), allow_nan=False)
 
 
 #: the weights the inverse problem's target was made with: unit weights, four changed
@@ -187,6 +149,7 @@ def recovered(free10):
     return target, start, jrider.fit_weights(free10, target, max_steps=60, options=TIGHT)
 
 
+@pytest.mark.slow
 def test_the_fit_reproduces_the_target_it_was_made_from(free10, recovered):
     target, start, fit = recovered
     angles = np.asarray(free10.evaluate(start.params, times=target.times).theta)
@@ -197,6 +160,7 @@ def test_the_fit_reproduces_the_target_it_was_made_from(free10, recovered):
     assert all(b <= a * (1 + 1e-12) for a, b in zip(fit.history, fit.history[1:]))
 
 
+@pytest.mark.slow
 def test_identifiable_weight_ratios_are_recovered(recovered):
     """Among the weights with a leverage over 0.1 deg per 10 %, the ratios are those of
     the target's weights within 10 %; a weight with no leverage is not identified."""
