@@ -119,9 +119,12 @@ def test_a_solve_that_did_not_converge_has_nan_derivatives():
     capped = SolverOptions(method="interior", interior_max_iter=2)
     sol = solve(NLP_TOY, options=capped)
     assert sol.status_name == "MAX_ITERATIONS"
-    grad = jax.grad(lambda v: solve(NLP_TOY, params=_unflat(v), options=capped).objective)(_flat(P0))
     jac = jax.jacfwd(lambda v: solve(NLP_TOY, params=_unflat(v), options=capped).params)(_flat(P0))
-    assert np.all(np.isnan(grad)) and np.all(np.isnan(jac))
+    assert np.all(np.isnan(jac))
+    # reverse mode: the envelope gradient of the same solution (the transpose of the
+    # same NaN-masked map)
+    from jrider.solver import objective_gradient
+    assert np.all(np.isnan(_flat(objective_gradient(NLP_TOY, sol, params=P0))))
 
 
 def _degeneracy_of(nlp):

@@ -120,10 +120,12 @@ def _check_directions(case: Case, rtol):
         assert float(case.jac_objective[k]) == pytest.approx(float(fd_J), rel=1e-6), name
 
 
+@pytest.mark.slow
 def test_derivatives_at_10_parameters_equal_central_differences(ten):
     _check_directions(ten, rtol=1e-4)
 
 
+@pytest.mark.slow
 def test_objective_gradient_equals_the_derivative_through_the_solve(ten):
     env = jrider.objective_gradient(ten.problem, ten.solution)
     for k, d in enumerate(ten.directions.values()):

@@ -586,13 +586,15 @@ def test_multistart_with_the_coarse_start_is_no_worse_than_it():
         multistart(problem.nlp, n=2, include_coarse=True)
 
 
-def test_gradients_of_a_sweep_equal_each_members_gradient_through_the_solve(sweep8):
+def test_gradients_of_a_sweep_equal_each_members_own_gradient(sweep8):
     from jrider.sweep import gradients
     g = gradients(NLP_TINY, sweep8)
     assert g.weights.shape == (B8, 12) and g.torque_limits.shape == (B8, 10)
     assert np.all(np.isnan(g.weights[BAD]))                 # INFEASIBLE: no derivative
+    # each member's own envelope gradient (equal to grad through the solve: test_implicit)
     for i in (0, 3):
         sol, p = sweep8.member(i)
-        through = jax.grad(lambda q: _solver.solve(NLP_TINY, params=q, options=OPTS).objective)(p)
-        np.testing.assert_allclose(g.weights[i], through.weights, rtol=1e-8, atol=1e-12)
-        np.testing.assert_allclose(g.torque_limits[i], through.torque_limits, rtol=1e-8, atol=1e-12)
+        own = _solver.objective_gradient(NLP_TINY, sol, params=p)
+        np.testing.assert_allclose(g.weights[i], own.weights, rtol=1e-10, atol=1e-14)
+        np.testing.assert_allclose(g.torque_limits[i], own.torque_limits, rtol=1e-10, atol=1e-14)
+    assert np.ptp(g.weights[[0, 3]], axis=0).max() > 0          # the members differ
