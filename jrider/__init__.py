@@ -6,6 +6,7 @@ from jrider import (
     sweep,  # callable module: jrider.sweep(problem, ...)
 )
 from jrider import solver as _solver
+from jrider._version import __version__
 from jrider.inverse import Target, WeightFit, fit_weights
 from jrider.physics import (
     BaseState,
@@ -52,7 +53,6 @@ def solve(problem, *, x0=None, params=None, options=None) -> Solution:
         params = problem.params
     return _solver.solve(nlp, x0=x0, params=params, options=options)
 
-__version__ = "0.1.0"
 __all__ = [
     "BaseState", "NLP", "RiderModel", "default_model", "make_model", "forward_kinematics",
     "rider_com_offset", "foot_com_offset", "DynamicsResult", "inverse_dynamics", "rnea",

@@ -43,7 +43,7 @@ def runs(tmp_path_factory):
     mp.setenv("JRIDER_CACHE_DIR", str(root / "xla"))
     out = {"cache": root / "xla"}
     # the trot on the default limits (every instant, refined), the stop on the thesis' grid
-    for case, extra in (("trot", ["--no-animation"]), ("stop", ["--limits", "grid", "--sensitivities"])):
+    for case, extra in (("trot", ["--no-animation"]), ("stop", ["--limits", "grid"])):
         folder = root / case
         rc = main([case, *CHEAP, *extra, "--out", str(folder)])
         out[case] = (rc, folder)
@@ -77,7 +77,7 @@ def test_case_writes_every_file(runs, case):
     assert set(SUMMARY_KEYS) <= set(s)
     expected = {"summary.json", "trajectory.csv", *FIGURES}
     if case == "stop":
-        expected |= {"animation.gif", "sensitivities.json", "sensitivities.png"}
+        expected |= {"animation.gif"}
     assert expected <= set(os.listdir(folder)) and set(s["files"]) == set(os.listdir(folder))
     for f in FIGURES:
         assert _png(folder / f), f
@@ -119,13 +119,6 @@ def test_case_writes_every_file(runs, case):
     for k in ("first_solve_s", "compile_s", "solve_s", "total_s"):
         assert s["timings"][k] >= 0
     assert isinstance(s["verdict"]["text"], str) and len(s["verdict"]["text"]) > 40
-    if case == "stop":
-        sens = json.loads((folder / "sensitivities.json").read_text())
-        assert sens["status"] == s["solver"]["status"] and sens["objective"] == pytest.approx(s["J"])
-        names = {(e["group"], e["name"]) for e in sens["parameters"]}
-        assert ("mass", "trunk") in names and ("load", "stirrup") in names
-        assert {e["group"] for e in sens["limits"]} == {"torque limit", "angle limit", "band"}
-        assert _png(folder / "sensitivities.png")
     # trajectory.csv: 37 frames of 1.2 s at 30 fps, plus the header.
     rows = list(csv.reader(open(folder / "trajectory.csv")))
     assert rows[0] == trajectory_columns() and len(rows) == 38
@@ -237,7 +230,7 @@ def test_help_of_the_module_and_subcommands(capsys):
         text = capsys.readouterr().out
         for opt in ("--weights", "--pieces", "--degree", "--grid", "--posture-deg", "--saddle",
                     "--markers", "--no-loads", "--gpu", "--cpu", "--starts", "--max-outer",
-                    "--quiet", "--out", "--force", "--no-animation"):
+                    "--quiet", "--out", "--force", "--no-animation", "--sensitivities"):
             assert opt in text, (case, opt)
 
 

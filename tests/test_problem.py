@@ -58,7 +58,11 @@ def _fd_check(f, a, h=1e-6, rtol=1e-6):
     np.testing.assert_allclose(J, Jr, rtol=1e-10, atol=1e-10 * scale)
 
 
+@pytest.mark.slow
 def test_gradients_match_finite_differences(trot8):
+    # (the default run checks the riding problem's derivatives against central
+    # differences in test_conditions.py, and these functions' structured derivatives
+    # against JAX's below)
     rng = np.random.default_rng(1)
     a = jnp.asarray(rng.normal(size=50) * 0.2)
     p = trot8.params

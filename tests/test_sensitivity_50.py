@@ -53,3 +53,21 @@ def test_sensitivity_report_names_the_body_and_the_active_limits(fifty):
     assert by_name[("torque limit", "CS1")].derivative == 0
     assert sens.degeneracy["degenerate"] is False
     json.dumps(sens.to_dict(), allow_nan=False)
+
+
+def test_the_commands_sensitivities_files(fifty, tmp_path):
+    """What jrider trot|stop --sensitivities writes (jrider.cli.solve.write_sensitivities):
+    sensitivities.json, the report of the solution, and its figure."""
+    import argparse
+
+    from jrider.cli.solve import write_sensitivities
+    problem, sol = fifty.problem, fifty.solution
+    said = []
+    files = write_sensitivities(str(tmp_path), problem, sol, argparse.Namespace(no_figures=False), said.append)
+    assert files == ["sensitivities.json", "sensitivities.png"] and said
+    sens = json.loads((tmp_path / "sensitivities.json").read_text())
+    assert sens["status"] == sol.status_name and sens["objective"] == pytest.approx(float(sol.objective))
+    names = {(e["group"], e["name"]) for e in sens["parameters"]}
+    assert ("mass", "trunk") in names and ("load", "stirrup") in names
+    assert {"torque limit", "angle limit"} <= {e["group"] for e in sens["limits"]}
+    assert (tmp_path / "sensitivities.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

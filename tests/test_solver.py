@@ -381,7 +381,8 @@ def test_vmap_over_params_equals_separate_solves(method):
     assert all(n == "CONVERGED" for n in batched.status_name)
 
 
-@METHODS
+# (the augmented Lagrangian's vmap: the sweep's refill slots, test_sweep.py; here slow)
+@pytest.mark.parametrize("method", ["interior", pytest.param("augmented_lagrangian", marks=pytest.mark.slow)])
 def test_vmap_over_starts_and_jit(method):
     starts = jnp.array([[1.0, 5.0, 5.0, 1.0], [2.0, 2.0, 2.0, 2.0], [4.0, 4.0, 1.0, 2.0]])
     f = jax.jit(jax.vmap(lambda x0: solve(HS071, x0=x0, options=_tight(method))))
@@ -429,7 +430,7 @@ def _slsqp(nlp, x0):
 
 # the interior point needs its restoration phase on this one (without it, it stalls after
 # 6 iterations); with it, it converges to the same optimum as the augmented Lagrangian
-@pytest.mark.parametrize("method", ["auto", "augmented_lagrangian"])
+@pytest.mark.parametrize("method", ["auto", pytest.param("augmented_lagrangian", marks=pytest.mark.slow)])
 def test_against_slsqp_random_nonconvex(method):
     nlp = _random_problem()
     sol = solve(nlp, x0=jnp.zeros(10), options=SolverOptions(method=method))

@@ -202,6 +202,7 @@ def test_trot_np12_interior_point_restores_feasibility_and_converges(trot12):
     assert int(sol.inner_iterations) > 101        # it did get past the old failure point
 
 
+@pytest.mark.slow
 def test_trot_np12_from_the_coarse_start_converges_lower_in_fewer_iterations(trot12):
     # jrider.coarse_start: the thesis' 4-piece problem (INFEASIBLE: no point meets every
     # limit) solved and its least-violation angles projected onto 12 pieces, exactly, as
@@ -223,6 +224,21 @@ def test_trot_np12_from_the_coarse_start_converges_lower_in_fewer_iterations(tro
     assert stat <= 1e-8 and feas <= 1e-8 and comp <= 1e-8, (stat, feas, comp)
     assert float(sol.objective) < float(sol0.objective), (float(sol.objective), float(sol0.objective))
     assert int(sol.inner_iterations) < int(sol0.inner_iterations)
+
+
+def test_coarse_start_projects_the_4_piece_solution_exactly(trot8):
+    # (what the slow test above solves from: 4 pieces nest in 8, so the 8-piece start
+    # has the 4-piece solution's angles exactly, boundary values included)
+    problem, _ = trot8
+    start = jrider.coarse_start(problem)
+    assert start.problem.n_params == 10 and start.params.shape == (problem.n_params,)
+    assert start.solution.status_name in ("INFEASIBLE", "CONVERGED")
+    t = np.linspace(problem.t0, problem.tf, 97)
+    b = jrider.boundary_values(problem.params.posture, problem.params.rate,
+                               problem.params.acceleration)
+    np.testing.assert_allclose(problem.spec.evaluate(start.params, b, t),
+                               start.problem.spec.evaluate(start.solution.params, b, t),
+                               rtol=0, atol=1e-12)
 
 
 def test_coarse_start_checks_its_arguments(trot8):

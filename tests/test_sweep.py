@@ -243,11 +243,12 @@ def test_queue_is_the_cpu_default_and_equals_its_other_widths(sweep8, al8):
 
 def test_processes_equal_the_queue_and_keep_their_workers(sweep8):
     """schedule="processes": worker processes pinned to cores, each running the program
-    compiled here (the 10-parameter trot). The same numbers as the queue's threads (one
+    compiled here (the tiny NLP's). The same numbers as the queue's threads (one
     executable), bit for bit; progress sees each member once; the next call reuses the
     workers, and a dead worker is replaced; a worker's failure comes back with its
-    traceback; "auto" picks processes from PROCESSES_FROM members. A program XLA cannot
-    serialise (the tiny NLP's, on this jaxlib) runs in threads, with a warning."""
+    traceback; "auto" picks processes from PROCESSES_FROM members. An executable that has
+    already run in this process (sweep8's, in threads) was serialised when it was
+    compiled, so worker processes load it too."""
     from jrider.sweep import PROCESSES_FROM, batch_mesh, default_workers, processes, resolve_schedule
     if not processes.available():
         pytest.skip("no sched_setaffinity on this platform")
@@ -257,7 +258,7 @@ def test_processes_equal_the_queue_and_keep_their_workers(sweep8):
     assert resolve_schedule("auto", None, mesh, PROCESSES_FROM - 1) == "queue"
     assert resolve_schedule("auto", 4, mesh, PROCESSES_FROM) == "refill"
     processes.shutdown()
-    trot = jrider.sitting_trot(formulation="thesis", n_pieces=4, limits="grid")
+    trot = NLP_TINY
     W3 = log_uniform_weights(3, low=0.1, high=10.0, seed=0)
     ref = sweep(trot, weights=W3, schedule="queue", chunk=1)
     seen = []
@@ -294,10 +295,7 @@ def test_processes_equal_the_queue_and_keep_their_workers(sweep8):
         tiny = sweep(NLP_TINY, weights=W8, overrides={"torque_limits": TL8},
                      schedule="processes", chunk=2)
     np.testing.assert_array_equal(tiny.solution.params, sweep8.solution.params)
-    if tiny.schedule == "queue":
-        assert any("cannot be loaded by worker processes" in str(c.message) for c in caught)
-    else:
-        assert tiny.schedule == "processes"
+    assert tiny.schedule == "processes" and not caught, [str(c.message) for c in caught]
     processes.shutdown()
 
 
@@ -472,7 +470,7 @@ def test_cli_sweep_trot(tmp_path):
     r = subprocess.run([sys.executable, "-m", "jrider", "sweep", "--n", "4", "--pieces", "4",
                         "--out", str(out)], capture_output=True, text=True, timeout=1800)
     assert r.returncode == 0, r.stderr[-2000:]
-    assert "4/4 members" in r.stderr
+    assert "4 weightings" in r.stderr and "wrote" in r.stderr   # no bar: stderr is a pipe
     for f in ("sweep.npz", "sweep.csv", "summary.json", "pareto.png", "angles.png"):
         assert (out / f).exists(), f
     s = json.loads((out / "summary.json").read_text())

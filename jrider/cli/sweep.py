@@ -9,8 +9,15 @@ load) and angles.png (median and 10-90 % band of each joint angle over the perio
 the feasible members). With --exchange, members are then solved again from another
 member's solution where that is lower under their weights (sweep(..., exchange=...));
 the csv's donor column names it (-1: the member's own solve) and first_objective is the
-objective before. Progress on stderr as members finish. Exit code 0 when the sweep ran
-(members may still be infeasible: see summary.json), 2 on bad input.
+objective before.
+
+The members are kept in --out/members as they finish (shards of --store-every members):
+a sweep killed part-way keeps them, and the same command with --resume solves only the
+others (summary.json: resumed, solved). Ctrl-C stops it cleanly (exit code 130). With
+--scheduler ADDRESS the members run on an existing Dask cluster, with --dask-workers N
+on a local one of N worker processes. A progress bar (rate, ETA) shows on stderr when it
+is a terminal (not with --quiet). Exit code 0 when the sweep ran (members may still be
+infeasible: see summary.json), 2 on bad input, 130 when interrupted.
 
 The effort of the Pareto figure is sum_i w0_i int T_i^2 dt with w0 the *base* weights
 (unit by default, --base normalised for the 1/limit^2 weighting), the same for every
@@ -31,6 +38,10 @@ import numpy as np
 from jrider.cli.common import COARSE_PIECES, UsageError, resolve_start, use_cache, use_cpu_devices
 
 OUTPUTS = ("sweep.npz", "sweep.csv", "summary.json", "pareto.png", "angles.png")
+#: the folder in --out that keeps the members as they finish (jrider.sweep.store)
+STORE = "members"
+#: exit code of a sweep stopped by Ctrl-C (128 + SIGINT)
+INTERRUPTED = 130
 
 
 def register(subparsers) -> argparse.ArgumentParser:
@@ -79,6 +90,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-cache", action="store_true",
                    help="do not keep compiled programs on disk (default: $JRIDER_CACHE_DIR, "
                         "else ~/.cache/jrider/xla)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the sweep whose members --out/members keeps (one killed or "
+                        "stopped part-way): solve only the members missing there; refused if "
+                        "they were written for another design, problem or solver options")
+    p.add_argument("--store-every", type=int, default=None, metavar="N",
+                   help="members per shard written to --out/members as they finish (default "
+                        "64, or 8 per worker thread of a Dask cluster)")
+    engine = p.add_mutually_exclusive_group()
+    engine.add_argument("--scheduler", metavar="ADDRESS",
+                        help="run the members on the Dask cluster of this scheduler "
+                             "(e.g. tcp://10.0.0.5:8786; needs jrider[dask])")
+    engine.add_argument("--dask-workers", type=int, metavar="N",
+                        help="start a local Dask cluster of N worker processes and run the "
+                             "members on it (needs jrider[dask])")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress bar (it shows only when stderr is a terminal)")
 
 
 def _log(msg: str) -> None:
@@ -103,9 +130,10 @@ def _weights(args, base) -> np.ndarray:
 def run(args) -> int:
     """Run the subcommand from parsed arguments; returns the exit code."""
     out = args.out
-    existing = [f for f in OUTPUTS if os.path.exists(os.path.join(out, f))]
-    if existing and not args.force:
-        _log(f"jrider sweep: {out} already holds {', '.join(existing)}; use --force to overwrite")
+    existing = [f for f in (*OUTPUTS, STORE) if os.path.exists(os.path.join(out, f))]
+    if existing and not (args.force or args.resume):
+        _log(f"jrider sweep: {out} already holds {', '.join(existing)}; use --force to overwrite "
+             f"or --resume to continue the sweep")
         return 2
     import jrider
     from jrider.problem.core import normalised_weights
@@ -122,6 +150,12 @@ def run(args) -> int:
             raise ValueError("--pieces must be >= 1")
         if args.exchange < 0:
             raise ValueError(f"--exchange must be >= 0 rounds, got {args.exchange}")
+        if args.resume and args.force:
+            raise ValueError("--resume continues the sweep in --out, --force starts it again: not both")
+        if args.store_every is not None and args.store_every < 1:
+            raise ValueError(f"--store-every must be >= 1 member, got {args.store_every}")
+        if args.chunk is not None and (args.scheduler or args.dask_workers is not None):
+            raise ValueError("--chunk is not an option of a Dask sweep (the workers decide)")
         start = resolve_start(args.start, args.problem, args.pieces)
         base = normalised_weights() if args.base == "normalised" else np.ones(12)
         W = _weights(args, base)
@@ -130,9 +164,46 @@ def run(args) -> int:
         return 2
     try:
         use_cache(args)
-    except UsageError as e:
+        client = _client(args)
+    except (UsageError, ValueError, OSError, ImportError) as e:
         _log(f"jrider sweep: {e}")
         return 2
+    try:
+        return _run_sweep(args, jrider, sweep, SolverOptions, W, base, start, client)
+    finally:
+        _close(client, args)
+
+
+def _client(args):
+    """The Dask client of --scheduler or --dask-workers, or None (this machine)."""
+    if not (args.scheduler or args.dask_workers is not None):
+        return None
+    from jrider.sweep import cluster
+    if args.scheduler:
+        return cluster.connect(args.scheduler)
+    return cluster.local_cluster(args.dask_workers)
+
+
+def _close(client, args) -> None:
+    if client is None:
+        return
+    cl = client.cluster if args.dask_workers is not None else None
+    client.close()
+    if cl is not None:
+        cl.close()
+
+
+def _engine(args, client) -> dict:
+    if client is None:
+        return {"kind": "local"}
+    from jrider.sweep import cluster
+    kind = "dask" if args.scheduler else "dask-local"
+    return {"kind": kind, "scheduler": client.scheduler.address,
+            "worker_threads": cluster.worker_threads(client)}
+
+
+def _run_sweep(args, jrider, sweep, SolverOptions, W, base, start, client) -> int:
+    out = args.out
     make = jrider.sitting_trot if args.problem == "trot" else jrider.sudden_stop
     # the thesis' problem with limits at the knots: the refinement of jrider.refine is per
     # solve, not per member of a sweep
@@ -140,29 +211,86 @@ def run(args) -> int:
     opts = SolverOptions() if args.max_outer is None else SolverOptions(max_outer=args.max_outer)
     _log(f"jrider sweep: {W.shape[0]} weightings of the {problem.name}, {problem.n_params} parameters"
          + (f", each started from its {COARSE_PIECES}-piece solution (a sweep of those first)"
-            if start == "coarse" else ""))
+            if start == "coarse" else "")
+         + ("" if client is None else f", on the Dask cluster at {client.scheduler.address}"))
+    store = os.path.join(out, STORE)
+    if args.force and os.path.isdir(store):
+        import shutil
+        shutil.rmtree(store)            # --force: the earlier sweep's members go too
     t0 = time.perf_counter()
-
-    def progress(done, total, seconds):
-        _log(f"  {done}/{total} members  ({seconds:.2f} s since the last report, {time.perf_counter() - t0:.1f} s total)")
-
+    bar = _progress_bar(args)
     try:
-        res = sweep(problem, weights=W, chunk=args.chunk, options=opts, progress=progress,
-                    x0="coarse" if start == "coarse" else None, exchange=args.exchange)
+        res = sweep(problem, weights=W, chunk=args.chunk, options=opts, progress=bar,
+                    x0="coarse" if start == "coarse" else None, exchange=args.exchange,
+                    client=client, store=store, resume=args.resume, store_every=args.store_every)
+    except KeyboardInterrupt:
+        bar.close()
+        kept = _kept(store)
+        _log(f"jrider sweep: interrupted; {out}/{STORE} keeps {kept} of {W.shape[0]} members: "
+             f"run the same command with --resume to continue")
+        return INTERRUPTED
     except ValueError as e:
+        bar.close()
         _log(f"jrider sweep: {e}")
         return 2
-    os.makedirs(out, exist_ok=True)
+    bar.close()
     summary = write_results(problem, res, out, base=base, figures=not args.no_figures)
     summary["wall_seconds"] = time.perf_counter() - t0
+    summary["resumed"] = int(res.resumed)
+    summary["solved"] = int(res.size - res.resumed)
+    summary["store"] = STORE
+    summary["engine"] = dict(_engine(args, client), reruns=int(res.reruns))
     with open(os.path.join(out, "summary.json"), "w") as fh:
         json.dump(summary, fh, indent=2)
     if res.exchange is not None:
         _log(f"jrider sweep: the exchange lowered {res.exchange.n_improved} members "
              f"(re-solved per round: {res.exchange.tried.tolist()}, kept: {res.exchange.accepted.tolist()})")
+    if args.resume:
+        _log(f"jrider sweep: resumed: kept {res.resumed} members from {out}/{STORE}, solved "
+             f"{res.size - res.resumed}")
+    if res.reruns:
+        _log(f"jrider sweep: {res.reruns} tasks ran again after their Dask worker was lost")
     _log(f"jrider sweep: {summary['status_counts']}; {summary['n_feasible']} feasible; "
          f"compile {summary['compile_seconds']:.1f} s, solve {summary['solve_seconds']:.1f} s; wrote {out}/")
     return 0
+
+
+def _kept(store: str) -> int:
+    """Members in the shards of a store folder (0 if none)."""
+    import glob
+    n = 0
+    for f in glob.glob(os.path.join(store, "**", "shard-*.npz"), recursive=True):
+        if os.path.basename(os.path.dirname(f)) == "coarse":
+            continue                     # the coarse stage's own members
+        with np.load(f) as z:
+            n += int(z["members"].size)
+    return n
+
+
+class _Bar:
+    """progress(done, total, seconds) as a tqdm bar on stderr (rate, ETA), or nothing."""
+
+    def __init__(self, enabled: bool):
+        self.enabled, self.bar = enabled, None
+
+    def __call__(self, done, total, _seconds):
+        if not self.enabled:
+            return
+        if self.bar is None or self.bar.total != total or done < self.bar.n:
+            self.close()
+            from tqdm import tqdm
+            self.bar = tqdm(total=total, unit="member", file=sys.stderr, dynamic_ncols=True)
+        self.bar.update(done - self.bar.n)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+
+def _progress_bar(args) -> _Bar:
+    """A bar only when stderr is a terminal and --quiet is not given."""
+    return _Bar(not args.quiet and sys.stderr.isatty())
 
 
 def effort_and_load(raw_terms: np.ndarray, base) -> tuple:

@@ -15,6 +15,7 @@ the members (:mod:`jrider.sweep.exchange`) or starts them from the coarse proble
 from __future__ import annotations
 
 import dataclasses
+import os
 from typing import Any, Callable, Mapping, NamedTuple, Optional
 
 import jax
@@ -30,6 +31,7 @@ from jrider.sweep import members as _members
 from jrider.sweep import processes as _proc
 from jrider.sweep import schedules as _sc
 from jrider.sweep import sharding as _sh
+from jrider.sweep import store as _store
 from jrider.sweep.batch import BATCH_FIELDS, Batch, member_params, prepare_batch, resolve
 from jrider.sweep.schedules import (
     DEFAULT_CHUNK,
@@ -73,6 +75,9 @@ class SweepResult(NamedTuple):
     exchange:        :class:`jrider.sweep.exchange.ExchangeReport` of ``sweep(...,
                      exchange=...)`` (else None): which members were solved again from
                      another member's solution (their starts are then not ``x0``).
+    resumed:         members read from ``store`` rather than solved (``resume=True``).
+    reruns:          tasks of a Dask sweep started more than once (their worker was lost
+                     and the scheduler ran them again).
     """
 
     solution: Solution
@@ -89,6 +94,8 @@ class SweepResult(NamedTuple):
     coarse: Optional["SweepResult"] = None
     schedule: str = "refill"
     exchange: Optional[_ex.ExchangeReport] = None
+    resumed: int = 0
+    reruns: int = 0
 
     @property
     def size(self) -> int:
@@ -126,9 +133,10 @@ class SweepResult(NamedTuple):
 class BatchRun(NamedTuple):
     """What :func:`run_batch` returns, host numpy, in member order, padding dropped:
     solution (batched Solution), terms and raw_terms (B, 12) or None; chunk and
-    n_devices as used ("processes", "queue": the workers, 1 device); compile and solve
-    seconds; schedule as resolved (and as run: "processes" falls back to "queue" where
-    worker processes cannot load the program)."""
+    n_devices as used ("processes", "queue", "dask": the workers, 1 device); compile and
+    solve seconds; schedule as resolved (and as run: "processes" falls back to "queue"
+    where worker processes cannot load the program); reruns: Dask tasks started more
+    than once (their worker was lost)."""
 
     solution: Solution
     terms: Optional[np.ndarray]
@@ -138,6 +146,7 @@ class BatchRun(NamedTuple):
     compile_seconds: float
     solve_seconds: float
     schedule: str
+    reruns: int = 0
 
 
 class _Plan(NamedTuple):
@@ -157,8 +166,14 @@ def status_names(codes) -> tuple:
 
 
 # ----------------------------------------------------------------- one batch
-def _plan(schedule: str, chunk, mesh, B: int) -> _Plan:
+def _plan(schedule: str, chunk, mesh, B: int, client=None) -> _Plan:
     """The stages and chunk of a resolved schedule (chunk None: the schedule's default)."""
+    if schedule == "dask":
+        from jrider.sweep import cluster
+        if client is None:
+            raise ValueError("schedule 'dask' needs a dask.distributed Client (client=...)")
+        stage = _sc.QueueStage("dask", client)
+        return _Plan(cluster.worker_threads(client), 1, stage, stage)
     if schedule in ("queue", "processes"):
         if chunk is not None and int(chunk) < 1:
             raise ValueError(f"chunk (workers of the {schedule!r} schedule) must be >= 1, got {chunk}")
@@ -210,7 +225,7 @@ def _second_stage(job: _sc.Job, plan: _Plan, first: StageResult, redo) -> StageR
 
 def run_batch(problem, batched, x0, *, chunk=None, options=None, mesh=None,
               progress: Optional[Callable[[int, int, float], None]] = None,
-              schedule: str = "auto") -> BatchRun:
+              schedule: str = "auto", client=None) -> BatchRun:
     """Solve B members (x0 (B, n), batched {field: (B, ...)}) on the mesh, ``chunk`` at a
     time, by ``schedule`` (see :func:`sweep`). Returns a :class:`BatchRun`.
     progress(done, B, seconds since the last call) is called whenever members finish
@@ -220,13 +235,27 @@ def run_batch(problem, batched, x0, *, chunk=None, options=None, mesh=None,
     options = SolverOptions() if options is None else options
     mesh = _sh.batch_mesh() if mesh is None else mesh
     B = int(x0.shape[0])
-    schedule = resolve_schedule(schedule, chunk, mesh, B)
-    plan = _plan(schedule, chunk, mesh, B)
+    schedule = _schedule_of(schedule, chunk, mesh, B, client)
+    plan = _plan(schedule, chunk, mesh, B, client)
     out = _stages(_sc.Job(prob, nlp, base, batched, x0, options, mesh, progress), plan)
+    reruns = 0
     if isinstance(plan.first, _sc.QueueStage):
-        schedule = plan.first.schedule
+        schedule, reruns = plan.first.schedule, plan.first.reruns
     return BatchRun(out.solution, out.terms, out.raw_terms, plan.chunk, plan.n_devices,
-                    out.compile_seconds, out.solve_seconds, schedule)
+                    out.compile_seconds, out.solve_seconds, schedule, reruns)
+
+
+def _schedule_of(schedule: str, chunk, mesh, B: int, client) -> str:
+    """The schedule resolved: "dask" wherever a client is given ("auto" or "dask")."""
+    if client is None:
+        return resolve_schedule(schedule, chunk, mesh, B)
+    if schedule not in ("auto", "dask"):
+        raise ValueError(f"a sweep with a Dask client runs on the cluster (schedule 'dask'), "
+                         f"not schedule {schedule!r}")
+    if chunk is not None:
+        raise ValueError("chunk is not an option of a Dask sweep: the cluster's workers decide "
+                         "how many members run at once")
+    return "dask"
 
 
 # ----------------------------------------------------------------- the sweep
@@ -234,7 +263,8 @@ def sweep(problem, *, weights=None, postures=None, models=None, saddles=None, x0
           chunk: Optional[int] = None, options: Optional[SolverOptions] = None,
           progress: Optional[Callable[[int, int, float], None]] = None,
           overrides: Optional[Mapping[str, Any]] = None, mesh=None,
-          schedule: str = "auto", exchange=False) -> SweepResult:
+          schedule: str = "auto", exchange=False, client=None, store: Optional[str] = None,
+          resume: bool = False, store_every: Optional[int] = None) -> SweepResult:
     """Solve ``problem`` (a Problem or an NLP) for a batch of parameters and/or starts.
 
     weights (B, 12); postures (B, 10) rad; models: sequence of B RiderModel (same
@@ -281,25 +311,103 @@ def sweep(problem, *, weights=None, postures=None, models=None, saddles=None, x0
     feasible solution, is solved again from that solution, with the same schedule and
     chunk, and keeps the result if it CONVERGED feasible and lower
     (:mod:`jrider.sweep.exchange`; ``.exchange`` reports it).
+
+    client: a ``dask.distributed.Client``: the members run on its cluster's workers
+    (schedule "dask": :mod:`jrider.sweep.cluster`), equal member by member to a local
+    sweep; a task whose worker is lost is run again by the scheduler (``.reruns``).
+
+    store: a folder that keeps the members as they finish (:mod:`jrider.sweep.store`):
+    the batch is solved in blocks of ``store_every`` members (default: 64, or 8 per
+    worker thread of a Dask cluster), each written as a shard when it is done, so a
+    sweep that is killed keeps every finished block. resume=True reads the members
+    already in ``store`` (a store of the same sweep: the same problem, members, starts
+    and solver options, else :class:`jrider.sweep.store.StoreError`, with nothing
+    touched) and solves only the others (``.resumed`` counts those read). With x0=
+    "coarse" the coarse stage keeps its own store in ``store/coarse``; the exchange runs
+    after the stored members, on all of them, and is not stored.
     """
     prob, nlp, base = resolve(problem)
     rounds = _ex.rounds_of(exchange)
     if rounds:
         _check_exchange(prob, postures=postures, models=models, saddles=saddles, overrides=overrides)
+    if store is None and resume:
+        raise ValueError("resume=True needs the store to resume from (store=PATH)")
     first = None
     if isinstance(x0, str):
         first, x0 = _coarse_stage(prob, x0, dict(
             weights=weights, postures=postures, models=models, saddles=saddles, chunk=chunk,
             options=options, progress=progress, overrides=overrides, mesh=mesh,
-            schedule=schedule))
+            schedule=schedule, client=client, resume=resume, store_every=store_every,
+            store=None if store is None else os.path.join(str(store), "coarse")))
     batch = prepare_batch(problem, weights=weights, postures=postures, models=models,
                           saddles=saddles, overrides=overrides, x0=x0)
-    run = run_batch(problem, batch.varied, batch.x0, chunk=chunk, options=options, mesh=mesh,
-                    progress=progress, schedule=schedule)
+    run_kw = dict(chunk=chunk, options=options, mesh=mesh, schedule=schedule, client=client)
+    resumed = 0
+    if store is None:
+        run = run_batch(problem, batch.varied, batch.x0, progress=progress, **run_kw)
+    else:
+        run, resumed = _stored_run(problem, batch, progress, run_kw, store=str(store),
+                                   resume=resume, every=store_every)
     report = None
     if rounds:
-        run, report = _exchange_stage(problem, base, batch.varied, run, rounds, options, mesh)
-    return _sweep_result(base, batch, run, first, report)
+        run, report = _exchange_stage(problem, base, batch.varied, run, rounds, options, mesh, client)
+    return _sweep_result(base, batch, run, first, report)._replace(resumed=resumed, reruns=run.reruns)
+
+
+# ----------------------------------------------------------------- a stored sweep
+STORE_EVERY = 64
+
+
+def _store_every(every, client) -> int:
+    if every is not None:
+        if int(every) < 1:
+            raise ValueError(f"store_every must be >= 1 member, got {every}")
+        return int(every)
+    if client is None:
+        return STORE_EVERY
+    from jrider.sweep import cluster
+    return max(STORE_EVERY, 8 * cluster.worker_threads(client))
+
+
+def _stored_run(problem, batch: Batch, progress, run_kw: dict, *, store: str, resume: bool,
+                every) -> tuple:
+    """(BatchRun of every member, members read from the store): the members missing from
+    ``store`` solved in blocks, each block written to it as soon as it is done."""
+    prob, nlp, base = resolve(problem)
+    B = batch.size
+    every = _store_every(every, run_kw["client"])
+    options = run_kw["options"] or SolverOptions()
+    fp = _store.fingerprint(prob, nlp, base, batch.varied, batch.x0, options)
+    st = _store.Store(store, fp, B, with_terms=prob is not None).open(resume=resume)
+    kept = st.load()
+    missing = np.setdiff1d(np.arange(B), kept.members)
+    parts = [] if kept.outputs is None else [(kept.members, kept.outputs)]
+    runs = []
+    for block in (np.array_split(missing, -(-missing.size // every)) if missing.size else []):
+        done_before = B - missing.size + sum(r[0].size for r in runs)
+        prog = None if progress is None else (
+            lambda done, _b, dt, d0=done_before: progress(d0 + done, B, dt))
+        out = run_batch(problem, _members.take(batch.varied, block), batch.x0[block],
+                        progress=prog, **run_kw)
+        outputs = (out.solution, out.terms, out.raw_terms)
+        st.write(block, outputs)
+        parts.append((block, outputs))
+        runs.append((block, out))
+    return _merged_run(parts, [r for _, r in runs], run_kw, B), int(kept.members.size)
+
+
+def _merged_run(parts, runs, run_kw, B) -> BatchRun:
+    """One BatchRun of the stored and solved parts [(members, outputs)], in member order."""
+    idx = np.concatenate([m for m, _ in parts])
+    sol, terms, raw = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs)[np.argsort(idx)],
+                                             *[o for _, o in parts])
+    if runs:
+        last = runs[-1]
+        return BatchRun(sol, terms, raw, last.chunk, last.n_devices,
+                        sum(r.compile_seconds for r in runs), sum(r.solve_seconds for r in runs),
+                        last.schedule, sum(r.reruns for r in runs))
+    schedule = run_kw["schedule"] if run_kw["client"] is None else "dask"
+    return BatchRun(sol, terms, raw, int(run_kw["chunk"] or 0), 1, 0.0, 0.0, schedule, 0)
 
 
 def _sweep_result(base: ProblemParams, batch: Batch, run: BatchRun, coarse, report) -> SweepResult:
@@ -324,11 +432,11 @@ def _check_exchange(prob, **others):
                          f"varies {', '.join(given)}")
 
 
-def _exchange_stage(problem, base, varied, run: BatchRun, rounds: int, options, mesh):
+def _exchange_stage(problem, base, varied, run: BatchRun, rounds: int, options, mesh, client=None):
     """(run with the exchange's results and times added, the ExchangeReport)."""
     tol = max(1e-6, (options or SolverOptions()).tol_feasibility)
-    resolver = _exchange_resolver(problem, varied, chunk=run.chunk, options=options, mesh=mesh,
-                                  schedule=run.schedule)
+    resolver = _exchange_resolver(problem, varied, chunk=None if client is not None else run.chunk,
+                                  options=options, mesh=mesh, schedule=run.schedule, client=client)
     sol, terms, raw, report = _ex.exchange(
         varied.get("weights", np.asarray(base.weights)), run.solution, run.terms, run.raw_terms,
         rounds=rounds, resolve=resolver, usable=lambda s: _usable(s, tol), status_names=status_names)
@@ -337,13 +445,13 @@ def _exchange_stage(problem, base, varied, run: BatchRun, rounds: int, options, 
                         solve_seconds=run.solve_seconds + report.solve_seconds), report
 
 
-def _exchange_resolver(problem, batched, *, chunk, options, mesh, schedule):
+def _exchange_resolver(problem, batched, *, chunk, options, mesh, schedule, client=None):
     """resolve(members, starts) for the exchange: those members solved from those starts
     by the first pass's schedule and chunk (workers, or slots: the same compiled program;
     fewer members than slots leave slots empty or padded)."""
     def resolve_members(members, starts):
         out = run_batch(problem, _members.take(batched, members), starts, chunk=chunk,
-                        options=options, mesh=mesh, schedule=schedule)
+                        options=options, mesh=mesh, schedule=schedule, client=client)
         return StageResult(out.solution, out.terms, out.raw_terms, out.compile_seconds,
                            out.solve_seconds)
 

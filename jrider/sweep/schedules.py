@@ -6,6 +6,8 @@
     "refill"     vmapped slots sharded over the mesh, advanced one round at a time; a
                  member that finishes hands its slot to the next one
     "chunks"     static vmapped chunks, each run to the end of its slowest member
+    "dask"       the queue's single-member program on the workers of a Dask cluster
+                 (:mod:`jrider.sweep.cluster`), a few members a task
 
 A queue keeps every core busy on a CPU, where a vmapped batch has no spare vector width
 to fill and costs more per member than one-by-one solves; worker processes beat threads
@@ -33,7 +35,7 @@ from jrider.sweep import sharding as _sh
 
 #: the schedules of :func:`jrider.sweep.sweep` ("auto" resolves to one of the others:
 #: :func:`resolve_schedule`)
-SCHEDULES = ("auto", "processes", "queue", "refill", "chunks")
+SCHEDULES = ("auto", "processes", "queue", "refill", "chunks", "dask")
 #: "auto" runs a CPU sweep of at least this many members in worker processes: starting
 #: them and loading the program into them costs seconds once per process, which their
 #: faster members repay over a batch of about this size
@@ -164,27 +166,30 @@ def run_chunks(job: Job, chunk: int, count=None) -> StageResult:
 
 
 # ----------------------------------------------------------------- "queue", "processes"
-def _serialised(store: dict, exe, compile_s: float):
-    """The executable serialised for worker processes (once per executable), or
-    NotSerialisable (with the compile time so far) if XLA cannot serialise it."""
+def _serialised(store: dict, exe, compile_s: float, keep_error: bool = False):
+    """blob_fn() -> the executable serialised for worker processes (once per executable,
+    kept in ``store``), or NotSerialisable (with the compile time so far) if XLA cannot
+    serialise it (keep_error: only remember that)."""
     key = ("blob", id(exe))
     if key not in store:
         try:
             store[key] = _proc.serialise(exe)
         except _proc.NotSerialisable as e:
             store[key] = e
-    if isinstance(store[key], Exception):
+    if isinstance(store[key], Exception) and not keep_error:
         raise _proc.NotSerialisable(str(store[key]), compile_s)
     return lambda: store[key]
 
 
-def run_queue(job: Job, workers: int, count=None, processes: bool = False) -> StageResult:
-    """A work queue: ``workers`` host threads (or, ``processes``, worker processes pinned
-    to one core each: :mod:`jrider.sweep.processes`), each taking the next member and
-    solving it with one compiled single-member solve, until the batch is done. No member
-    waits for another, as members in a static chunk or a lockstep device mesh do. With
-    processes compile_seconds includes starting the workers and loading the program into
-    them. count(out) -> 1 if progress reports the member as done (default: all)."""
+def run_queue(job: Job, workers: int, count=None, engine: Optional[Callable] = None) -> StageResult:
+    """A work queue: ``workers`` host threads, each taking the next member and solving it
+    with one compiled single-member solve, until the batch is done. No member waits for
+    another, as members in a static chunk or a lockstep device mesh do. engine: None
+    (threads), or engine(workers, key, blob_fn, fixed, items, on_result) -> setup seconds,
+    which runs the serialised program elsewhere (worker processes pinned to one core each,
+    :func:`jrider.sweep.processes.run_members`; a Dask cluster,
+    :func:`jrider.sweep.cluster.run_members`); compile_seconds then includes that setup.
+    count(out) -> 1 if progress reports the member as done (default: all)."""
     B = job.size
     fn, store = _cc.queue_function(job.problem, job.nlp, job.options, job.mesh, job.keys)
     dev = job.mesh.devices.flat[0]
@@ -193,6 +198,13 @@ def run_queue(job: Job, workers: int, count=None, processes: bool = False) -> St
     host = lambda i: (job.x0[i], _members.take(job.varied, i))
     member = lambda i: put(host(i))
     exe, compile_s = _cc.compiled(fn, store, member(0) + (base_dev,))
+    if compile_s > 0.0:
+        # XLA serialises a CPU executable only before its first run (after it, a program
+        # with a sort reports "`LessThan` is not serializable"): serialise it now, for
+        # this call's or a later call's worker processes or cluster
+        t = time.perf_counter()
+        _serialised(store, exe, compile_s, keep_error=True)
+        compile_s += time.perf_counter() - t
     outs: list = [None] * B
     t0 = time.perf_counter()
     report = _Progress(job.progress, B, t0)
@@ -201,10 +213,10 @@ def run_queue(job: Job, workers: int, count=None, processes: bool = False) -> St
         outs[i] = out
         report.add(1 if count is None else count(jax.tree_util.tree_map(lambda v: np.asarray(v)[None], out)))
 
-    if processes:
+    if engine is not None:
         blob = _serialised(store, exe, compile_s)
-        setup = _proc.run_members(workers, ("jrider", id(exe)), blob, (jax.device_get(job.base),),
-                                  [host(i) for i in range(B)], done)
+        setup = engine(workers, ("jrider", id(exe)), blob, (jax.device_get(job.base),),
+                       [host(i) for i in range(B)], done)
         compile_s += setup
         t0 += setup
     else:
@@ -213,27 +225,38 @@ def run_queue(job: Job, workers: int, count=None, processes: bool = False) -> St
         def solve_one(i):
             return i, jax.device_get(exe(*member(i), base_dev))
 
-        with ThreadPoolExecutor(max_workers=workers) as pool:
+        pool = ThreadPoolExecutor(max_workers=workers)
+        try:
             for fut in as_completed([pool.submit(solve_one, i) for i in range(B)]):
                 done(*fut.result())
+        finally:                # interrupted: the members not yet started are dropped
+            pool.shutdown(wait=True, cancel_futures=True)
     sol, terms, raw = jax.tree_util.tree_map(lambda *xs: np.stack(xs), *outs)
     return StageResult(sol, terms, raw, compile_s, time.perf_counter() - t0)
 
 
 class QueueStage:
-    """A stage on the queue: in worker processes (schedule "processes") or threads
-    ("queue"). A program that worker processes cannot load (XLA cannot serialise every
-    CPU program) runs in threads instead, with a warning, and ``schedule`` becomes
-    "queue" for the next stage and the result."""
+    """A stage on the queue: in worker processes (schedule "processes"), threads
+    ("queue") or the workers of a Dask cluster ("dask", with ``client``). A program that
+    worker processes cannot load (XLA cannot serialise every CPU program) runs in threads
+    instead, with a warning, and ``schedule`` becomes "queue" for the next stage and the
+    result; on a Dask cluster that is an error. reruns: Dask tasks started more than once
+    (their worker was lost), over the stages run."""
 
-    def __init__(self, schedule: str):
-        self.schedule = schedule
+    def __init__(self, schedule: str, client=None):
+        self.schedule, self.client, self.reruns = schedule, client, 0
 
     def __call__(self, job: Job, workers: int, count=None) -> StageResult:
-        if self.schedule != "processes":
+        if self.schedule == "queue":
             return run_queue(job, workers, count)
+        if self.schedule == "dask":
+            try:
+                return run_queue(job, workers, count, engine=self._on_cluster)
+            except _proc.NotSerialisable as e:
+                raise RuntimeError(f"jrider.sweep: the compiled solve cannot be serialised for "
+                                   f"the Dask workers ({e})") from None
         try:
-            return run_queue(job, workers, count, processes=True)
+            return run_queue(job, workers, count, engine=_proc.run_members)
         except _proc.NotSerialisable as e:
             warnings.warn(f"jrider.sweep: the compiled solve cannot be loaded by worker "
                           f"processes ({e}); solving the members in threads "
@@ -241,6 +264,12 @@ class QueueStage:
             self.schedule = "queue"
             out = run_queue(job, workers, count)
             return out._replace(compile_seconds=out.compile_seconds + e.compile_seconds)
+
+    def _on_cluster(self, workers, key, blob_fn, fixed, items, on_result) -> float:
+        from jrider.sweep import cluster
+        run = cluster.run_members(self.client, key, blob_fn, fixed, items, on_result)
+        self.reruns += run.reruns
+        return run.setup_seconds
 
 
 # ----------------------------------------------------------------- "refill"
