@@ -18,6 +18,7 @@ nav:
   - Against measured riders: riding.md
   - The solver: solver.md
   - Sweeps and multi-starts: sweep.md
+  - Sweeps on a cluster: cluster.md
   - Derivatives of the optimum: sensitivity.md
   - Command line: cli.md
   - API reference:

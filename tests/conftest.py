@@ -27,3 +27,17 @@ def _compiled_programs_freed_after_each_module():
     yield
     jax.clear_caches()
     gc.collect()
+
+
+@pytest.fixture(scope="module")
+def persistent_cache_left_as_found():
+    """The commands turn on JAX's persistent compilation cache for the whole process;
+    in-process runs of them must not leave it on for the rest of the suite (the library
+    never turns it on itself)."""
+    from jax._src import compilation_cache
+    before = {k: getattr(jax.config, k) for k in ("jax_compilation_cache_dir",
+                                                   "jax_persistent_cache_min_compile_time_secs")}
+    yield
+    for k, v in before.items():
+        jax.config.update(k, v)
+    compilation_cache.reset_cache()

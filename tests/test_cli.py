@@ -20,19 +20,8 @@ CHEAP = ["--pieces", "4", "--max-outer", "2", "--quiet"]
 FIGURES = ("angles.png", "torques.png", "horse_wrench.png", "posture_strip.png", "saddle.png")
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _persistent_cache_left_as_found():
-    """The command turns on JAX's persistent compilation cache for the whole process;
-    these in-process runs must not leave it on for the rest of the suite (the library
-    never turns it on itself)."""
-    import jax
-    from jax._src import compilation_cache
-    before = {k: getattr(jax.config, k) for k in ("jax_compilation_cache_dir",
-                                                   "jax_persistent_cache_min_compile_time_secs")}
-    yield
-    for k, v in before.items():
-        jax.config.update(k, v)
-    compilation_cache.reset_cache()
+# the command turns on JAX's persistent compilation cache for the whole process
+pytestmark = pytest.mark.usefixtures("persistent_cache_left_as_found")
 
 
 @pytest.fixture(scope="module")

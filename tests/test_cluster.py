@@ -172,10 +172,7 @@ def test_a_worker_killed_mid_sweep_loses_nothing(client, ref400, monkeypatch, tm
 
 
 # ------------------------------------------------------------------ the command line
-def _cli(out, *extra, env):
-    return subprocess.Popen([sys.executable, "-m", "jrider", "sweep", "--n", "40", "--pieces", "4",
-                             "--no-figures", "--store-every", "4", "--out", str(out), *extra],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+CLI = ["--n", "40", "--pieces", "4", "--no-figures", "--store-every", "4"]
 
 
 def _wait_for_shards(proc, store, n, timeout=600):
@@ -186,46 +183,65 @@ def _wait_for_shards(proc, store, n, timeout=600):
         time.sleep(0.02)
 
 
-def test_cli_killed_and_interrupted_then_resumed_equals_an_uninterrupted_run(tmp_path):
-    env = dict(os.environ, JRIDER_CACHE_DIR=str(tmp_path / "xla"))
-    ref = _cli(tmp_path / "ref", env=env)                    # compiles; the others load it
-    _, err = ref.communicate(timeout=900)
-    assert ref.returncode == 0, err[-3000:]
+def _kept(store) -> int:
+    return len(_store.Store(str(store), "", 40, with_terms=True).load().members)
+
+
+class _InterruptAfter:
+    """The command's progress bar, raising KeyboardInterrupt (what Ctrl-C raises) once
+    ``n`` members are done."""
+
+    def __init__(self, n):
+        self.n = n
+
+    def __call__(self, done, total, seconds):
+        if done >= self.n:
+            raise KeyboardInterrupt
+
+    def close(self):
+        pass
+
+
+@pytest.mark.usefixtures("persistent_cache_left_as_found")
+def test_cli_killed_and_interrupted_then_resumed_equals_an_uninterrupted_run(tmp_path, monkeypatch, capsys):
+    import jrider.cli.sweep as cli
+    monkeypatch.setenv("JRIDER_CACHE_DIR", str(tmp_path / "xla"))
+    # the uninterrupted run, here; it leaves its compiled program on disk for the next
+    assert cli.main([*CLI, "--out", str(tmp_path / "ref")]) == 0
     out = tmp_path / "run"
     store = out / "members"
-    # SIGKILL part-way: the finished shards stay
-    p = _cli(out, env=env)
+    # a process killed with SIGKILL part-way: its finished shards stay
+    p = subprocess.Popen([sys.executable, "-m", "jrider", "sweep", *CLI, "--out", str(out)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ))
     _wait_for_shards(p, store, 1)
     p.send_signal(signal.SIGKILL)
     p.wait(60)
-    kept = len(_store.Store(str(store), "", 40, with_terms=True).load().members)
-    assert 0 < kept < 40
+    kept = _kept(store)
+    assert 0 < kept < 40 and not list(store.glob("*.partial"))
+    capsys.readouterr()
     # without --resume the folder is refused, and nothing changes
-    refused = _cli(out, env=env)
-    assert refused.wait(300) == 2 and "--resume" in refused.communicate()[1]
-    # Ctrl-C part-way through the resumed run: a clean stop, exit 130, what was kept said
-    p = _cli(out, "--resume", env=env)
-    _wait_for_shards(p, store, -(-kept // 4) + 1)
-    p.send_signal(signal.SIGINT)
-    _, err = p.communicate(timeout=300)
-    assert p.returncode == 130, err[-3000:]
-    assert "interrupted" in err and "--resume" in err
-    kept2 = len(_store.Store(str(store), "", 40, with_terms=True).load().members)
-    assert kept < kept2 <= 40 and f"keeps {kept2} of 40 members" in err
-    # resumed to the end: the results of the uninterrupted run, fewer solves
-    p = _cli(out, "--resume", env=env)
-    _, err = p.communicate(timeout=600)
-    assert p.returncode == 0, err[-3000:]
+    assert cli.main([*CLI, "--out", str(out)]) == 2 and "--resume" in capsys.readouterr().err
+    assert _kept(store) == kept
+    # Ctrl-C part-way through the resumed sweep: a clean stop, exit 130, what is kept said
+    monkeypatch.setattr(cli, "_progress_bar", lambda args: _InterruptAfter(kept + 10))
+    assert cli.main([*CLI, "--out", str(out), "--resume"]) == cli.INTERRUPTED
+    err = capsys.readouterr().err
+    kept2 = _kept(store)
+    assert kept < kept2 < 40 and f"keeps {kept2} of 40 members" in err and "--resume" in err
+    monkeypatch.undo()
+    monkeypatch.setenv("JRIDER_CACHE_DIR", str(tmp_path / "xla"))
+    # resumed to the end: the uninterrupted run's results, with fewer solves
+    assert cli.main([*CLI, "--out", str(out), "--resume"]) == 0
+    assert f"kept {kept2} members" in capsys.readouterr().err
     s = json.loads((out / "summary.json").read_text())
     assert s["resumed"] == kept2 and s["solved"] == 40 - kept2 and s["engine"]["kind"] == "local"
     a, b = np.load(out / "sweep.npz"), np.load(tmp_path / "ref" / "sweep.npz")
-    for k in ("params", "objective", "status", "terms", "weights"):
+    for k in ("params", "objective", "status", "terms", "weights", "max_violation"):
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
     # another design into the same folder: refused, nothing overwritten
     before = (out / "sweep.npz").read_bytes()
-    p = _cli(out, "--resume", "--seed", "7", env=env)
-    _, err = p.communicate(timeout=300)
-    assert p.returncode == 2 and "another sweep" in err
+    assert cli.main([*CLI, "--out", str(out), "--resume", "--seed", "7"]) == 2
+    assert "another sweep" in capsys.readouterr().err
     assert (out / "sweep.npz").read_bytes() == before
 
 
@@ -242,4 +258,99 @@ def test_cli_unreachable_scheduler_is_a_clear_error_within_10_s(tmp_path, capsys
     assert "--chunk" in capsys.readouterr().err
     assert main(["--n", "2", "--resume", "--force", "--out", str(out)]) == 2
     assert main(["--n", "2", "--store-every", "0", "--out", str(out)]) == 2
+    assert not out.exists()
+
+
+# ------------------------------------------------------------------ designs over riders and saddles
+def _table_file(tmp_path, header, rows):
+    f = tmp_path / "design.csv"
+    f.write_text(",".join(header) + "\n" + "\n".join(",".join(str(v) for v in r) for r in rows) + "\n")
+    return str(f)
+
+
+def test_scaled_model_follows_geometric_similarity():
+    import jrider
+    from jrider.physics import scaled_model
+    m0 = jrider.default_model()
+    m = scaled_model(m0, body_mass=1.2, height=1.1)
+    np.testing.assert_allclose(m.mass, 1.2 * m0.mass, rtol=1e-15)
+    np.testing.assert_allclose(m.inertia, 1.2 * 1.1 ** 2 * m0.inertia, rtol=1e-15)
+    for f in ("com", "joint_placement", "load_point"):
+        np.testing.assert_allclose(getattr(m, f), 1.1 * getattr(m0, f), rtol=1e-15)
+    np.testing.assert_allclose(m.load_magnitude, m0.load_magnitude * np.array([1.2, 1.2, 1.0]), rtol=1e-15)
+    np.testing.assert_array_equal(m.saddle_mass, m0.saddle_mass)
+    np.testing.assert_array_equal(m.joint_offset, m0.joint_offset)
+    with pytest.raises(ValueError, match="height must be a factor > 0"):
+        scaled_model(m0, height=0.0)
+
+
+def test_design_table_of_riders_postures_saddles_and_weights(tmp_path):
+    import jax
+
+    import jrider
+    from jrider.physics import data, scaled_model
+    from jrider.problem.core import TERM_NAMES
+    from jrider.sweep.designs import design_models, design_saddles, load_design_table
+    q = list(data.POSTURE_DEG)
+    header = ([f"w_{t}" for t in TERM_NAMES] + ["body_mass_factor", "height_factor"]
+              + [f"posture_{j}_deg" for j in data.JOINT_NAMES] + ["saddle_amplitude_factor", "saddle_frequency_hz"])
+    rows = [[1.0] * 12 + [1.0, 1.0] + q + [1.0, 1 / 1.2], [2.0] * 12 + [1.25, 0.9] + [v + 1 for v in q] + [0.5, 1.0]]
+    t = load_design_table(_table_file(tmp_path, header, rows), angle_limits_deg=data.ANGLE_LIMITS_DEG)
+    assert t.size == 2 and t.varied == ("weights", "rider", "posture", "saddle")
+    np.testing.assert_array_equal(t.weights[1], np.full(12, 2.0))
+    np.testing.assert_allclose(t.postures[1], np.deg2rad(np.array(q) + 1))
+    models = design_models(t, jrider.default_model())
+    np.testing.assert_allclose(models[1].mass, scaled_model(jrider.default_model(), body_mass=1.25).mass)
+    saddles = design_saddles(t, jrider.saddle.trot, jrider.saddle.data.TROT)
+    np.testing.assert_allclose(float(saddles[1].params["period"]), 1.0)
+    ts = np.linspace(0, 1.2, 7)
+    y = lambda s: np.asarray(s.state(ts)[0])[..., 1]
+    np.testing.assert_allclose(y(saddles[1]) - np.mean(y(saddles[1])),
+                               0.5 * (y(jrider.saddle.trot(period=1.0)) - np.mean(y(jrider.saddle.trot(period=1.0)))),
+                               atol=1e-12)
+    # the sweep over them: each member is the solve of its own rider, posture and saddle
+    r = sweep(NLP_TINY, weights=t.weights, postures=t.postures, models=models, saddles=saddles)
+    assert set(r.varied) == {"weights", "posture", "model", "saddle"}
+    for i in range(2):
+        p = NLP_TINY.params.replace(weights=t.weights[i], posture=t.postures[i], model=models[i], saddle=saddles[i])
+        one = jax.device_get(jrider.solver.solve(NLP_TINY, x0=np.zeros(4), params=p))
+        np.testing.assert_allclose(r.solution.params[i], one.params, rtol=1e-10, atol=1e-12)
+    # only some columns: the rest is the problem's
+    t2 = load_design_table(_table_file(tmp_path, ["height_factor"], [[1.0], [1.1], [0.95]]))
+    assert t2.size == 3 and t2.varied == ("rider",) and t2.weights is None and t2.postures is None
+
+
+BAD_TABLES = {
+    "unknown column": (["w_T_A", "shoe_size"], [[1, 2]], "unknown column 'shoe_size'"),
+    "weights incomplete": (["w_T_A", "height_factor"], [[1, 1]], "needs all 12 columns"),
+    "negative factor": (["body_mass_factor"], [[1.0], [-0.5]], "'body_mass_factor', line 3: -0.5 must be > 0"),
+    "zero frequency": (["saddle_frequency_hz"], [[0.0]], "'saddle_frequency_hz', line 2: 0.0 must be > 0"),
+    "not a number": (["height_factor"], [["tall"]], "'height_factor', line 2: 'tall' is not a number"),
+    "NaN": (["height_factor"], [["nan"]], "'height_factor', line 2: 'nan' is not finite"),
+    "short row": (["height_factor", "body_mass_factor"], [[1.0]], "line 2 has 1 values for 2 columns"),
+    "no members": (["height_factor"], [], "at least one member"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(BAD_TABLES))
+def test_bad_design_tables_name_the_column_and_line(name, tmp_path):
+    from jrider.sweep.designs import load_design_table
+    header, rows, msg = BAD_TABLES[name]
+    with pytest.raises(ValueError, match=msg.replace("(", r"\(")):
+        load_design_table(_table_file(tmp_path, header, rows))
+
+
+def test_cli_bad_design_table_and_posture_out_of_range_exit_2_before_solving(tmp_path, capsys):
+    from jrider.cli.sweep import main
+    from jrider.physics import data
+    q = list(data.POSTURE_DEG)
+    q[0] = 500.0
+    f = _table_file(tmp_path, [f"posture_{j}_deg" for j in data.JOINT_NAMES], [q])
+    out = tmp_path / "o"
+    assert main([f, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "'posture_A_deg', line 2: 500.0 deg is outside the joint's limits" in err
+    f = _table_file(tmp_path, ["w_T_A", "speed"], [[1, 2]])
+    assert main([f, "--out", str(out)]) == 2
+    assert "unknown column 'speed'" in capsys.readouterr().err
     assert not out.exists()

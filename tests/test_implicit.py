@@ -99,6 +99,7 @@ def test_jacfwd_equals_jacrev_and_jit_equals_eager(toy):
     np.testing.assert_allclose(back(jnp.ones(3))[0], jnp.ones(3) @ rev, rtol=1e-12, atol=1e-13)
 
 
+@pytest.mark.slow          # (a sweep's vmapped gradients against each member's: test_sweep.py)
 def test_vmap_of_gradients_over_weightings_equals_a_loop():
     weights = jnp.asarray(np.random.default_rng(0).uniform(0.5, 2.0, (8, 3)))
     grad = jax.grad(lambda w: _optimum(dict(P0, weight=w)).objective)

@@ -193,6 +193,7 @@ def test_structured_derivatives_equal_jax_jacobian_and_hessian(trot8):
     np.testing.assert_allclose(H_b[0], H0_r, rtol=1e-11, atol=1e-11 * float(jnp.max(jnp.abs(H0_r))))
 
 
+@pytest.mark.slow          # (the same checks at 50 parameters run by default, above)
 def test_structured_derivatives_of_the_thesis_problem_equal_jax(trot4):
     """At 10 parameters too: F and JF from NLP.derivatives against the walk form and
     jax.jacfwd of it; the Hessian of w·F + JFᵀ diag(d) JF against central differences

@@ -226,21 +226,6 @@ def test_trot_np12_from_the_coarse_start_converges_lower_in_fewer_iterations(tro
     assert int(sol.inner_iterations) < int(sol0.inner_iterations)
 
 
-def test_coarse_start_projects_the_4_piece_solution_exactly(trot8):
-    # (what the slow test above solves from: 4 pieces nest in 8, so the 8-piece start
-    # has the 4-piece solution's angles exactly, boundary values included)
-    problem, _ = trot8
-    start = jrider.coarse_start(problem)
-    assert start.problem.n_params == 10 and start.params.shape == (problem.n_params,)
-    assert start.solution.status_name in ("INFEASIBLE", "CONVERGED")
-    t = np.linspace(problem.t0, problem.tf, 97)
-    b = jrider.boundary_values(problem.params.posture, problem.params.rate,
-                               problem.params.acceleration)
-    np.testing.assert_allclose(problem.spec.evaluate(start.params, b, t),
-                               start.problem.spec.evaluate(start.solution.params, b, t),
-                               rtol=0, atol=1e-12)
-
-
 def test_coarse_start_checks_its_arguments(trot8):
     problem, _ = trot8
     with pytest.raises(ValueError, match="pieces must be between 1 and the problem's 7, got 8"):

@@ -470,7 +470,7 @@ def test_cli_sweep_trot(tmp_path):
     r = subprocess.run([sys.executable, "-m", "jrider", "sweep", "--n", "4", "--pieces", "4",
                         "--out", str(out)], capture_output=True, text=True, timeout=1800)
     assert r.returncode == 0, r.stderr[-2000:]
-    assert "4 weightings" in r.stderr and "wrote" in r.stderr   # no bar: stderr is a pipe
+    assert "4 members" in r.stderr and "wrote" in r.stderr      # no bar: stderr is a pipe
     for f in ("sweep.npz", "sweep.csv", "summary.json", "pareto.png", "angles.png"):
         assert (out / f).exists(), f
     s = json.loads((out / "summary.json").read_text())

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import json
 import os
 import sys
@@ -54,7 +55,10 @@ def register(subparsers) -> argparse.ArgumentParser:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("design_file", nargs="?", help="B x 12 weights: .csv (header allowed), .npz (array 'weights'), .npy")
+    p.add_argument("design_file", nargs="?", help="the members: B x 12 weights (.csv, .npz with array 'weights', "
+                        ".npy), or a .csv with named columns: w_<term> (12), body_mass_factor, "
+                        "height_factor, posture_<joint>_deg (10), saddle_amplitude_factor, "
+                        "saddle_frequency_hz")
     p.add_argument("--n", type=int, help="number of random weightings (instead of a design file)")
     p.add_argument("--design", choices=("log-uniform", "simplex", "grid"), default="log-uniform",
                    help="random design for --n (grid: rider/moment/force factors 0.1, 1, 10; ignores --n)")
@@ -112,12 +116,19 @@ def _log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
-def _weights(args, base) -> np.ndarray:
+def _design(args, base):
+    """The members: a DesignTable (a design file's, or --n random weightings')."""
+    from jrider.physics import data
     from jrider.sweep import designs
     if args.design_file and args.n is not None:
         raise ValueError("give a design file or --n, not both")
     if args.design_file:
-        return designs.load_design(args.design_file)
+        return designs.load_design_table(args.design_file, angle_limits_deg=data.ANGLE_LIMITS_DEG)
+    return designs.weights_design(_weights(args, base))
+
+
+def _weights(args, base) -> np.ndarray:
+    from jrider.sweep import designs
     if args.design == "grid":
         return designs.grid_weights(base=base)
     if args.n is None:
@@ -158,7 +169,7 @@ def run(args) -> int:
             raise ValueError("--chunk is not an option of a Dask sweep (the workers decide)")
         start = resolve_start(args.start, args.problem, args.pieces)
         base = normalised_weights() if args.base == "normalised" else np.ones(12)
-        W = _weights(args, base)
+        W = _design(args, base)
     except (ValueError, OSError) as e:
         _log(f"jrider sweep: {e}")
         return 2
@@ -202,14 +213,37 @@ def _engine(args, client) -> dict:
             "worker_threads": cluster.worker_threads(client)}
 
 
-def _run_sweep(args, jrider, sweep, SolverOptions, W, base, start, client) -> int:
+def _members(args, jrider, design, problem) -> dict:
+    """sweep()'s keyword arguments of the design's members (weights, postures, models,
+    saddles)."""
+    from jrider.saddle import data as saddle_data
+    from jrider.sweep import designs
+    if args.problem == "trot":
+        make, defaults = jrider.saddle.trot, saddle_data.TROT
+    else:
+        make, defaults = jrider.saddle.sudden_stop, {**saddle_data.TROT, **saddle_data.SUDDEN_STOP}
+    return dict(weights=design.weights, postures=design.postures,
+                models=designs.design_models(design, problem.params.model),
+                saddles=designs.design_saddles(design, make, defaults))
+
+
+@functools.lru_cache(maxsize=4)
+def _problem(case: str, pieces: int, base: tuple):
+    """The sweep's problem: the thesis' with limits at the knots (the refinement of
+    jrider.refine is per solve, not per member of a sweep). Kept, so that commands run
+    again in one process (a notebook) reuse its compiled programs; a Problem is not
+    changed by solving it."""
+    import jrider
+    make = jrider.sitting_trot if case == "trot" else jrider.sudden_stop
+    return make(n_pieces=pieces, weights=np.asarray(base), limits="grid", formulation="thesis")
+
+
+def _run_sweep(args, jrider, sweep, SolverOptions, design, base, start, client) -> int:
     out = args.out
-    make = jrider.sitting_trot if args.problem == "trot" else jrider.sudden_stop
-    # the thesis' problem with limits at the knots: the refinement of jrider.refine is per
-    # solve, not per member of a sweep
-    problem = make(n_pieces=args.pieces, weights=base, limits="grid", formulation="thesis")
+    problem = _problem(args.problem, args.pieces, tuple(float(w) for w in base))
     opts = SolverOptions() if args.max_outer is None else SolverOptions(max_outer=args.max_outer)
-    _log(f"jrider sweep: {W.shape[0]} weightings of the {problem.name}, {problem.n_params} parameters"
+    B, what = design.size, ", ".join(design.varied)
+    _log(f"jrider sweep: {B} members of the {problem.name} varying {what}, {problem.n_params} parameters"
          + (f", each started from its {COARSE_PIECES}-piece solution (a sweep of those first)"
             if start == "coarse" else "")
          + ("" if client is None else f", on the Dask cluster at {client.scheduler.address}"))
@@ -220,13 +254,14 @@ def _run_sweep(args, jrider, sweep, SolverOptions, W, base, start, client) -> in
     t0 = time.perf_counter()
     bar = _progress_bar(args)
     try:
-        res = sweep(problem, weights=W, chunk=args.chunk, options=opts, progress=bar,
+        res = sweep(problem, **_members(args, jrider, design, problem), chunk=args.chunk,
+                    options=opts, progress=bar,
                     x0="coarse" if start == "coarse" else None, exchange=args.exchange,
                     client=client, store=store, resume=args.resume, store_every=args.store_every)
     except KeyboardInterrupt:
         bar.close()
         kept = _kept(store)
-        _log(f"jrider sweep: interrupted; {out}/{STORE} keeps {kept} of {W.shape[0]} members: "
+        _log(f"jrider sweep: interrupted; {out}/{STORE} keeps {kept} of {B} members: "
              f"run the same command with --resume to continue")
         return INTERRUPTED
     except ValueError as e:
@@ -234,7 +269,7 @@ def _run_sweep(args, jrider, sweep, SolverOptions, W, base, start, client) -> in
         _log(f"jrider sweep: {e}")
         return 2
     bar.close()
-    summary = write_results(problem, res, out, base=base, figures=not args.no_figures)
+    summary = write_results(problem, res, out, base=base, figures=not args.no_figures, design=design)
     summary["wall_seconds"] = time.perf_counter() - t0
     summary["resumed"] = int(res.resumed)
     summary["solved"] = int(res.size - res.resumed)
@@ -309,13 +344,20 @@ def pareto_mask(x, y, ok) -> np.ndarray:
     return mask
 
 
-def write_results(problem, res, out: str, *, base, figures: bool = True, feasibility_tol: float = 1e-6) -> dict:
-    """sweep.npz, sweep.csv and the figures; returns the summary dict (not yet written)."""
+def write_results(problem, res, out: str, *, base, figures: bool = True, feasibility_tol: float = 1e-6,
+                  design=None) -> dict:
+    """sweep.npz, sweep.csv and the figures; returns the summary dict (not yet written).
+    design: the DesignTable of the members (its columns go into sweep.npz and sweep.csv
+    where they are not the weights)."""
     from jrider.problem.core import TERM_NAMES
     sol = res.solution
     W = np.asarray(res.params.weights) if "weights" in res.varied else np.tile(np.asarray(res.params.weights), (res.size, 1))
     feas = res.feasible(feasibility_tol)
     effort, load = effort_and_load(res.raw_terms, base)
+    extra = [] if design is None else [c for c in design.columns if not c.startswith("w_")]
+    extra_values = (np.zeros((res.size, 0)) if not extra else
+                    design.values[:, [design.columns.index(c) for c in extra]])
+    varied = ("weights",) if design is None else design.varied
     front = pareto_mask(effort, load, feas)
     ex = res.exchange
     donors = np.full(res.size, -1) if ex is None else ex.donors
@@ -325,20 +367,21 @@ def write_results(problem, res, out: str, *, base, figures: bool = True, feasibi
              terms=res.terms, raw_terms=res.raw_terms, effort=effort, horse_load=load, pareto=front,
              feasible=feas, outer_iterations=sol.outer_iterations, inner_iterations=sol.inner_iterations,
              x0=res.x0, donor=donors, first_objective=first_J,
-             base_weights=np.asarray(base), term_names=np.asarray(TERM_NAMES))
+             base_weights=np.asarray(base), term_names=np.asarray(TERM_NAMES),
+             design_columns=np.asarray(extra), design=extra_values)
     with open(os.path.join(out, "sweep.csv"), "w", newline="") as fh:
         wr = csv.writer(fh)
         wr.writerow(["member", "status", "feasible", "pareto", "objective", "max_violation", "effort",
                      "horse_load", "outer_iterations", "inner_iterations", "donor", "first_objective"]
                     + [f"w_{t}" for t in TERM_NAMES] + [f"term_{t}" for t in TERM_NAMES]
-                    + [f"a{k}" for k in range(sol.params.shape[1])])
+                    + [f"a{k}" for k in range(sol.params.shape[1])] + extra)
         for i in range(res.size):
             wr.writerow([i, res.status[i], int(feas[i]), int(front[i]), repr(float(sol.objective[i])),
                          repr(float(sol.max_violation[i])), repr(float(effort[i])), repr(float(load[i])),
                          int(sol.outer_iterations[i]), int(sol.inner_iterations[i]), int(donors[i]),
                          repr(float(first_J[i]))]
                         + [repr(float(v)) for v in W[i]] + [repr(float(v)) for v in res.terms[i]]
-                        + [repr(float(v)) for v in sol.params[i]])
+                        + [repr(float(v)) for v in sol.params[i]] + [repr(float(v)) for v in extra_values[i]])
     counts = {}
     for s in res.status:
         counts[s] = counts.get(s, 0) + 1
@@ -347,6 +390,7 @@ def write_results(problem, res, out: str, *, base, figures: bool = True, feasibi
     c_s, s_s = res.total_compile_seconds, res.total_solve_seconds
     summary = {
         "problem": problem.name, "n_params": int(problem.n_params), "members": int(res.size),
+        "varied": list(varied), "design_columns": [] if design is None else list(design.columns),
         "status_counts": counts, "n_feasible": int(feas.sum()), "feasibility_tol": feasibility_tol,
         "n_pareto": int(front.sum()), "chunk": int(res.chunk), "schedule": res.schedule, "n_devices": int(res.n_devices),
         "start": "zero" if res.coarse is None else "coarse",
@@ -365,12 +409,12 @@ def write_results(problem, res, out: str, *, base, figures: bool = True, feasibi
     if figures:
         import matplotlib
         matplotlib.use("Agg")
-        plot_pareto(effort, load, feas, front, os.path.join(out, "pareto.png"))
-        plot_angle_spread(problem, res, feas, os.path.join(out, "angles.png"))
+        plot_pareto(effort, load, feas, front, os.path.join(out, "pareto.png"), varied=varied)
+        plot_angle_spread(problem, res, feas, os.path.join(out, "angles.png"), varied=varied)
     return summary
 
 
-def plot_pareto(effort, load, feas, front, path) -> None:
+def plot_pareto(effort, load, feas, front, path, *, varied=("weights",)) -> None:
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(6, 4.5))
     ax.scatter(effort[feas], load[feas], s=10, c="tab:blue", label="feasible")
@@ -385,14 +429,14 @@ def plot_pareto(effort, load, feas, front, path) -> None:
         if ax.get_xscale() == ax.get_yscale() == "linear" else None
     ax.set_xlabel(r"rider effort $\sum_i w_i \int T_i^2\,dt$  [(N m)$^2$ s]")
     ax.set_ylabel(r"horse load $\int |F|^2 + M^2\,dt$")
-    ax.set_title(f"{len(effort)} weightings")
+    ax.set_title(f"{len(effort)} members varying {', '.join(varied)}")
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
 
-def plot_angle_spread(problem, res, feas, path, *, n_times: int = 121) -> None:
+def plot_angle_spread(problem, res, feas, path, *, n_times: int = 121, varied=("weights",)) -> None:
     import matplotlib.pyplot as plt
 
     from jrider.physics.model import JOINT_NAMES
@@ -410,8 +454,8 @@ def plot_angle_spread(problem, res, feas, path, *, n_times: int = 121) -> None:
             ax.set_ylabel("angle [deg]")
         if j >= 5:
             ax.set_xlabel("t [s]")
-    fig.suptitle(f"optimal joint angles over {use.shape[0]} {'feasible ' if feas.any() else ''}members: "
-                 "median and 10-90 % band")
+    fig.suptitle(f"optimal joint angles over {use.shape[0]} {'feasible ' if feas.any() else ''}members "
+                 f"varying {', '.join(varied)}: median and 10-90 % band")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -99,6 +99,25 @@ class RiderModel:
         return self.replace(load_magnitude=mag)
 
 
+def scaled_model(model: RiderModel, *, body_mass=1.0, height=1.0) -> RiderModel:
+    """The rider scaled by geometric similarity (Winter 2009, ch. 4: segment masses are
+    fixed fractions of body mass, segment lengths of stature): body_mass and height are
+    factors of ``model``'s body mass and stature. Masses scale by body_mass; lengths (CoM
+    positions, joint placements, load points) by height; inertias by body_mass height^2;
+    the stirrup and knee-friction forces, which bear the rider's weight, by body_mass;
+    the rein tension, the saddle and gravity are kept. Factors may be traced (vmap)."""
+    m, h = jnp.asarray(body_mass, jnp.float64), jnp.asarray(height, jnp.float64)
+    if not isinstance(m, jax.core.Tracer) and not isinstance(h, jax.core.Tracer):
+        for name, v in (("body_mass", m), ("height", h)):
+            if not (np.all(np.isfinite(np.asarray(v))) and np.all(np.asarray(v) > 0)):
+                raise ValueError(f"scaled_model: {name} must be a factor > 0, got {np.asarray(v)}")
+    weight_borne = jnp.array([1.0, 1.0, 0.0])          # LOAD_KINDS: stirrup, knee friction, rein
+    return model.replace(
+        mass=model.mass * m, inertia=model.inertia * m * h ** 2, com=model.com * h,
+        joint_placement=model.joint_placement * h, load_point=model.load_point * h,
+        load_magnitude=model.load_magnitude * (1.0 + weight_borne * (m - 1.0)))
+
+
 def joint_index(name: str) -> int:
     """Index of a joint in q by name (case-insensitive), e.g. 'L5' -> 3."""
     names = [n.lower() for n in JOINT_NAMES]

@@ -10,8 +10,8 @@ as tasks complete.
 
 A task whose worker is lost (killed, crashed, cut off) is run again on another worker by
 the scheduler itself (``distributed.scheduler.allowed-failures`` times at most, then the
-sweep fails with Dask's KilledWorker); every task logs a start event, so the sweep can
-report how many tasks were started more than once.
+sweep fails with Dask's KilledWorker); the scheduler counts those runs (its tasks'
+``suspicious`` counts), and the sweep reports them.
 
 What every worker needs: the same versions of jrider, jax and jaxlib as the client, and
 a CPU that runs the client's compiled code (the same instruction set); one thread per
@@ -36,13 +36,12 @@ __all__ = ["TASK_MEMBERS", "WORKER_ENV", "ClusterRun", "available", "local_clust
 #: end of a sweep, long enough that the cost of a task (about 10 ms: scheduling, moving
 #: its members and results) is small against its members' solves
 TASK_MEMBERS = 16
-#: the event topic of the tasks' start events
-EVENTS = "jrider-sweep"
 
 
 class ClusterRun(NamedTuple):
-    """setup_seconds: scattering the program and the fixed arguments; tasks: tasks
-    submitted; reruns: tasks started more than once (their worker was lost)."""
+    """setup_seconds: sending the program and the fixed arguments; tasks: tasks
+    submitted; reruns: runs of tasks again after their worker was lost (the scheduler's
+    count)."""
 
     setup_seconds: float
     tasks: int
@@ -123,15 +122,10 @@ def _value(x):
     return x
 
 
-def solve_task(run: str, task: int, key: str, blob: bytes, fixed: tuple, items: list) -> list:
+def solve_task(key: str, blob: bytes, fixed: tuple, items: list) -> list:
     """One task on a worker: [(member, host output)] of program ``key`` on (*item, *fixed)
     for each (member, item) in ``items``."""
-    import distributed
     import jax
-    try:
-        distributed.get_worker().log_event(EVENTS, {"run": run, "task": task})
-    except ValueError:               # not on a worker (a client's own synchronous run)
-        pass
     exe = _program(key, blob)
     return [(i, jax.device_get(exe(*item, *fixed))) for i, item in items]
 
@@ -150,24 +144,37 @@ def run_members(client, key, blob_fn: Callable[[], bytes], fixed, items: Sequenc
     t = time.perf_counter()
     blob = blob_fn()
     name = hashlib.sha256(blob).hexdigest()[:16]
+    run = uuid.uuid4().hex[:8]
     # as tasks, not scattered data: a task's result is computed again where every worker
     # that held it is lost, scattered data would be gone with them
-    blob_f = client.submit(_value, blob, pure=False, key=f"jrider-program-{name}-{uuid.uuid4().hex[:8]}")
-    fixed_f = client.submit(_value, fixed, pure=False)
+    blob_f = client.submit(_value, blob, pure=False, key=f"jrider-program-{name}-{run}")
+    fixed_f = client.submit(_value, fixed, pure=False, key=f"jrider-fixed-{run}")
     setup = time.perf_counter() - t
-    run = uuid.uuid4().hex
     groups = [list(range(s, min(s + task_members, len(items)))) for s in range(0, len(items), task_members)]
-    futures = [client.submit(solve_task, run, k, name, blob_f, fixed_f, [(i, items[i]) for i in g],
-                             pure=False, key=f"jrider-sweep-{run[:8]}-{k}")
+    futures = [client.submit(solve_task, name, blob_f, fixed_f, [(i, items[i]) for i in g],
+                             pure=False, key=f"jrider-sweep-{run}-{k}")
                for k, g in enumerate(groups)]
     try:
         for fut in distributed.as_completed(futures):
             for i, out in fut.result():
                 on_result(i, out)
+        reruns = _reruns(client, [f.key for f in futures])
     except BaseException:
         client.cancel(futures)
         raise
     finally:
         del blob_f, fixed_f
-    starts = [m for _, m in client.get_events(EVENTS) if isinstance(m, dict) and m.get("run") == run]
-    return ClusterRun(setup, len(futures), max(0, len(starts) - len(futures)))
+    return ClusterRun(setup, len(futures), reruns)
+
+
+def _count_suspicious(dask_scheduler, keys) -> int:
+    """On the scheduler: how often the tasks ``keys`` were on a worker that was lost
+    (Dask's TaskState.suspicious; each time, the task is run again elsewhere)."""
+    tasks = dask_scheduler.tasks
+    return int(sum(tasks[k].suspicious for k in keys if k in tasks))
+
+
+def _reruns(client, keys) -> int:
+    """Runs again of the tasks ``keys`` after their worker was lost (asked while the
+    futures are held, so that the scheduler still knows the tasks)."""
+    return client.run_on_scheduler(_count_suspicious, keys=list(keys))

@@ -76,8 +76,8 @@ class SweepResult(NamedTuple):
                      exchange=...)`` (else None): which members were solved again from
                      another member's solution (their starts are then not ``x0``).
     resumed:         members read from ``store`` rather than solved (``resume=True``).
-    reruns:          tasks of a Dask sweep started more than once (their worker was lost
-                     and the scheduler ran them again).
+    reruns:          runs of a Dask sweep's tasks again after their worker was lost (the
+                     scheduler's count).
     """
 
     solution: Solution
@@ -135,8 +135,8 @@ class BatchRun(NamedTuple):
     solution (batched Solution), terms and raw_terms (B, 12) or None; chunk and
     n_devices as used ("processes", "queue", "dask": the workers, 1 device); compile and
     solve seconds; schedule as resolved (and as run: "processes" falls back to "queue"
-    where worker processes cannot load the program); reruns: Dask tasks started more
-    than once (their worker was lost)."""
+    where worker processes cannot load the program); reruns: runs of Dask tasks again
+    after their worker was lost."""
 
     solution: Solution
     terms: Optional[np.ndarray]

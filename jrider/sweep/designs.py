@@ -8,7 +8,7 @@ comparable first), so "factor 10" always means "ten times the base weight".
 from __future__ import annotations
 
 import itertools
-from typing import Sequence
+from typing import NamedTuple, Optional, Sequence
 
 import numpy as np
 
@@ -113,3 +113,188 @@ def load_design(path: str) -> np.ndarray:
     if w.ndim != 2 or w.shape[1] != N_TERMS:
         raise ValueError(f"{p}: a weight design must be B x 12, got shape {w.shape}")
     return w
+
+
+# ----------------------------------------------------------------- designs with named columns
+#: the columns of a design table besides the weights' w_<term> (jrider.problem.core.TERM_NAMES):
+#: rider scaling factors (jrider.physics.scaled_model), a posture (10 joints, deg), the
+#: saddle's amplitude factor (its vertical, surge and pitch ranges) and frequency
+RIDER_COLUMNS = ("body_mass_factor", "height_factor")
+SADDLE_COLUMNS = ("saddle_amplitude_factor", "saddle_frequency_hz")
+
+
+class DesignTable(NamedTuple):
+    """A design read by :func:`load_design_table`: B members, each field (B, ...) or None
+    where the table has no such columns. weights (B, 12); body_mass, height (B,) factors;
+    postures (B, 10) rad; saddle_amplitude (B,) factor, saddle_frequency (B,) Hz;
+    columns: the table's column names, in its order; values (B, columns) as read."""
+
+    weights: Optional[np.ndarray]
+    body_mass: Optional[np.ndarray]
+    height: Optional[np.ndarray]
+    postures: Optional[np.ndarray]
+    saddle_amplitude: Optional[np.ndarray]
+    saddle_frequency: Optional[np.ndarray]
+    columns: tuple
+    values: Optional[np.ndarray] = None
+
+    @property
+    def size(self) -> int:
+        for v in self[:6]:
+            if v is not None:
+                return int(v.shape[0])
+        return 0
+
+    @property
+    def varied(self) -> tuple:
+        """What the design varies: weights, rider, posture, saddle."""
+        out = [("weights", self.weights), ("rider", self.body_mass if self.body_mass is not None else self.height),
+               ("posture", self.postures),
+               ("saddle", self.saddle_amplitude if self.saddle_amplitude is not None else self.saddle_frequency)]
+        return tuple(k for k, v in out if v is not None)
+
+
+def _table_columns():
+    from jrider.physics.model import JOINT_NAMES
+    from jrider.problem.core import TERM_NAMES
+    weights = tuple(f"w_{t}" for t in TERM_NAMES)
+    postures = tuple(f"posture_{j}_deg" for j in JOINT_NAMES)
+    return weights, postures
+
+
+def load_design_table(path: str, *, angle_limits_deg=None) -> DesignTable:
+    """Read a design from a CSV file with a header of named columns:
+
+    w_<term> (all 12, TERM_NAMES; >= 0; absent: the problem's weights), body_mass_factor and
+    height_factor (> 0; the rider scaled by :func:`jrider.physics.scaled_model`),
+    posture_<joint>_deg (all 10; within ``angle_limits_deg`` (10, 2) where given),
+    saddle_amplitude_factor (> 0) and saddle_frequency_hz (> 0). Errors name the column
+    and the line. A file without a header is a weights design (:func:`load_design`)."""
+    import csv
+    p = str(path)
+    if not p.endswith((".csv", ".txt")):
+        return weights_design(load_design(p))
+    with open(p, newline="") as fh:
+        rows = [r for r in csv.reader(fh) if r and not r[0].lstrip().startswith("#")]
+    if not rows or _numeric(rows[0]) or not any(c.strip() in _known() for c in rows[0]):
+        return weights_design(load_design(p))
+    header = [c.strip() for c in rows[0]]
+    unknown = [c for c in header if c not in _known()]
+    if unknown:
+        raise ValueError(f"{p}: unknown column {unknown[0]!r}; a design's columns are w_<term> "
+                         f"(12), {', '.join(RIDER_COLUMNS)}, posture_<joint>_deg (10), "
+                         f"{', '.join(SADDLE_COLUMNS)}")
+    if len(set(header)) != len(header):
+        raise ValueError(f"{p}: a column appears twice in the header")
+    data = _numbers(p, header, rows[1:])
+    return _table(p, header, data, angle_limits_deg)
+
+
+def _known() -> set:
+    w, q = _table_columns()
+    return {*w, *q, *RIDER_COLUMNS, *SADDLE_COLUMNS}
+
+
+def _numeric(row) -> bool:
+    try:
+        [float(x) for x in row]
+    except ValueError:
+        return False
+    return True
+
+
+def _numbers(p, header, rows) -> np.ndarray:
+    if not rows:
+        raise ValueError(f"{p}: a design needs at least one member (a line under the header)")
+    out = np.empty((len(rows), len(header)))
+    for i, r in enumerate(rows):
+        if len(r) != len(header):
+            raise ValueError(f"{p}: line {i + 2} has {len(r)} values for {len(header)} columns")
+        for k, x in enumerate(r):
+            try:
+                out[i, k] = float(x)
+            except ValueError:
+                raise ValueError(f"{p}: column {header[k]!r}, line {i + 2}: {x!r} is not a number") from None
+            if not np.isfinite(out[i, k]):
+                raise ValueError(f"{p}: column {header[k]!r}, line {i + 2}: {x!r} is not finite")
+    return out
+
+
+def _group(p, header, data, names, what):
+    """The columns ``names`` as (B, len(names)), all or none of them."""
+    have = [c for c in names if c in header]
+    if not have:
+        return None
+    if len(have) != len(names):
+        missing = [c for c in names if c not in header]
+        raise ValueError(f"{p}: {what} needs all {len(names)} columns; missing {missing[0]!r}")
+    return data[:, [header.index(c) for c in names]]
+
+
+def _positive(p, header, data, name):
+    if name not in header:
+        return None
+    v = data[:, header.index(name)]
+    bad = np.flatnonzero(v <= 0)
+    if bad.size:
+        raise ValueError(f"{p}: column {name!r}, line {bad[0] + 2}: {v[bad[0]]} must be > 0")
+    return v
+
+
+def _table(p, header, data, angle_limits_deg) -> DesignTable:
+    wcols, qcols = _table_columns()
+    W = _group(p, header, data, wcols, "the weights")
+    if W is not None:
+        bad = np.argwhere(W < 0)
+        if bad.size:
+            i, k = bad[0]
+            raise ValueError(f"{p}: column {wcols[k]!r}, line {i + 2}: {W[i, k]} < 0")
+    Q = _group(p, header, data, qcols, "a posture")
+    if Q is not None and angle_limits_deg is not None:
+        lim = np.asarray(angle_limits_deg, dtype=np.float64)
+        out = (Q < lim[:, 0]) | (Q > lim[:, 1])
+        if out.any():
+            i, j = np.argwhere(out)[0]
+            raise ValueError(f"{p}: column {qcols[j]!r}, line {i + 2}: {Q[i, j]} deg is outside the "
+                             f"joint's limits [{lim[j, 0]:g}, {lim[j, 1]:g}] deg")
+    return DesignTable(
+        weights=W, body_mass=_positive(p, header, data, "body_mass_factor"),
+        height=_positive(p, header, data, "height_factor"),
+        postures=None if Q is None else np.deg2rad(Q),
+        saddle_amplitude=_positive(p, header, data, "saddle_amplitude_factor"),
+        saddle_frequency=_positive(p, header, data, "saddle_frequency_hz"), columns=tuple(header),
+        values=data)
+
+
+def weights_design(W) -> DesignTable:
+    """A weights-only design (B, 12) as a DesignTable."""
+    from jrider.problem.core import TERM_NAMES
+    return DesignTable(W, None, None, None, None, None, tuple(f"w_{t}" for t in TERM_NAMES), W)
+
+
+def design_models(table: DesignTable, base_model):
+    """The B riders of a design (a list of RiderModel), or None if it scales none."""
+    if table.body_mass is None and table.height is None:
+        return None
+    from jrider.physics.model import scaled_model
+    B = table.size
+    m = np.ones(B) if table.body_mass is None else table.body_mass
+    h = np.ones(B) if table.height is None else table.height
+    return [scaled_model(base_model, body_mass=m[i], height=h[i]) for i in range(B)]
+
+
+def design_saddles(table: DesignTable, make, defaults: dict):
+    """The B saddle motions of a design, ``make(**defaults with the ranges times the
+    amplitude factor and period = 1 / frequency)``, or None if it varies neither."""
+    if table.saddle_amplitude is None and table.saddle_frequency is None:
+        return None
+    out = []
+    for i in range(table.size):
+        kw = {}
+        if table.saddle_amplitude is not None:
+            kw.update({k: defaults[k] * table.saddle_amplitude[i]
+                       for k in ("vertical_range", "surge_range", "pitch_range")})
+        if table.saddle_frequency is not None:
+            kw["period"] = 1.0 / table.saddle_frequency[i]
+        out.append(make(**kw))
+    return out

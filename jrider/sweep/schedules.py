@@ -240,7 +240,7 @@ class QueueStage:
     ("queue") or the workers of a Dask cluster ("dask", with ``client``). A program that
     worker processes cannot load (XLA cannot serialise every CPU program) runs in threads
     instead, with a warning, and ``schedule`` becomes "queue" for the next stage and the
-    result; on a Dask cluster that is an error. reruns: Dask tasks started more than once
+    result; on a Dask cluster that is an error. reruns: runs of Dask tasks again
     (their worker was lost), over the stages run."""
 
     def __init__(self, schedule: str, client=None):
