@@ -22,5 +22,14 @@ def enable_compilation_cache(path: str, *, min_compile_secs: float = 1.0) -> Non
     shapes, options and JAX version loads it instead of compiling again. The library
     never turns this on by itself; the ``jrider`` command does (``--no-cache`` off)."""
     os.makedirs(path, exist_ok=True)
+    changed = jax.config.jax_compilation_cache_dir != path
     jax.config.update("jax_compilation_cache_dir", path)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", float(min_compile_secs))
+    if changed:
+        # JAX opens its cache once, on the first compile: one opened on another folder
+        # would go on being used
+        try:
+            from jax._src import compilation_cache
+            compilation_cache.reset_cache()
+        except (ImportError, AttributeError):
+            pass

@@ -7,6 +7,27 @@ import jax
 import pytest
 
 
+def pytest_configure(config):
+    """One persistent compilation cache for the whole run, in a temporary folder: the test
+    files build the same problems (the thesis trot at 4 and 8 pieces, the riding trot) in
+    different worker processes, and each program is then compiled once, not once per
+    file. The workers inherit the folder from the first process, which removes it."""
+    if os.environ.get("JRIDER_TEST_XLA_CACHE") is None:
+        import tempfile
+        folder = tempfile.mkdtemp(prefix="jrider-test-xla-")
+        os.environ["JRIDER_TEST_XLA_CACHE"] = folder
+        config._jrider_cache_created = folder
+    jax.config.update("jax_compilation_cache_dir", os.environ["JRIDER_TEST_XLA_CACHE"])
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+def pytest_unconfigure(config):
+    folder = getattr(config, "_jrider_cache_created", None)
+    if folder is not None:
+        import shutil
+        shutil.rmtree(folder, ignore_errors=True)
+
+
 def pytest_collection_modifyitems(config, items):
     if os.environ.get("JRIDER_SLOW"):
         return

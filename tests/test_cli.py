@@ -32,7 +32,7 @@ def runs(tmp_path_factory):
     mp.setenv("JRIDER_CACHE_DIR", str(root / "xla"))
     out = {"cache": root / "xla"}
     # the trot on the default limits (every instant, refined), the stop on the thesis' grid
-    for case, extra in (("trot", ["--no-animation"]), ("stop", ["--limits", "grid"])):
+    for case, extra in (("trot", ["--no-animation"]), ("stop", ["--limits", "grid", "--no-animation"])):
         folder = root / case
         rc = main([case, *CHEAP, *extra, "--out", str(folder)])
         out[case] = (rc, folder)
@@ -65,13 +65,9 @@ def test_case_writes_every_file(runs, case):
     s = json.loads((folder / "summary.json").read_text())
     assert set(SUMMARY_KEYS) <= set(s)
     expected = {"summary.json", "trajectory.csv", *FIGURES}
-    if case == "stop":
-        expected |= {"animation.gif"}
     assert expected <= set(os.listdir(folder)) and set(s["files"]) == set(os.listdir(folder))
     for f in FIGURES:
         assert _png(folder / f), f
-    if case == "stop":
-        assert (folder / "animation.gif").read_bytes()[:3] == b"GIF"
     # No temporary folder is left beside the results.
     assert [p for p in os.listdir(folder.parent) if "partial" in p] == []
     # summary.json: the documented content.

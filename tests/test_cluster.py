@@ -60,6 +60,12 @@ def test_store_keeps_every_member_and_resume_solves_only_the_missing(tmp_path, r
     again = sweep(NLP_TINY, resume=True, progress=lambda d, t, s: seen.append(d), **kw)
     _same(again, ref8)
     assert again.resumed == 5 and seen[-1] == 8 and min(seen) > 5
+    # the schedule is the whole batch's: "auto" picks worker processes from 128 members
+    from jrider.sweep import PROCESSES_FROM, default_workers
+    W = log_uniform_weights(PROCESSES_FROM, seed=5)
+    big = sweep(NLP_TINY, weights=W, store=str(tmp_path / "big"), store_every=32)
+    assert big.schedule == ("processes" if default_workers() > 1 else "queue")
+    np.testing.assert_array_equal(big.solution.params, sweep(NLP_TINY, weights=W, schedule="queue").solution.params)
     # all there: nothing solved, nothing compiled
     full = sweep(NLP_TINY, resume=True, **kw)
     _same(full, ref8)
@@ -256,6 +262,8 @@ def test_cli_unreachable_scheduler_is_a_clear_error_within_10_s(tmp_path, capsys
     assert not out.exists()
     assert main(["--n", "2", "--dask-workers", "2", "--chunk", "2", "--out", str(out)]) == 2
     assert "--chunk" in capsys.readouterr().err
+    assert main(["--n", "2", "--dask-workers", "0", "--no-cache", "--out", str(out)]) == 2
+    assert "needs >= 1 workers, got 0" in capsys.readouterr().err
     assert main(["--n", "2", "--resume", "--force", "--out", str(out)]) == 2
     assert main(["--n", "2", "--store-every", "0", "--out", str(out)]) == 2
     assert not out.exists()
@@ -285,7 +293,6 @@ def test_scaled_model_follows_geometric_similarity():
 
 
 def test_design_table_of_riders_postures_saddles_and_weights(tmp_path):
-    import jax
 
     import jrider
     from jrider.physics import data, scaled_model
@@ -308,13 +315,11 @@ def test_design_table_of_riders_postures_saddles_and_weights(tmp_path):
     np.testing.assert_allclose(y(saddles[1]) - np.mean(y(saddles[1])),
                                0.5 * (y(jrider.saddle.trot(period=1.0)) - np.mean(y(jrider.saddle.trot(period=1.0)))),
                                atol=1e-12)
-    # the sweep over them: each member is the solve of its own rider, posture and saddle
-    r = sweep(NLP_TINY, weights=t.weights, postures=t.postures, models=models, saddles=saddles)
-    assert set(r.varied) == {"weights", "posture", "model", "saddle"}
-    for i in range(2):
-        p = NLP_TINY.params.replace(weights=t.weights[i], posture=t.postures[i], model=models[i], saddle=saddles[i])
-        one = jax.device_get(jrider.solver.solve(NLP_TINY, x0=np.zeros(4), params=p))
-        np.testing.assert_allclose(r.solution.params[i], one.params, rtol=1e-10, atol=1e-12)
+    # the sweep's batch of them (a sweep over varied riders and saddles: test_sweep.py)
+    from jrider.sweep import prepare_batch
+    batch = prepare_batch(NLP_TINY, weights=t.weights, postures=t.postures, models=models, saddles=saddles)
+    assert set(batch.varied) == {"weights", "posture", "model", "saddle"} and batch.size == 2
+    np.testing.assert_allclose(batch.varied["model"].inertia[1], 1.25 * 0.9 ** 2 * models[0].inertia)
     # only some columns: the rest is the problem's
     t2 = load_design_table(_table_file(tmp_path, ["height_factor"], [[1.0], [1.1], [0.95]]))
     assert t2.size == 3 and t2.varied == ("rider",) and t2.weights is None and t2.postures is None

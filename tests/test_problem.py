@@ -329,6 +329,7 @@ def test_bad_input():
         sitting_trot(formulation="thesis", grid="seconds", limits="grid")
 
 
+@pytest.mark.slow          # (what the coarse start, slow-marked too, is built on)
 def test_with_pieces_is_the_problem_built_with_those_pieces(trot8):
     # same params, grid rule (knots: its own), constraints; kept, so one structure
     p = trot8.with_params(weights=np.linspace(0.5, 2.0, 12))

@@ -19,6 +19,11 @@ def trot4():
     return sitting_trot(4, formulation="thesis")
 
 
+@pytest.fixture(scope="module")
+def refined4(trot4):
+    return refine(trot4, tolerances=Tolerances())
+
+
 def test_defaults_are_every_instant():
     p = sitting_trot(4, formulation="thesis")
     assert p.limits == "every_instant" and p.path_slots == PATH_SLOTS
@@ -116,9 +121,9 @@ def test_violating_times_are_the_peaks_beyond_tolerance(trot4):
     assert np.all(np.diff(t) > 0) and t.min() >= trot4.t0 and t.max() <= trot4.tf
 
 
-def test_refinement_terminates_and_then_holds_on_the_dense_grid(trot4):
+def test_refinement_terminates_and_then_holds_on_the_dense_grid(trot4, refined4):
     tol = Tolerances()
-    res = refine(trot4, tolerances=tol)
+    res = refined4
     assert res.converged, [r._asdict() for r in res.rounds]
     assert len(res.rounds) >= 2 and res.rounds[-1].added == 0
     # an independent dense check on the report's own 1 ms grid
@@ -145,15 +150,15 @@ def test_hull_rows_are_kept_once(trot4):
     assert half.shape[0] == spec.n_joints * spec.n_pieces * spec.degree
 
 
-def test_refine_sweep_is_refine_member_by_member(trot4):
+def test_refine_sweep_is_refine_member_by_member(trot4, refined4):
     """Two weightings refined in one sweep a round: each member's result is jrider.refine
     of that member (the same rounds, objective and hold), its path times its own."""
     from jrider.sweep import refine_sweep
     W = np.stack([np.ones(12), np.linspace(0.5, 2.0, 12)])
     res = refine_sweep(trot4, weights=W, schedule="queue")
     assert res.sweep.size == 2 and res.holds.shape == (2,)
-    for i in range(2):
-        one = refine(trot4.with_params(weights=W[i]))
+    for i in range(2):              # (member 0 has trot4's own unit weights)
+        one = refined4 if i == 0 else refine(trot4.with_params(weights=W[i]))
         assert bool(res.holds[i]) == one.holds and int(res.rounds[i]) == len(one.rounds)
         assert res.sweep.status[i] == one.status.name
         np.testing.assert_allclose(res.sweep.solution.objective[i], one.solution.objective, rtol=1e-9)

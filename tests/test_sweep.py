@@ -432,6 +432,23 @@ def test_multistart_trot_np8():
     assert len(res.optima) >= 2
 
 
+def test_sweep_over_riders_postures_and_saddles_equals_separate_solves(separate8):
+    # (separate8 compiled the single solve of these parameters' structure)
+    from jrider.physics import scaled_model
+    m0 = NLP_TINY.params.model
+    models = [scaled_model(m0, body_mass=1.2, height=0.95), scaled_model(m0, height=1.1)]
+    saddles = [jrider.saddle.trot(period=1.0), jrider.saddle.trot(vertical_range=0.05)]
+    postures = NLP_TINY.params.posture + np.array([[0.0] * 10, [0.01] * 10])
+    r = sweep(NLP_TINY, weights=W8[:2], postures=postures, models=models, saddles=saddles)
+    assert set(r.varied) == {"weights", "posture", "model", "saddle"}
+    for i in range(2):
+        p = NLP_TINY.params.replace(weights=jnp.asarray(W8[i]), posture=jnp.asarray(postures[i]),
+                                    model=models[i], saddle=saddles[i])
+        one = jax.device_get(_solver.solve(NLP_TINY, x0=jnp.zeros(4), params=p, options=OPTS))
+        np.testing.assert_allclose(r.solution.params[i], one.params, rtol=1e-10, atol=1e-12)
+        assert r.status[i] == Status(int(one.status)).name
+
+
 def test_prepare_batch_stacks_models_and_saddles():
     from jrider.sweep import prepare_batch
     models = [jrider.default_model(), jrider.default_model(loads=False), jrider.default_model()]

@@ -83,7 +83,7 @@ def local_cluster(n_workers: int):
     if int(n_workers) < 1:
         raise ValueError(f"a local Dask cluster needs >= 1 workers, got {n_workers}")
     cluster = distributed.LocalCluster(n_workers=int(n_workers), threads_per_worker=1,
-                                       processes=True, dashboard_address=None,
+                                       processes=True, dashboard_address=":0",
                                        env=dict(WORKER_ENV))
     return distributed.Client(cluster)
 
@@ -142,12 +142,8 @@ def run_members(client, key, blob_fn: Callable[[], bytes], fixed, items: Sequenc
     if task_members is None:
         task_members = task_size(len(items), worker_threads(client))
     t = time.perf_counter()
-    blob = blob_fn()
-    name = hashlib.sha256(blob).hexdigest()[:16]
+    blob_f, name = _program_future(client, blob_fn())
     run = uuid.uuid4().hex[:8]
-    # as tasks, not scattered data: a task's result is computed again where every worker
-    # that held it is lost, scattered data would be gone with them
-    blob_f = client.submit(_value, blob, pure=False, key=f"jrider-program-{name}-{run}")
     fixed_f = client.submit(_value, fixed, pure=False, key=f"jrider-fixed-{run}")
     setup = time.perf_counter() - t
     groups = [list(range(s, min(s + task_members, len(items)))) for s in range(0, len(items), task_members)]
@@ -163,8 +159,30 @@ def run_members(client, key, blob_fn: Callable[[], bytes], fixed, items: Sequenc
         client.cancel(futures)
         raise
     finally:
-        del blob_f, fixed_f
+        del fixed_f
     return ClusterRun(setup, len(futures), reruns)
+
+
+#: {(client id, program hash): the future of the program's bytes on that cluster}: a
+#: sweep in blocks (store=...) and later sweeps send the program once
+_SENT: dict = {}
+
+
+def _program_future(client, blob: bytes):
+    """(future of ``blob`` on the cluster, its hash): a task's result, not scattered data,
+    so that the scheduler computes it again (from the bytes it holds) where every worker
+    that held it is lost; sent once per client and program."""
+    import warnings
+    name = hashlib.sha256(blob).hexdigest()[:16]
+    key = (id(client), name)
+    fut = _SENT.get(key)
+    if fut is None or fut.client is not client or fut.status in ("error", "cancelled", "lost"):
+        with warnings.catch_warnings():
+            # the program is one task's argument once per sweep, not data repeated per task
+            warnings.filterwarnings("ignore", message="Sending large graph")
+            fut = client.submit(_value, blob, pure=False, key=f"jrider-program-{name}-{uuid.uuid4().hex[:8]}")
+        _SENT[key] = fut
+    return fut, name
 
 
 def _count_suspicious(dask_scheduler, keys) -> int:

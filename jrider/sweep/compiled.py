@@ -42,19 +42,62 @@ def cached(kind, problem, nlp, options, mesh, keys, build) -> tuple:
     return hit.functions, hit.store
 
 
+#: persistent-cache hits so far in this process (JAX's monitoring event)
+_PERSISTENT_HITS = [0]
+
+
+def _count_hits(event: str, **_kwargs) -> None:
+    if event == "/jax/compilation_cache/cache_hits":
+        _PERSISTENT_HITS[0] += 1
+
+
+jax.monitoring.register_event_listener(_count_hits)
+
+
 def compiled(fn, store, args):
     """AOT-compile ``fn`` for the shapes of ``args`` once; return (executable, seconds).
     The key names ``fn`` too: the refill pieces share a store, and "start" and "terms" take
-    arguments of the same shapes."""
+    arguments of the same shapes. Whether the executable came from JAX's persistent
+    compilation cache is kept too (:func:`loaded_from_cache`), with its arguments."""
     leaves, tree = jax.tree_util.tree_flatten(args)
     key = (id(fn), tree, tuple((np.shape(x), str(x.dtype), x.sharding) for x in leaves))
     if key in store:
         return store[key], 0.0
     t = time.perf_counter()
+    hits = _PERSISTENT_HITS[0]
     exe = fn.lower(*args).compile()
     dt = time.perf_counter() - t
     store[key] = exe
+    if _PERSISTENT_HITS[0] > hits:
+        store[("cached", id(exe))] = (fn, args)
     return exe, dt
+
+
+def loaded_from_cache(store, exe) -> bool:
+    """Whether ``exe`` was loaded from JAX's persistent compilation cache: XLA cannot
+    serialise such an executable again in full (a worker that loads the bytes misses
+    some of its functions)."""
+    return ("cached", id(exe)) in store
+
+
+def compiled_afresh(store, exe):
+    """(``exe`` compiled again, neither from the persistent cache nor from JAX's in-memory
+    one, seconds): the executable to serialise for worker processes. JAX's in-memory
+    caches are cleared for that (every jitted function traces again on its next call,
+    and finds its program in the persistent cache); this process keeps running ``exe``."""
+    from jax._src import compilation_cache  # JAX decides once whether to use the cache
+    fn, args = store[("cached", id(exe))]
+    t = time.perf_counter()
+    before = jax.config.jax_enable_compilation_cache
+    jax.config.update("jax_enable_compilation_cache", False)
+    compilation_cache.reset_cache()
+    try:
+        jax.clear_caches()
+        fresh = fn.lower(*args).compile()
+    finally:
+        jax.config.update("jax_enable_compilation_cache", before)
+        compilation_cache.reset_cache()
+    return fresh, time.perf_counter() - t
 
 
 class Calls:

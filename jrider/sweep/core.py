@@ -376,6 +376,10 @@ def _stored_run(problem, batch: Batch, progress, run_kw: dict, *, store: str, re
     prob, nlp, base = resolve(problem)
     B = batch.size
     every = _store_every(every, run_kw["client"])
+    # the schedule of the whole batch ("auto" picks worker processes by its size), not of a block
+    mesh = _sh.batch_mesh() if run_kw["mesh"] is None else run_kw["mesh"]
+    run_kw = dict(run_kw, mesh=mesh, schedule=_schedule_of(run_kw["schedule"], run_kw["chunk"], mesh, B,
+                                                           run_kw["client"]))
     options = run_kw["options"] or SolverOptions()
     fp = _store.fingerprint(prob, nlp, base, batch.varied, batch.x0, options)
     st = _store.Store(store, fp, B, with_terms=prob is not None).open(resume=resume)

@@ -169,11 +169,16 @@ def run_chunks(job: Job, chunk: int, count=None) -> StageResult:
 def _serialised(store: dict, exe, compile_s: float, keep_error: bool = False):
     """blob_fn() -> the executable serialised for worker processes (once per executable,
     kept in ``store``), or NotSerialisable (with the compile time so far) if XLA cannot
-    serialise it (keep_error: only remember that)."""
+    serialise it (keep_error: only remember that). An executable loaded from JAX's
+    persistent compilation cache is compiled again without it for its bytes (the bytes
+    of a loaded one lack some of its functions)."""
     key = ("blob", id(exe))
     if key not in store:
+        source = exe
+        if _cc.loaded_from_cache(store, exe):
+            source, _ = _cc.compiled_afresh(store, exe)
         try:
-            store[key] = _proc.serialise(exe)
+            store[key] = _proc.serialise(source)
         except _proc.NotSerialisable as e:
             store[key] = e
     if isinstance(store[key], Exception) and not keep_error:
@@ -198,7 +203,7 @@ def run_queue(job: Job, workers: int, count=None, engine: Optional[Callable] = N
     host = lambda i: (job.x0[i], _members.take(job.varied, i))
     member = lambda i: put(host(i))
     exe, compile_s = _cc.compiled(fn, store, member(0) + (base_dev,))
-    if compile_s > 0.0:
+    if compile_s > 0.0 and not _cc.loaded_from_cache(store, exe):
         # XLA serialises a CPU executable only before its first run (after it, a program
         # with a sort reports "`LessThan` is not serializable"): serialise it now, for
         # this call's or a later call's worker processes or cluster
@@ -214,9 +219,11 @@ def run_queue(job: Job, workers: int, count=None, engine: Optional[Callable] = N
         report.add(1 if count is None else count(jax.tree_util.tree_map(lambda v: np.asarray(v)[None], out)))
 
     if engine is not None:
-        blob = _serialised(store, exe, compile_s)
-        setup = engine(workers, ("jrider", id(exe)), blob, (jax.device_get(job.base),),
-                       [host(i) for i in range(B)], done)
+        t = time.perf_counter()
+        blob = _serialised(store, exe, compile_s)      # compiles afresh a program from the cache
+        setup = time.perf_counter() - t
+        setup += engine(workers, ("jrider", id(exe)), blob, (jax.device_get(job.base),),
+                        [host(i) for i in range(B)], done)
         compile_s += setup
         t0 += setup
     else:
