@@ -143,37 +143,29 @@ def test_dask_sweep_equals_the_local_sweep(client, ref8, ref400):
         sweep(NLP_TINY, weights=W8, schedule="dask")
 
 
-def _kill_if_busy(dask_worker):
-    """Run on a worker by client.run: in the middle of a task, the worker kills its own
-    process (as a crash or an out-of-memory kill would)."""
-    if dask_worker.state.executing:
-        os.kill(os.getpid(), signal.SIGKILL)
-    return False
+class _KillOnFirstTask:
+    """A worker plugin: its worker kills its own process (as a crash or an out-of-memory
+    kill would) as soon as a member task starts executing on it, before the task can
+    finish. Installed on one worker only; the restarted worker (a new process) lacks it."""
+
+    def transition(self, key, start, finish, **kwargs):
+        if finish == "executing" and str(key).startswith("jrider-sweep-"):
+            os.kill(os.getpid(), signal.SIGKILL)
 
 
-def test_a_worker_killed_mid_sweep_loses_nothing(client, ref400, monkeypatch, tmp_path):
-    import threading
+def _install_killer(dask_worker):
+    dask_worker.plugins["jrider-test-killer"] = _KillOnFirstTask()
+    return True
 
-    from jrider.sweep import cluster
-    monkeypatch.setattr(cluster, "task_size", lambda n, threads: 100)   # 4 tasks of ~0.3 s
-    pids = set(client.run(os.getpid).values())
+
+def test_a_worker_killed_mid_sweep_loses_nothing(client, ref400, tmp_path):
     victim = sorted(client.scheduler_info()["workers"])[0]
-    killed = []
-
-    def killer():
-        t = time.time()
-        while not killed and time.time() - t < 120:
-            client.run(_kill_if_busy, workers=[victim], on_error="ignore")
-            time.sleep(0.02)
-            if not pids <= set(client.run(os.getpid, on_error="ignore").values()):
-                killed.append(victim)
-    th = threading.Thread(target=killer, daemon=True)
-    th.start()
+    before = client.run(os.getpid)
+    assert client.run(_install_killer, workers=[victim]) == {victim: True}
     r = sweep(NLP_TINY, weights=W400, client=client, store=str(tmp_path / "st"))
-    th.join()
-    assert killed, "the worker was never caught in a task"
+    assert victim not in client.run(os.getpid) or client.run(os.getpid)[victim] != before[victim]
     _same(r, ref400)
-    assert r.reruns >= 1                     # the killed worker's task, started again
+    assert r.reruns >= 1                     # the killed worker's task, run again elsewhere
     assert r.resumed == 0
 
 
@@ -212,11 +204,10 @@ class _InterruptAfter:
 def test_cli_killed_and_interrupted_then_resumed_equals_an_uninterrupted_run(tmp_path, monkeypatch, capsys):
     import jrider.cli.sweep as cli
     monkeypatch.setenv("JRIDER_CACHE_DIR", str(tmp_path / "xla"))
-    # the uninterrupted run, here; it leaves its compiled program on disk for the next
-    assert cli.main([*CLI, "--out", str(tmp_path / "ref")]) == 0
     out = tmp_path / "run"
     store = out / "members"
-    # a process killed with SIGKILL part-way: its finished shards stay
+    # a process killed with SIGKILL part-way: its finished shards stay (and its compiled
+    # program, in the compilation cache, for the runs here)
     p = subprocess.Popen([sys.executable, "-m", "jrider", "sweep", *CLI, "--out", str(out)],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ))
     _wait_for_shards(p, store, 1)
@@ -236,9 +227,10 @@ def test_cli_killed_and_interrupted_then_resumed_equals_an_uninterrupted_run(tmp
     assert kept < kept2 < 40 and f"keeps {kept2} of 40 members" in err and "--resume" in err
     monkeypatch.undo()
     monkeypatch.setenv("JRIDER_CACHE_DIR", str(tmp_path / "xla"))
-    # resumed to the end: the uninterrupted run's results, with fewer solves
+    # resumed to the end: the results of an uninterrupted run, with fewer solves
     assert cli.main([*CLI, "--out", str(out), "--resume"]) == 0
     assert f"kept {kept2} members" in capsys.readouterr().err
+    assert cli.main([*CLI, "--out", str(tmp_path / "ref")]) == 0          # uninterrupted
     s = json.loads((out / "summary.json").read_text())
     assert s["resumed"] == kept2 and s["solved"] == 40 - kept2 and s["engine"]["kind"] == "local"
     a, b = np.load(out / "sweep.npz"), np.load(tmp_path / "ref" / "sweep.npz")

@@ -51,6 +51,7 @@ def trot8():
     return jrider.sitting_trot(formulation="thesis", n_pieces=8, limits="grid")
 
 
+@pytest.mark.slow          # (on the tiny NLP: the tests below; the real trot: benchmarks/sweep.py --exchange)
 def test_exchange_lowers_members_only_from_other_members_solutions(trot8):
     W = log_uniform_weights(8, low=0.1, high=10.0, seed=0)
     plain = sweep(trot8, weights=W)
