@@ -206,16 +206,21 @@ def test_cli_killed_and_interrupted_then_resumed_equals_an_uninterrupted_run(tmp
     monkeypatch.setenv("JRIDER_CACHE_DIR", str(tmp_path / "xla"))
     out = tmp_path / "run"
     store = out / "members"
-    # a process killed with SIGKILL part-way: its finished shards stay (and its compiled
-    # program, in the compilation cache, for the runs here)
-    p = subprocess.Popen([sys.executable, "-m", "jrider", "sweep", *CLI, "--out", str(out)],
+    # the uninterrupted run first, in this process: it compiles the program and keeps it
+    # in the compilation cache, where the process killed below finds it
+    assert cli.main([*CLI, "--out", str(tmp_path / "ref")]) == 0
+    assert any((tmp_path / "xla").iterdir()), "the compiled program was not cached"
+    capsys.readouterr()
+    # a process killed with SIGKILL part-way: its finished shards stay. It runs on one CPU
+    # device, as this process's JAX already does, so that it loads the same program
+    p = subprocess.Popen([sys.executable, "-m", "jrider", "sweep", *CLI, "--cpu-devices", "1",
+                          "--out", str(out)],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ))
     _wait_for_shards(p, store, 1)
     p.send_signal(signal.SIGKILL)
     p.wait(60)
     kept = _kept(store)
     assert 0 < kept < 40 and not list(store.glob("*.partial"))
-    capsys.readouterr()
     # without --resume the folder is refused, and nothing changes
     assert cli.main([*CLI, "--out", str(out)]) == 2 and "--resume" in capsys.readouterr().err
     assert _kept(store) == kept
@@ -227,10 +232,9 @@ def test_cli_killed_and_interrupted_then_resumed_equals_an_uninterrupted_run(tmp
     assert kept < kept2 < 40 and f"keeps {kept2} of 40 members" in err and "--resume" in err
     monkeypatch.undo()
     monkeypatch.setenv("JRIDER_CACHE_DIR", str(tmp_path / "xla"))
-    # resumed to the end: the results of an uninterrupted run, with fewer solves
+    # resumed to the end: the results of the uninterrupted run, with fewer solves
     assert cli.main([*CLI, "--out", str(out), "--resume"]) == 0
     assert f"kept {kept2} members" in capsys.readouterr().err
-    assert cli.main([*CLI, "--out", str(tmp_path / "ref")]) == 0          # uninterrupted
     s = json.loads((out / "summary.json").read_text())
     assert s["resumed"] == kept2 and s["solved"] == 40 - kept2 and s["engine"]["kind"] == "local"
     a, b = np.load(out / "sweep.npz"), np.load(tmp_path / "ref" / "sweep.npz")

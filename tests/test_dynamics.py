@@ -96,20 +96,23 @@ def test_matches_pinocchio_rnea(loads):
 def test_compact_form_matches_pinocchio_and_the_walk():
     """rnea_rows_compact (whole link arrays, incidence matrices) against Pinocchio and the
     link-by-link walk rnea_rows: values in both layouts (one sample, a time batch),
-    first and second derivatives, and vmap over riders."""
+    first and second derivatives, and vmap over riders. The compact form runs under jit
+    (the form the problem's programs use; op by op it is several times slower), the walk
+    op by op (its programs compile slowly)."""
     model = default_model(loads=True)
     pm = _pin_model(model)
     rng = np.random.default_rng(11)
+    compact = jax.jit(rnea_rows_compact)
     for _ in range(3):
         base, q, qd, qdd = random_state(rng)
-        out = rnea_rows_compact(model, *to_rows(BaseState(*map(jnp.asarray, base)), q, qd, qdd))
+        out = compact(model, *to_rows(BaseState(*map(jnp.asarray, base)), q, qd, qdd))
         T, F, Mz, _ = _pin_rnea(model, pm, base, q, qd, qdd)
         np.testing.assert_allclose(out.torques, T, rtol=0, atol=1e-8)
         np.testing.assert_allclose(out.horse_force, F, rtol=0, atol=1e-8)
         np.testing.assert_allclose(out.horse_moment, Mz, rtol=0, atol=1e-8)
     base, q, qd, qdd = random_state(rng, batch=(7,))
     rows = to_rows(BaseState(*map(jnp.asarray, base)), q, qd, qdd)
-    for a, b in zip(rnea_rows_compact(model, *rows), rnea_rows(model, *rows)):
+    for a, b in zip(compact(model, *rows), rnea_rows(model, *rows)):
         assert a.shape == b.shape and a.dtype == jnp.float64
         np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-11)
 
@@ -117,10 +120,10 @@ def test_compact_form_matches_pinocchio_and_the_walk():
         return lambda qq: jnp.concatenate([jnp.ravel(x) for x in fn(mdl, rows[0], qq, *rows[2:])])
     q_rows = rows[1]
     for order in (jax.jacfwd, lambda f: jax.jacfwd(jax.jacrev(lambda x: jnp.sum(f(x) ** 2)))):
-        np.testing.assert_allclose(order(flat(rnea_rows_compact, model))(q_rows),
+        np.testing.assert_allclose(jax.jit(order(flat(rnea_rows_compact, model)))(q_rows),
                                    order(flat(rnea_rows, model))(q_rows), rtol=1e-11, atol=1e-8)
     models = jax.vmap(lambda s: model.replace(mass=model.mass * s))(jnp.linspace(0.8, 1.2, 3))
-    batched = jax.vmap(rnea_rows_compact, in_axes=(0, None, None, None, None))(models, *rows)
+    batched = jax.jit(jax.vmap(rnea_rows_compact, in_axes=(0, None, None, None, None)))(models, *rows)
     for i in range(3):
         ref = rnea_rows(jax.tree.map(lambda x: x[i], models), *rows)
         np.testing.assert_allclose(batched.torques[i], ref.torques, rtol=1e-13, atol=1e-11)
@@ -137,17 +140,19 @@ def test_compact_form_depends_on_the_rates_only_through_squared_link_rates():
     base, q, qd, qdd = random_state(rng, batch=(5,))
     b, q, qd, qdd = to_rows(BaseState(*map(jnp.asarray, base)), q, qd, qdd)
     omega = b.rate[None] + jnp.asarray(ANCESTRY) @ qd                  # (11, 5)
-    ref = rnea_rows_compact(model, b, q, qd, qdd)
-    out = rnea_rows_compact(model, b, q, jnp.zeros_like(qd), qdd, omega_sq=omega ** 2)
+    compact = jax.jit(rnea_rows_compact)
+    ref = compact(model, b, q, qd, qdd)
+    out = compact(model, b, q, jnp.zeros_like(qd), qdd, omega_sq=omega ** 2)
     for x, y in zip(out, ref):
         np.testing.assert_allclose(x, y, rtol=1e-13, atol=1e-11)
     flat = lambda u: jnp.concatenate([jnp.ravel(x) for x in rnea_rows_compact(
         model, b, q, jnp.asarray(rng.normal(size=qd.shape)), qdd, omega_sq=u)])
     u0 = omega ** 2
-    second = jax.jacfwd(jax.jacfwd(flat))(u0)
+    second = jax.jit(jax.jacfwd(jax.jacfwd(flat)))(u0)
     assert float(jnp.max(jnp.abs(second))) == 0.0                      # affine in u
     du = jnp.asarray(rng.normal(size=u0.shape))
-    np.testing.assert_allclose(flat(u0 + du) - flat(u0), jax.jvp(flat, (u0,), (du,))[1],
+    flat_jit = jax.jit(flat)
+    np.testing.assert_allclose(flat_jit(u0 + du) - flat_jit(u0), jax.jit(lambda u, v: jax.jvp(flat, (u,), (v,))[1])(u0, du),
                                rtol=1e-9, atol=1e-9)
 
 def test_urdf_names_and_angles():

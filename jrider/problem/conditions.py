@@ -35,6 +35,7 @@ import dataclasses
 import math
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -208,10 +209,19 @@ class Excursions(NamedTuple):
     band_value: np.ndarray
 
 
+def _quantities(conditions: Conditions, model, saddle_angle, th, p):
+    return (drift_quantities(conditions, model, saddle_angle, th),
+            band_quantities(conditions, model, saddle_angle, th, p), band_widths(conditions, p))
+
+
+# one program per (conditions, T): op by op, the dense checks of a report or a sweep's
+# members cost seconds of dispatch
+_quantities_jit = jax.jit(_quantities, static_argnums=0)
+
+
 def excursions(conditions: Conditions, model, saddle_angle, th, p) -> Excursions:
     """The :class:`Excursions` at the saddle angles (T,) and joint angles (T, 10), the
     first time being t0."""
-    q = np.asarray(drift_quantities(conditions, model, jnp.asarray(saddle_angle), jnp.asarray(th)))
-    v = np.asarray(band_quantities(conditions, model, jnp.asarray(saddle_angle), jnp.asarray(th), p))
-    width = np.asarray(band_widths(conditions, p))
+    q, v, width = jax.device_get(_quantities_jit(
+        conditions, model, jnp.asarray(saddle_angle, jnp.float64), jnp.asarray(th, jnp.float64), p))
     return Excursions(np.abs(q - q[:1]), q, np.abs(v) - width, v)
