@@ -167,3 +167,16 @@ def test_refine_sweep_is_refine_member_by_member(trot4, refined4):
     assert res.converged.all()
     with pytest.raises(ValueError, match="path_times"):
         refine_sweep(trot4, weights=W, overrides={"path_times": np.zeros((2, PATH_SLOTS))})
+
+
+def test_added_times_keep_their_distance_from_the_path_times():
+    """A time added within MIN_SPACING of a path time, or of a time added before it, is
+    left out (rows of one limit a few ms apart make a nearly dependent active set), unless
+    none would be added: then every violating time is."""
+    from jrider.problem.refine import MIN_SPACING, _spaced
+    have = np.array([0.3, 0.6])
+    new = np.array([0.1, 0.1 + MIN_SPACING / 2, 0.3 + MIN_SPACING / 3, 0.45, 0.6 + MIN_SPACING])
+    np.testing.assert_array_equal(_spaced(new, have, MIN_SPACING), [0.1, 0.45, 0.6 + MIN_SPACING])
+    near = np.array([0.3 + MIN_SPACING / 3, 0.6 - MIN_SPACING / 2])
+    np.testing.assert_array_equal(_spaced(near, have, MIN_SPACING), near)
+    np.testing.assert_array_equal(_spaced(np.zeros(0), have, MIN_SPACING), np.zeros(0))

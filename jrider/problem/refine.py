@@ -176,15 +176,35 @@ class Check(NamedTuple):
     new: np.ndarray
 
 
+#: the least time [s] between a time added to the path times and any other path time.
+#: Every limit is imposed at every path time, so two path times a few ms apart put rows
+#: of one active limit at nearly the same point: a nearly dependent active set, on which
+#: the interior point stalls (its multipliers unbounded) short of a verdict
+MIN_SPACING = 0.01
+
+
+def _spaced(new: np.ndarray, have: np.ndarray, spacing: float) -> np.ndarray:
+    """The times of ``new`` (sorted) kept in order, each at least ``spacing`` from the
+    times ``have`` and from those kept before it; all of ``new`` if none would be kept
+    (the refinement then still adds times where limits are broken)."""
+    kept = []
+    for t in new:
+        if np.all(np.abs(np.concatenate([have, kept]) - t) >= spacing):
+            kept.append(t)
+    return np.asarray(kept) if kept else new
+
+
 def check(problem, a, tolerances: Tolerances = Tolerances()) -> Check:
     """:class:`Check` of ``a``: the dense grid evaluated once for the excess and the
-    times to add."""
+    times to add (those not yet among the path times, spaced by :data:`MIN_SPACING`)."""
     d = _dense(problem, a, tolerances.step)
     ex = _excess(problem, d)
     if _holds(problem, ex, tolerances):
         return Check(ex, True, np.zeros(0))
     new = _violating(problem, d, tolerances)
-    return Check(ex, False, new[~np.isin(np.round(new, 9), np.round(problem.path_times, 9))])
+    have = np.asarray(problem.path_times, np.float64)
+    new = new[~np.isin(np.round(new, 9), np.round(have, 9))]
+    return Check(ex, False, _spaced(new, have, MIN_SPACING))
 
 
 def refine(problem, *, x0=None, options: Optional[SolverOptions] = None,
