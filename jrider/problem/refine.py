@@ -176,8 +176,8 @@ class Check(NamedTuple):
     new: np.ndarray
 
 
-#: the least time [s] between a time added to the path times and any other path time.
-#: Every limit is imposed at every path time, so two path times a few ms apart put rows
+#: the least time [s] between a time added to the path times and any other path time or
+#: constraint grid time. Every limit is imposed at each, so two such times a few ms apart put rows
 #: of one active limit at nearly the same point: a nearly dependent active set, on which
 #: the interior point stalls (its multipliers unbounded) short of a verdict
 MIN_SPACING = 0.01
@@ -196,7 +196,8 @@ def _spaced(new: np.ndarray, have: np.ndarray, spacing: float) -> np.ndarray:
 
 def check(problem, a, tolerances: Tolerances = Tolerances()) -> Check:
     """:class:`Check` of ``a``: the dense grid evaluated once for the excess and the
-    times to add (those not yet among the path times, spaced by :data:`MIN_SPACING`)."""
+    times to add (those not yet among the path times, spaced by :data:`MIN_SPACING` from
+    them and from the constraint grid)."""
     d = _dense(problem, a, tolerances.step)
     ex = _excess(problem, d)
     if _holds(problem, ex, tolerances):
@@ -204,7 +205,9 @@ def check(problem, a, tolerances: Tolerances = Tolerances()) -> Check:
     new = _violating(problem, d, tolerances)
     have = np.asarray(problem.path_times, np.float64)
     new = new[~np.isin(np.round(new, 9), np.round(have, 9))]
-    return Check(ex, False, _spaced(new, have, MIN_SPACING))
+    # the constraint grid's times carry every limit too
+    return Check(ex, False, _spaced(new, np.concatenate([have, np.asarray(problem.grid, np.float64)]),
+                                    MIN_SPACING))
 
 
 def refine(problem, *, x0=None, options: Optional[SolverOptions] = None,
