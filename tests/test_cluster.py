@@ -163,7 +163,7 @@ def test_a_worker_killed_mid_sweep_loses_nothing(client, ref400, tmp_path):
     before = client.run(os.getpid)
     assert client.run(_install_killer, workers=[victim]) == {victim: True}
     r = sweep(NLP_TINY, weights=W400, client=client, store=str(tmp_path / "st"))
-    assert victim not in client.run(os.getpid) or client.run(os.getpid)[victim] != before[victim]
+    assert client.run(os.getpid).get(victim) != before[victim]      # gone, or a new process
     _same(r, ref400)
     assert r.reruns >= 1                     # the killed worker's task, run again elsewhere
     assert r.resumed == 0

@@ -152,7 +152,7 @@ def test_compact_form_depends_on_the_rates_only_through_squared_link_rates():
     assert float(jnp.max(jnp.abs(second))) == 0.0                      # affine in u
     du = jnp.asarray(rng.normal(size=u0.shape))
     flat_jit = jax.jit(flat)
-    np.testing.assert_allclose(flat_jit(u0 + du) - flat_jit(u0), jax.jit(lambda u, v: jax.jvp(flat, (u,), (v,))[1])(u0, du),
+    np.testing.assert_allclose(flat_jit(u0 + du) - flat_jit(u0), jax.jvp(flat_jit, (u0,), (du,))[1],
                                rtol=1e-9, atol=1e-9)
 
 def test_urdf_names_and_angles():
