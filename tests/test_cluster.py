@@ -88,6 +88,20 @@ def test_a_sweep_stopped_part_way_keeps_its_finished_blocks(tmp_path, ref8):
     _same(again, ref8)
 
 
+def test_a_store_may_hold_the_stores_of_earlier_stages(tmp_path):
+    # x0="coarse" keeps the coarse stage's store in store/coarse: the main stage's store
+    # opens in that folder, and a stray file beside it is still refused
+    path = tmp_path / "st"
+    sweep(NLP_TINY, weights=W8, store=str(path / "coarse"), store_every=4)
+    res = sweep(NLP_TINY, weights=W8, store=str(path), store_every=4)
+    assert os.path.exists(path / _store.MANIFEST) and res.size == 8
+    (tmp_path / "other").mkdir()
+    sweep(NLP_TINY, weights=W8, store=str(tmp_path / "other" / "coarse"), store_every=4)
+    (tmp_path / "other" / "mine.txt").write_text("keep")
+    with pytest.raises(_store.StoreError, match="mine.txt"):
+        sweep(NLP_TINY, weights=W8, store=str(tmp_path / "other"))
+
+
 def test_resume_of_another_sweep_is_refused_and_nothing_touched(tmp_path):
     path = tmp_path / "st"
     sweep(NLP_TINY, weights=W8, store=str(path), store_every=4)

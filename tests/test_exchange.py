@@ -39,6 +39,29 @@ def test_best_donors_equal_a_loop_over_pairs():
     assert (d1 == d1[0]).all()
 
 
+def test_best_donors_count_the_unweighted_part_of_each_objective():
+    # with a smoothing term (a function of a alone) J_j(a_k) = w_j . raw_k + rest_k: a
+    # member's own solution is predicted at its own objective, so an optimal member finds
+    # no better donor in itself, and a donor's rest can outweigh a lower weighted sum
+    rng = np.random.default_rng(4)
+    B = 6
+    W = rng.uniform(0.1, 10.0, size=(B, 12))
+    raw = rng.uniform(1.0, 100.0, size=(B, 12))
+    rest = rng.uniform(0.0, 50.0, size=B)
+    own = np.einsum("jk,jk->j", W, raw) + rest
+    usable = np.ones(B, bool)
+    donor, predicted, better = best_donors(W, raw, own, usable, rest=rest)
+    for j in range(B):
+        costs = {k: float(W[j] @ raw[k] + rest[k]) for k in range(B)}
+        k = min(costs, key=costs.get)
+        assert donor[j] == k
+        np.testing.assert_allclose(predicted[j], costs[k], rtol=1e-14)
+        assert better[j] == (costs[k] < own[j] * (1 - 1e-6))
+    # without the rest the same members would all look improvable by their own solution
+    _, _, blind = best_donors(W, raw, own, usable)
+    assert blind.all() and not better.all()
+
+
 def test_rounds_of():
     assert rounds_of(False) == 0 and rounds_of(True) == DEFAULT_ROUNDS and rounds_of(2) == 2
     for bad in (-1, "yes", 1.5):

@@ -152,6 +152,15 @@ def test_summary_keys_and_json(stop, tmp_path):
     assert json.load(open(tmp_path / "s.json"))["problem"]["n_params"] == 10
 
 
+def test_write_json_writes_non_finite_numbers_as_null(tmp_path):
+    # a problem without torque limits reports a torque excess of -inf
+    rec = dict(a=float("-inf"), b=[1.0, np.nan, np.float64(np.inf)], c=np.array([2.0, np.inf]),
+               d={"e": np.float64(3.5), "f": (np.int64(4), None)})
+    summary.write_json(tmp_path / "s.json", rec)
+    assert json.load(open(tmp_path / "s.json")) == dict(a=None, b=[1.0, None, None], c=[2.0, None],
+                                                      d={"e": 3.5, "f": [4, None]})
+
+
 def test_riding_stop_verdict_judges_every_condition():
     """Under the riding formulation the verdict judges the stirrup in x too, and says how
     far the rein and gaze bands are passed, at the times of the 1 ms check."""

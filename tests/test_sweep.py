@@ -28,6 +28,7 @@ from jrider.sweep import (
     cluster_optima,
     feasible_starts,
     grid_weights,
+    interior_centre,
     load_design,
     log_uniform_weights,
     multistart,
@@ -336,6 +337,23 @@ def test_feasible_starts_respect_limits():
         feasible_starts(A, -np.ones(30), 4)
 
 
+def test_feasible_starts_centre_inside_limits_that_exclude_zero():
+    # the box 0.3 <= a_i <= 1 (a periodic trot's a = 0 lies outside joint C's limits):
+    # the starts are spread about a centre 0.05 inside the box, start 0 is a = 0 itself
+    n = 5
+    A = np.concatenate([np.eye(n), -np.eye(n)])
+    b = np.concatenate([np.ones(n), -0.3 * np.ones(n)])
+    c = interior_centre(A, b)
+    np.testing.assert_allclose(c, 0.35, atol=1e-8)            # nearest a = 0, 0.05 inside
+    X = feasible_starts(A, b, 40, seed=2, spread=1.0)
+    assert np.all(X[0] == 0)
+    assert np.all(X[1:] @ A.T <= b + 1e-12)
+    assert np.all(np.std(X[1:], axis=0) > 0.01)                # spread, not all at the centre
+    # a box too thin for the margin gets a smaller one
+    b_thin = np.concatenate([0.31 * np.ones(n), -0.3 * np.ones(n)])
+    assert np.all(feasible_starts(A, b_thin, 10, seed=2)[1:] @ A.T <= b_thin + 1e-12)
+
+
 def test_cluster_optima():
     J = np.array([1.0, 1.0 + 1e-9, 2.0, 1.0, 5.0])
     X = np.array([[0.0, 0], [0, 1e-6], [1, 1], [3, 3], [9, 9]])
@@ -479,6 +497,14 @@ def test_cli_refuses_to_overwrite_and_rejects_bad_designs(tmp_path, capsys):
     assert main(["--n", "2", "--pieces", "4", "--start", "coarse", "--out", str(tmp_path / "r4")]) == 2
     assert "--start coarse needs --pieces > 4, got 4" in capsys.readouterr().err
     assert not (tmp_path / "r4").exists()
+    # limits held at every instant: refine_sweep keeps no store and runs no exchange
+    for extra, named in ((["--exchange"], "--exchange"), (["--resume"], "--resume"),
+                         (["--pieces", "6", "--start", "coarse"], "--start coarse")):
+        assert main(["--n", "2", "--formulation", "riding", "--limits", "every_instant", *extra,
+                     "--out", str(tmp_path / "r5")]) == 2
+        err = capsys.readouterr().err
+        assert f"--limits every_instant does not take {named}" in err, err
+        assert not (tmp_path / "r5").exists()
 
 
 @slow

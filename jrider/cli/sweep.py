@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import csv
 import functools
-import json
 import os
 import sys
 import time
@@ -69,6 +68,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--base", choices=("unit", "normalised"), default="unit",
                    help="weights the design factors multiply")
     p.add_argument("--problem", choices=("trot", "stop"), default="trot")
+    p.add_argument("--formulation", choices=("thesis", "riding"), default="thesis",
+                   help="the problem's formulation (default thesis: the seed's problem; riding: "
+                        "jrider trot's default, its riding conditions and periodic boundary)")
+    p.add_argument("--limits", choices=("grid", "every_instant"), default="grid",
+                   help="grid (default): limits on the constraint grid, one solve per member; "
+                        "every_instant: each member refined until its limits hold on the 1 ms grid "
+                        "(jrider.sweep.refine_sweep; no --resume, --exchange, --start coarse or Dask)")
     p.add_argument("--pieces", type=int, default=4, help="pieces per joint angle (4: 10 parameters, 8: 50)")
     p.add_argument("--chunk", type=int, default=None, help="members solved at once (default on CPUs: one worker per core, each solving "
                         "the next member: processes pinned to a core from 128 members, "
@@ -170,6 +176,9 @@ def run(args) -> int:
         start = resolve_start(args.start, args.problem, args.pieces)
         base = normalised_weights() if args.base == "normalised" else np.ones(12)
         W = _design(args, base)
+        bad = _every_instant_conflicts(args, start, W) if args.limits == "every_instant" else []
+        if bad:
+            raise ValueError(f"--limits every_instant does not take {', '.join(bad)} (use --limits grid)")
     except (ValueError, OSError) as e:
         _log(f"jrider sweep: {e}")
         return 2
@@ -183,6 +192,53 @@ def run(args) -> int:
         return _run_sweep(args, jrider, sweep, SolverOptions, W, base, start, client)
     finally:
         _close(client, args)
+
+
+def opts_of(args):
+    from jrider.solver import SolverOptions
+    return SolverOptions() if args.max_outer is None else SolverOptions(max_outer=args.max_outer)
+
+
+def _problem_record(problem, args) -> dict:
+    """summary.json's record of the formulation, limits and conditions."""
+    return dict(formulation=problem.formulation, limits=args.limits,
+                conditions=problem.conditions.as_dict(), smoothing=float(problem.smoothing))
+
+
+def _tolerances(tol) -> dict:
+    import math
+    return dict(angle_deg=math.degrees(tol.angle), torque_Nm=tol.torque, position_m=tol.position,
+                step_s=tol.step)
+
+
+def _run_refined(args, problem, design, base, opts) -> int:
+    """--limits every_instant: refine_sweep over the design's members, then the same
+    outputs as a sweep's, with the refinement's record in summary.json."""
+    from jrider.sweep import refine_sweep
+    out, t0 = args.out, time.perf_counter()
+    _log(f"jrider sweep: {design.size} members of the {problem.name} ({problem.formulation}), "
+         f"{problem.n_params} parameters, each refined until its limits hold on the 1 ms grid")
+    try:
+        rs = refine_sweep(problem, weights=design.weights, postures=design.postures, chunk=args.chunk,
+                          options=opts, log=lambda line: _log(f"jrider sweep: {line}"))
+    except ValueError as e:
+        _log(f"jrider sweep: {e}")
+        return 2
+    res = rs.sweep
+    os.makedirs(out, exist_ok=True)
+    summary = write_results(rs.problem, res, out, base=base, figures=not args.no_figures, design=design)
+    counts = np.bincount(rs.rounds, minlength=int(rs.rounds.max()) + 1)
+    summary.update(wall_seconds=time.perf_counter() - t0, resumed=0, solved=int(res.size), store=None,
+                   engine={"kind": "local"}, formulation=_problem_record(problem, args),
+                   refinement=dict(n_hold=int(rs.holds.sum()), holds=rs.holds.tolist(),
+                                   rounds={int(k): int(c) for k, c in enumerate(counts) if c},
+                                   path_slots=int(rs.problem.path_slots), seconds=float(rs.seconds),
+                                   tolerances=_tolerances(rs.tolerances)))
+    from jrider.report.summary import write_json
+    write_json(os.path.join(out, "summary.json"), summary)
+    _log(f"jrider sweep: {int(rs.holds.sum())} of {res.size} members CONVERGED with every limit held "
+         f"on the 1 ms grid; results in {out}")
+    return 0
 
 
 def _client(args):
@@ -228,20 +284,31 @@ def _members(args, jrider, design, problem) -> dict:
 
 
 @functools.lru_cache(maxsize=4)
-def _problem(case: str, pieces: int, base: tuple):
-    """The sweep's problem: the thesis' with limits at the knots (the refinement of
-    jrider.refine is per solve, not per member of a sweep). Kept, so that commands run
-    again in one process (a notebook) reuse its compiled programs; a Problem is not
-    changed by solving it."""
+def _problem(case: str, pieces: int, base: tuple, formulation: str = "thesis", limits: str = "grid"):
+    """The sweep's problem (--formulation, --limits). Kept, so that commands run again in
+    one process (a notebook) reuse its compiled programs; a Problem is not changed by
+    solving it."""
     import jrider
     make = jrider.sitting_trot if case == "trot" else jrider.sudden_stop
-    return make(n_pieces=pieces, weights=np.asarray(base), limits="grid", formulation="thesis")
+    return make(n_pieces=pieces, weights=np.asarray(base), limits=limits, formulation=formulation)
+
+
+def _every_instant_conflicts(args, start, design) -> list:
+    """The options --limits every_instant cannot take (refine_sweep keeps no store, runs
+    no exchange and no coarse stage, and varies weights and postures only)."""
+    bad = [o for o, on in (("--resume", args.resume), ("--exchange", args.exchange > 0),
+                           ("--start coarse", start == "coarse"), ("--scheduler", bool(args.scheduler)),
+                           ("--dask-workers", args.dask_workers is not None)) if on]
+    varied = set(design.varied) - {"weights", "postures"}
+    return bad + ([f"a design varying {', '.join(sorted(varied))}"] if varied else [])
 
 
 def _run_sweep(args, jrider, sweep, SolverOptions, design, base, start, client) -> int:
     out = args.out
-    problem = _problem(args.problem, args.pieces, tuple(float(w) for w in base))
-    opts = SolverOptions() if args.max_outer is None else SolverOptions(max_outer=args.max_outer)
+    problem = _problem(args.problem, args.pieces, tuple(float(w) for w in base), args.formulation, args.limits)
+    if args.limits == "every_instant":
+        return _run_refined(args, problem, design, base, opts_of(args))
+    opts = opts_of(args)
     B, what = design.size, ", ".join(design.varied)
     _log(f"jrider sweep: {B} members of the {problem.name} varying {what}, {problem.n_params} parameters"
          + (f", each started from its {COARSE_PIECES}-piece solution (a sweep of those first)"
@@ -274,9 +341,10 @@ def _run_sweep(args, jrider, sweep, SolverOptions, design, base, start, client) 
     summary["resumed"] = int(res.resumed)
     summary["solved"] = int(res.size - res.resumed)
     summary["store"] = STORE
+    summary["formulation"] = _problem_record(problem, args)
     summary["engine"] = dict(_engine(args, client), reruns=int(res.reruns))
-    with open(os.path.join(out, "summary.json"), "w") as fh:
-        json.dump(summary, fh, indent=2)
+    from jrider.report.summary import write_json
+    write_json(os.path.join(out, "summary.json"), summary)
     if res.exchange is not None:
         _log(f"jrider sweep: the exchange lowered {res.exchange.n_improved} members "
              f"(re-solved per round: {res.exchange.tried.tolist()}, kept: {res.exchange.accepted.tolist()})")

@@ -188,10 +188,27 @@ def build_summary(problem, sol, *, case: str, report: dict, options: dict, timin
     }
 
 
+def json_safe(obj):
+    """obj with every NaN or infinite float (a torque excess of -inf where a problem has
+    no torque limits) replaced by None, numpy scalars and arrays made plain: JSON has no
+    such numbers."""
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return json_safe(obj.tolist())
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
 def write_json(path, summary: dict) -> None:
-    """Write a summary dictionary as indented JSON (NaN is never written)."""
+    """Write a summary dictionary as indented JSON, NaN and infinite numbers as null."""
     with open(path, "w") as fh:
-        json.dump(summary, fh, indent=2, allow_nan=False)
+        json.dump(json_safe(summary), fh, indent=2, allow_nan=False)
         fh.write("\n")
 
 

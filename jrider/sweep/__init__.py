@@ -13,14 +13,21 @@ from jrider.sweep.batch import prepare_batch
 from jrider.sweep.core import SweepResult, member_angles, run_batch, sweep
 from jrider.sweep.designs import grid_weights, load_design, log_uniform_weights, simplex_weights
 from jrider.sweep.gradients import gradients
-from jrider.sweep.multistart import LocalOptimum, MultistartResult, cluster_optima, feasible_starts, multistart
+from jrider.sweep.multistart import (
+    LocalOptimum,
+    MultistartResult,
+    cluster_optima,
+    feasible_starts,
+    interior_centre,
+    multistart,
+)
 from jrider.sweep.refined import RefinedSweep, refine_sweep
 from jrider.sweep.schedules import PROCESSES_FROM, SCHEDULES, default_chunk, default_workers, resolve_schedule
 from jrider.sweep.sharding import batch_mesh, use_cpu_devices
 
 __all__ = ["sweep", "SweepResult", "gradients", "refine_sweep", "RefinedSweep", "multistart", "MultistartResult", "LocalOptimum",
            "log_uniform_weights", "simplex_weights", "grid_weights", "load_design",
-           "feasible_starts", "cluster_optima", "member_angles", "batch_mesh", "use_cpu_devices",
+           "feasible_starts", "interior_centre", "cluster_optima", "member_angles", "batch_mesh", "use_cpu_devices",
            "prepare_batch", "run_batch", "default_chunk", "default_workers", "resolve_schedule",
            "SCHEDULES", "PROCESSES_FROM"]
 

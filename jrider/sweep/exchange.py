@@ -76,21 +76,24 @@ def rounds_of(exchange) -> int:
     raise ValueError(f"exchange must be True, False or a number of rounds >= 0, got {exchange!r}")
 
 
-def best_donors(weights, raw_terms, objective, usable, *, rtol: float = EXCHANGE_RTOL):
+def best_donors(weights, raw_terms, objective, usable, *, rest=None, rtol: float = EXCHANGE_RTOL):
     """For each member j, the usable member k whose solution is lowest under j's weights.
 
     weights (B, 12) or (12,); raw_terms (B, 12) unweighted integrals; objective (B,) each
     member's own; usable (B,) bool (converged and feasible: fit to donate, and to be
-    kept). Returns (donor (B,) int, predicted (B,) w_j . raw_k, better (B,) bool: a donor
-    exists, and the member is not usable itself or the donor's point is below its own
-    objective by more than rtol relative)."""
+    kept); rest (B,): the part of each member's objective at its own solution outside
+    the 12 weighted terms (the smoothing term: a function of a alone, since the members
+    differ only in their weights; default 0). Returns (donor (B,) int, predicted (B,)
+    w_j . raw_k + rest_k, better (B,) bool: a donor exists, and the member is not usable
+    itself or the donor's point is below its own objective by more than rtol relative)."""
     raw = np.asarray(raw_terms, np.float64)
     B = raw.shape[0]
     W = np.broadcast_to(np.asarray(weights, np.float64), raw.shape)
     usable = np.asarray(usable, bool)
+    rest = np.zeros(B) if rest is None else np.broadcast_to(np.asarray(rest, np.float64), (B,))
     if not usable.any():
         return np.full(B, -1), np.full(B, np.inf), np.zeros(B, bool)
-    cost = W @ raw[usable].T                   # (B, usable): member j's objective at a_k
+    cost = W @ raw[usable].T + rest[usable][None, :]   # (B, usable): member j's objective at a_k
     pick = np.argmin(cost, axis=1)
     donor = np.flatnonzero(usable)[pick]
     predicted = cost[np.arange(B), pick]
@@ -121,7 +124,8 @@ def exchange(weights, sol, terms, raw, *, rounds: int, resolve: Callable,
     seen, version = set(), np.zeros(B, int)
     for round_ in range(1, rounds + 1):
         ok = usable(sol)
-        donor, _, better = best_donors(weights, raw, sol.objective, ok, rtol=rtol)
+        rest = np.asarray(sol.objective) - np.sum(np.asarray(terms), axis=1)   # the smoothing term
+        donor, _, better = best_donors(weights, raw, sol.objective, ok, rest=rest, rtol=rtol)
         members = np.array([j for j in np.flatnonzero(better)
                             if (j, donor[j], version[donor[j]]) not in seen], int)
         if not members.size:

@@ -11,6 +11,7 @@ import time
 from typing import NamedTuple, Optional
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from jrider.problem.start import coarse_start
@@ -55,28 +56,59 @@ class MultistartResult(NamedTuple):
     solve_seconds: float
 
 
+#: the depth (rad) inside the angle limits at which starts are centred where a = 0 is
+#: outside them, halved until such a centre exists
+CENTRE_MARGIN = 0.05
+
+
+def interior_centre(A, b, *, margin: float = CENTRE_MARGIN) -> np.ndarray:
+    """The point nearest a = 0 at least ``margin`` inside A a <= b (each row's own units),
+    the margin halved until the limits leave that much room (down to 1e-6; none: a
+    ValueError). a = 0 itself where it is inside already (b >= margin)."""
+    A, b = np.asarray(A, np.float64), np.asarray(b, np.float64)
+    if np.all(b >= margin):
+        return np.zeros(A.shape[1])
+    from jrider.solver.qp import solve_qp
+    n = A.shape[1]
+    while margin >= 1e-6:
+        d = np.asarray(solve_qp(jnp.eye(n), jnp.zeros(n), A, jnp.asarray(b - margin),
+                                max_iter=200, tol=1e-12).d)
+        if np.all(A @ d <= b - 0.5 * margin):
+            return d
+        margin *= 0.5
+    raise ValueError(f"a = 0 is outside the angle limits A a <= b (by up to {float(-np.min(b)):.3g}) "
+                     f"and they leave no point 1e-6 inside them: cannot centre the starts")
+
+
 def feasible_starts(A, b, n: int, *, seed: int = 0, spread: float = 0.5,
                     include_zero: bool = True, shrink: float = 0.95) -> np.ndarray:
-    """n starts a ~ N(0, spread^2 I) scaled toward 0 until A a <= b (a = 0, the boundary
-    posture held, is feasible when the posture is within its limits: b >= 0). The first is
-    a = 0 when ``include_zero``. Returns (n, n_params)."""
+    """n starts a = c + z, z ~ N(0, spread^2 I), z scaled toward 0 until A a <= b, about
+    the centre c = :func:`interior_centre`: a = 0 where it is within the limits (a
+    boundary posture within them held), otherwise the nearest point CENTRE_MARGIN inside
+    them (a periodic trot's a = 0 is every angle at 0). The first is a = 0 itself when
+    ``include_zero`` (the solver projects it onto the limits, as a solve from a = 0
+    does). Returns (n, n_params)."""
     b = np.asarray(b, dtype=np.float64)
     rng = np.random.default_rng(seed)
     n_par = A.shape[1] if A is not None else None
     if n_par is None:
         raise ValueError("feasible_starts needs the affine limits A")
     z = rng.normal(scale=spread, size=(n, n_par))
-    if include_zero:
-        z[0] = 0.0
-    if A is None or A.shape[0] == 0:
+    if A.shape[0] == 0:
+        if include_zero:
+            z[0] = 0.0
         return z
-    if np.any(b < 0):
-        raise ValueError("a = 0 is outside the angle limits (b < 0): cannot scale starts into the box")
+    A = np.asarray(A, np.float64)
+    c = interior_centre(A, b) if np.any(b < 0) else np.zeros(n_par)
+    room = b - A @ c                                          # >= 0
     Az = z @ A.T                                              # (n, nl)
     with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.where(Az > 0, b[None, :] / Az, np.inf)
-    s = np.minimum(1.0, shrink * ratio.min(axis=1))
-    return z * s[:, None]
+        ratio = np.where(Az > 0, room[None, :] / Az, np.inf)
+    scale = np.minimum(1.0, shrink * ratio.min(axis=1))
+    X = c[None, :] + z * scale[:, None]
+    if include_zero:
+        X[0] = 0.0
+    return X
 
 
 def cluster_optima(objective, params, feasible, converged, violation, *,

@@ -122,9 +122,14 @@ class Store:
                                  f"(jrider sweep --resume) to continue it, or another folder")
             self._check(manifest)
         else:
-            if os.path.isdir(self.path) and os.listdir(self.path):
+            # a folder may already hold the stores of earlier stages (x0="coarse" keeps its
+            # own in store/coarse), nothing else
+            foreign = [e for e in os.listdir(self.path)
+                       if not os.path.exists(os.path.join(self.path, e, MANIFEST))] \
+                if os.path.isdir(self.path) else []
+            if foreign:
                 raise StoreError(f"{self.path} is not empty and holds no sweep store "
-                                 f"({MANIFEST} missing); nothing was written")
+                                 f"({MANIFEST} missing; it holds {sorted(foreign)[:3]}); nothing was written")
             os.makedirs(self.path, exist_ok=True)
             _write_atomic(manifest, json.dumps({"format": FORMAT, "fingerprint": self.fingerprint,
                                                 "members": self.size, "leaves": self.names},
