@@ -20,11 +20,14 @@ fig.savefig(os.path.join(out, "default_posture.png"), dpi=100)
 print("wrote", os.path.normpath(os.path.join(out, "default_posture.png")))
 
 if "--trot" in sys.argv:
-    problem = jrider.sitting_trot(n_pieces=8)               # the `jrider trot` default
-    sol = jrider.solve(problem)
-    print(sol.status_name, "J* =", float(sol.objective))
-    title = (f"Sitting trot, 8 pieces (50 parameters), unit weights: {sol.status_name}, "
-             f"J* = {float(sol.objective):.4g}")
-    plotting.plot_angles(problem, np.asarray(sol.params), title=title).savefig(
+    # the `jrider trot` default: the riding formulation, 4 pieces, limits refined until they
+    # hold on the 1 ms grid
+    problem = jrider.sitting_trot()
+    ref = jrider.refine(problem)
+    sol = ref.solution
+    print(sol.status_name, "J* =", float(sol.objective), "holds:", ref.holds)
+    title = (f"Sitting trot, riding formulation, {problem.n_params} parameters: {sol.status_name}, "
+             f"J* = {float(sol.objective):.4g}, limits held on the 1 ms grid: {ref.holds}")
+    plotting.plot_angles(ref.problem, np.asarray(sol.params), title=title).savefig(
         os.path.join(out, "trot_angles.png"), dpi=90)
     print("wrote", os.path.normpath(os.path.join(out, "trot_angles.png")))

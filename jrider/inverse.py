@@ -178,6 +178,27 @@ def _leverage(model: _Model, u, x0) -> np.ndarray:
     return np.asarray(out)
 
 
+def _refined_at_start(problem, w0, options, log):
+    """A problem with limits at every instant (path slots) and no path times yet, refined
+    at the start weights (:func:`jrider.refine`): the fit then runs on the refined
+    problem, its path times fixed, so that the optimum it fits is the one ``jrider trot``
+    reports (a single solve imposes the torques and positions on the grid alone, and on
+    the riding trot reaches another optimum, 28 deg RMS from the refined one). Returns
+    (problem, the first solve's start): the refined problem and its solution (from a = 0
+    the refined problem's solve need not reach it: on the riding trot it ends
+    INFEASIBLE), or the problem as it is and None."""
+    if not getattr(problem, "path_slots", 0) or np.asarray(problem.path_times).size:
+        return problem, None
+    from jrider.problem.refine import refine
+    ref = refine(problem.with_params(weights=w0), options=options)
+    if not ref.converged:
+        raise RuntimeError(f"the refinement at the start weights ended {ref.rounds[-1].status.name}: "
+                           f"no optimum to fit")
+    log(f"refined at the start weights: {ref.problem.path_times.size} path times, "
+        f"{len(ref.rounds)} rounds, limits {'held' if ref.holds else 'not held'} on the 1 ms grid")
+    return ref.problem.with_params(weights=problem.params.weights), jnp.asarray(ref.solution.params)
+
+
 def fit_weights(problem, target: Target, *, init=None, max_steps: int = 30, tol: float = 1e-8,
                 angle_tol_deg: float = 0.01, options=None,
                 log: Optional[Callable[[str], None]] = None) -> WeightFit:
@@ -192,6 +213,7 @@ def fit_weights(problem, target: Target, *, init=None, max_steps: int = 30, tol:
     target = check_target(problem, target)
     w0 = check_start(problem.params.weights if init is None else init)
     log = log or (lambda s: None)
+    problem, x_start = _refined_at_start(problem, w0, options, log)
     model = _model(problem, target, w0, options)
 
     def loss_and_solution(u, x0):
@@ -201,7 +223,7 @@ def fit_weights(problem, target: Target, *, init=None, max_steps: int = 30, tol:
     value_and_grad = jax.value_and_grad(loss_and_solution, has_aux=True)
     opt = optax.scale_by_lbfgs()
     u = jnp.zeros(12)
-    (loss, sol), grad = value_and_grad(u, None)
+    (loss, sol), grad = value_and_grad(u, x_start)
     if not bool(sol.converged):
         raise RuntimeError(f"the solve at the start weights ended {sol.status_name}: no optimum to fit")
     state = opt.init(u)

@@ -202,7 +202,8 @@ def opts_of(args):
 def _problem_record(problem, args) -> dict:
     """summary.json's record of the formulation, limits and conditions."""
     return dict(formulation=problem.formulation, limits=args.limits,
-                conditions=problem.conditions.as_dict(), smoothing=float(problem.smoothing))
+                conditions=problem.conditions.as_dict(),
+                smoothing_s4_per_rad2=float(problem.params.smoothing) if problem.smoothing else 0.0)
 
 
 def _tolerances(tol) -> dict:
