@@ -194,7 +194,7 @@ def run(args) -> int:
         _close(client, args)
 
 
-def opts_of(args):
+def _solver_options(args):
     from jrider.solver import SolverOptions
     return SolverOptions() if args.max_outer is None else SolverOptions(max_outer=args.max_outer)
 
@@ -308,8 +308,8 @@ def _run_sweep(args, jrider, sweep, SolverOptions, design, base, start, client) 
     out = args.out
     problem = _problem(args.problem, args.pieces, tuple(float(w) for w in base), args.formulation, args.limits)
     if args.limits == "every_instant":
-        return _run_refined(args, problem, design, base, opts_of(args))
-    opts = opts_of(args)
+        return _run_refined(args, problem, design, base, _solver_options(args))
+    opts = _solver_options(args)
     B, what = design.size, ", ".join(design.varied)
     _log(f"jrider sweep: {B} members of the {problem.name} varying {what}, {problem.n_params} parameters"
          + (f", each started from its {COARSE_PIECES}-piece solution (a sweep of those first)"
