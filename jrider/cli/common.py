@@ -154,3 +154,9 @@ def listen_compile_time():
             COMPILE_TIME["s"] += duration
     jax.monitoring.register_event_duration_secs_listener(listener)
     _LISTENING.append(listener)
+
+
+def tolerances_record(tol) -> dict:
+    """summary.json's record of the refinement's Tolerances (angle in degrees)."""
+    return dict(angle_deg=math.degrees(tol.angle), torque_Nm=tol.torque, position_m=tol.position,
+                step_s=tol.step)

@@ -24,6 +24,7 @@ from jrider.cli.common import (
     listen_compile_time,
     numbers,
     resolve_start,
+    tolerances_record,
     use_cache,
     use_cpu_devices,
 )
@@ -528,8 +529,7 @@ def refinement_record(refined) -> Optional[dict]:
     tol = refined.tolerances
     return dict(
         holds=refined.holds, converged=refined.converged,
-        tolerances=dict(angle_deg=math.degrees(tol.angle), torque_Nm=tol.torque,
-                        position_m=tol.position, step_s=tol.step),
+        tolerances=tolerances_record(tol),
         path_times_s=[float(t) for t in refined.problem.path_times],
         path_slots=refined.problem.path_slots,
         rounds=[dict(path_times=r.path_times, status=r.status.name, objective=r.objective,

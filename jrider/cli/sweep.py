@@ -35,7 +35,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from jrider.cli.common import COARSE_PIECES, UsageError, resolve_start, use_cache, use_cpu_devices
+from jrider.cli.common import COARSE_PIECES, UsageError, resolve_start, tolerances_record, use_cache, use_cpu_devices
 
 OUTPUTS = ("sweep.npz", "sweep.csv", "summary.json", "pareto.png", "angles.png")
 #: the folder in --out that keeps the members as they finish (jrider.sweep.store)
@@ -154,7 +154,6 @@ def run(args) -> int:
         return 2
     import jrider
     from jrider.problem.core import normalised_weights
-    from jrider.solver import SolverOptions
     from jrider.sweep import sweep
     try:
         use_cpu_devices(args)           # before JAX's first computation
@@ -189,7 +188,7 @@ def run(args) -> int:
         _log(f"jrider sweep: {e}")
         return 2
     try:
-        return _run_sweep(args, jrider, sweep, SolverOptions, W, base, start, client)
+        return _run_sweep(args, jrider, sweep, W, base, start, client)
     finally:
         _close(client, args)
 
@@ -204,12 +203,6 @@ def _problem_record(problem, args) -> dict:
     return dict(formulation=problem.formulation, limits=args.limits,
                 conditions=problem.conditions.as_dict(),
                 smoothing_s4_per_rad2=float(problem.params.smoothing) if problem.smoothing else 0.0)
-
-
-def _tolerances(tol) -> dict:
-    import math
-    return dict(angle_deg=math.degrees(tol.angle), torque_Nm=tol.torque, position_m=tol.position,
-                step_s=tol.step)
 
 
 def _run_refined(args, problem, design, base, opts) -> int:
@@ -234,7 +227,7 @@ def _run_refined(args, problem, design, base, opts) -> int:
                    refinement=dict(n_hold=int(rs.holds.sum()), holds=rs.holds.tolist(),
                                    rounds={int(k): int(c) for k, c in enumerate(counts) if c},
                                    path_slots=int(rs.problem.path_slots), seconds=float(rs.seconds),
-                                   tolerances=_tolerances(rs.tolerances)))
+                                   tolerances=tolerances_record(rs.tolerances)))
     from jrider.report.summary import write_json
     write_json(os.path.join(out, "summary.json"), summary)
     _log(f"jrider sweep: {int(rs.holds.sum())} of {res.size} members CONVERGED with every limit held "
@@ -304,7 +297,7 @@ def _every_instant_conflicts(args, start, design) -> list:
     return bad + ([f"a design varying {', '.join(sorted(varied))}"] if varied else [])
 
 
-def _run_sweep(args, jrider, sweep, SolverOptions, design, base, start, client) -> int:
+def _run_sweep(args, jrider, sweep, design, base, start, client) -> int:
     out = args.out
     problem = _problem(args.problem, args.pieces, tuple(float(w) for w in base), args.formulation, args.limits)
     if args.limits == "every_instant":

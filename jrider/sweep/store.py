@@ -124,9 +124,8 @@ class Store:
         else:
             # a folder may already hold the stores of earlier stages (x0="coarse" keeps its
             # own in store/coarse), nothing else
-            foreign = [e for e in os.listdir(self.path)
-                       if not os.path.exists(os.path.join(self.path, e, MANIFEST))] \
-                if os.path.isdir(self.path) else []
+            entries = os.listdir(self.path) if os.path.isdir(self.path) else []
+            foreign = [e for e in entries if not os.path.exists(os.path.join(self.path, e, MANIFEST))]
             if foreign:
                 raise StoreError(f"{self.path} is not empty and holds no sweep store "
                                  f"({MANIFEST} missing; it holds {sorted(foreign)[:3]}); nothing was written")
