@@ -33,3 +33,35 @@ def enable_compilation_cache(path: str, *, min_compile_secs: float = 1.0) -> Non
             compilation_cache.reset_cache()
         except (ImportError, AttributeError):
             pass
+
+
+#: XLA's CPU code generation without its fusion emitters: the solver's programs compile
+#: in one half to two thirds of the time and run as fast (benchmarks/compile.py
+#: --fusion-emitters compares both). Known to jaxlib 0.6 to 0.10; an XLA that does not
+#: know a flag of XLA_FLAGS stops the process, so it is added only for those versions.
+FAST_CPU_COMPILE_FLAG = "--xla_cpu_use_fusion_emitters=false"
+_FAST_CPU_COMPILE_JAXLIB = ((0, 6), (0, 11))
+
+
+def _jaxlib_version() -> tuple:
+    import jaxlib
+    return tuple(int(p) for p in jaxlib.__version__.split(".")[:2])
+
+
+def use_fast_cpu_compile() -> bool:
+    """Add :data:`FAST_CPU_COMPILE_FLAG` to ``XLA_FLAGS`` for this process and the
+    processes it starts, unless ``XLA_FLAGS`` already sets ``xla_cpu_use_fusion_emitters``
+    (the user's choice stands) or this jaxlib is not one known to have the flag. XLA reads
+    its flags when JAX's backend starts: call it before JAX's first computation (the
+    ``jrider`` command does). Returns whether the flag is now set in ``XLA_FLAGS``."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_cpu_use_fusion_emitters" in flags:
+        return FAST_CPU_COMPILE_FLAG in flags.split()
+    low, high = _FAST_CPU_COMPILE_JAXLIB
+    if not (low <= _jaxlib_version() < high):
+        return False
+    from jax._src import xla_bridge
+    if xla_bridge.backends_are_initialized():
+        return False                      # too late for this process: XLA has read its flags
+    os.environ["XLA_FLAGS"] = (flags + " " + FAST_CPU_COMPILE_FLAG).strip()
+    return True

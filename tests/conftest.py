@@ -6,6 +6,12 @@ import os
 import jax
 import pytest
 
+from jrider._config import use_fast_cpu_compile
+
+# the command's compile setting (before any computation; the worker processes inherit it):
+# most of the suite's time is compilation
+use_fast_cpu_compile()
+
 
 def pytest_configure(config):
     """One persistent compilation cache for the whole run, in a temporary folder: the test
@@ -28,7 +34,24 @@ def pytest_unconfigure(config):
         shutil.rmtree(folder, ignore_errors=True)
 
 
+#: the test files that take longest (compilation, mostly), in decreasing order: they run
+#: first, so that the parallel workers finish together instead of one of them starting a
+#: long file while the others have nothing left. (pytest-xdist would otherwise order the
+#: files by their number of tests, which puts several long files of few tests last:
+#: pyproject.toml turns that off with --no-loadscope-reorder.)
+LONGEST_FIRST = ("test_solver.py", "test_sweep.py", "test_refine.py", "test_cluster.py", "test_implicit.py",
+                 "test_solver_rider.py", "test_cli.py", "test_problem.py", "test_sensitivity_50.py",
+                 "test_conditions.py", "test_dynamics.py", "test_report.py", "test_exchange.py",
+                 "test_dynamics_pairs.py", "test_parameterisation.py")
+
+
+def _file_rank(item) -> int:
+    name = os.path.basename(str(item.fspath))
+    return LONGEST_FIRST.index(name) if name in LONGEST_FIRST else len(LONGEST_FIRST)
+
+
 def pytest_collection_modifyitems(config, items):
+    items.sort(key=_file_rank)          # stable: a file's own tests keep their order
     if os.environ.get("JRIDER_SLOW"):
         return
     skip = pytest.mark.skip(reason="slow: set JRIDER_SLOW=1")

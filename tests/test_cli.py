@@ -235,3 +235,24 @@ def test_start_auto_is_coarse_for_the_trot_from_12_pieces():
     with pytest.raises(ValueError, match="needs --pieces > 4"):
         kind("trot", "--start", "coarse")                          # 4 pieces: nothing coarser
     assert kind("trot", "--pieces", "16", "--start", "zero") == "zero"
+
+
+def test_fast_cpu_compile_flag_leaves_the_users_choice_and_a_running_backend(monkeypatch):
+    from jrider import _config
+    flag = _config.FAST_CPU_COMPILE_FLAG
+    # the suite compiles as the command does (tests/conftest.py), where this jaxlib has the flag
+    low, high = _config._FAST_CPU_COMPILE_JAXLIB
+    assert (flag in os.environ.get("XLA_FLAGS", "").split()) == (low <= _config._jaxlib_version() < high)
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=true")
+    assert not _config.use_fast_cpu_compile()
+    assert os.environ["XLA_FLAGS"] == "--xla_cpu_use_fusion_emitters=true"
+    monkeypatch.setenv("XLA_FLAGS", f"--xla_dump_to=/nowhere {flag}")
+    assert _config.use_fast_cpu_compile()
+    # XLA has read its flags once this process computed: too late to add it
+    import jax.numpy as jnp
+    jnp.ones(1).block_until_ready()
+    monkeypatch.setenv("XLA_FLAGS", "")
+    assert not _config.use_fast_cpu_compile() and os.environ["XLA_FLAGS"] == ""
+    # a jaxlib not known to have the flag: never added (XLA stops at a flag it does not know)
+    monkeypatch.setattr(_config, "_jaxlib_version", lambda: (0, 5))
+    assert not _config.use_fast_cpu_compile() and os.environ["XLA_FLAGS"] == ""

@@ -257,3 +257,28 @@ def test_exchange_re_solves_with_the_first_pass_schedule_and_chunk(monkeypatch):
                                       mesh=None, schedule="refill")
     resolve(np.array([1, 3]), np.zeros((2, 50)))
     assert seen == [(["weights"], (2, 12), (2, 50), 8, "refill")]
+
+def test_a_re_solve_no_lower_than_rtol_is_not_kept():
+    # member 0's donor predicts a lower objective; its re-solve lands back on member 0's
+    # own optimum, lower only in the last digits: not an improvement, not counted
+    from jrider.sweep.exchange import EXCHANGE_RTOL, exchange
+    W = np.array([[1.0, 1.0], [1.0, 1.0]])
+    raw = np.array([[2.0, 2.0], [1.0, 1.0]])
+    sol = _Sol(params=np.array([[0.0], [1.0]]), objective=(W * raw).sum(1), status=np.zeros(2, int),
+               max_violation=np.zeros(2), inner_iterations=np.full(2, 5))
+
+    def resolve(members, starts, lower=EXCHANGE_RTOL / 10):
+        J = sol.objective[members] * (1 - lower)
+        return (_Sol(params=starts, objective=J, status=np.zeros(members.size, int),
+                     max_violation=np.zeros(members.size), inner_iterations=np.full(members.size, 3)),
+                W[members] * raw[members], raw[members], 0.0, 1.0)
+
+    out, _, _, rep = exchange(W, sol, W * raw, raw.copy(), rounds=3, resolve=resolve, usable=_usable,
+                              status_names=lambda c: tuple(map(int, c)))
+    assert rep.tried.tolist() == [1] and rep.accepted.tolist() == [0] and rep.n_improved == 0
+    np.testing.assert_array_equal(out.objective, sol.objective)
+    # lower by more than rtol: kept
+    out, _, _, rep = exchange(W, sol, W * raw, raw.copy(), rounds=1, usable=_usable,
+                              resolve=lambda m, s: resolve(m, s, lower=EXCHANGE_RTOL * 10),
+                              status_names=lambda c: tuple(map(int, c)))
+    assert rep.accepted.tolist() == [1] and rep.donors.tolist() == [1, -1]

@@ -78,6 +78,18 @@ def test_animation_gif(stop, tmp_path):
     assert len(frames) == n and frames[0].shape == (480, 400, 3)
     moved = np.abs(frames[0] - frames[-1]).max(axis=-1) > 16
     assert 0.001 < moved.mean() < 0.2          # the rider moved; the axes did not
+    durations = [f.info["duration"] for f in ImageSequence.Iterator(Image.open(tmp_path / "a.gif"))]
+    assert durations == [200] * n
+
+
+def test_gif_plays_in_real_time():
+    # a GIF's delays are whole centiseconds: 30 fps alternates 30 and 40 ms
+    from jrider.plotting.posture import gif_durations
+    d = gif_durations(37, 30.0)
+    assert len(d) == 37 and set(d) == {30, 40} and all(x % 10 == 0 for x in d)
+    ends = np.cumsum(d)
+    assert np.all(np.abs(ends - 1000 * np.arange(1, 38) / 30.0) <= 5 + 1e-9)
+    assert gif_durations(4, 5.0) == [200] * 4
 
 
 def test_trajectory_csv_37_frames(stop, tmp_path):

@@ -19,6 +19,7 @@ import sys
 import textwrap
 from typing import Optional, Sequence
 
+from jrider._config import use_fast_cpu_compile
 from jrider.cli import fit as _fit
 from jrider.cli import solve as _solve
 from jrider.cli import sweep as _sweep
@@ -55,6 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Entry point of the ``jrider`` command; returns the exit status (see module doc)."""
     argv = list(sys.argv[1:] if argv is None else argv)
+    use_fast_cpu_compile()
     try:
         parser = build_parser()
         try:

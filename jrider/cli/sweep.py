@@ -516,8 +516,9 @@ def plot_angle_spread(problem, res, feas, path, *, n_times: int = 121, varied=("
             ax.set_ylabel("angle [deg]")
         if j >= 5:
             ax.set_xlabel("t [s]")
-    fig.suptitle(f"optimal joint angles over {use.shape[0]} {'feasible ' if feas.any() else ''}members "
-                 f"varying {', '.join(varied)}: median and 10-90 % band")
+    which = "feasible members" if feas.any() else "members, none of them feasible,"
+    fig.suptitle(f"optimal joint angles over {use.shape[0]} {which} varying {', '.join(varied)}: "
+                 f"median and 10-90 % band")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -315,4 +315,12 @@ def _save_gif(fig, moving, draw, n: int, path: str, *, fps: float, dpi: int) -> 
         for a in moving:
             fig.draw_artist(a)
         frames.append(Image.fromarray(np.asarray(canvas.buffer_rgba()).copy()))
-    frames[0].save(path, save_all=True, append_images=frames[1:], duration=int(1000 / fps), loop=0)
+    frames[0].save(path, save_all=True, append_images=frames[1:], duration=gif_durations(n, fps), loop=0)
+
+
+def gif_durations(n: int, fps: float) -> list:
+    """(n,) frame durations [ms] that play n frames at fps in real time: a GIF stores each
+    delay in whole centiseconds, so at 30 fps the frames alternate 30 and 40 ms (3, 3, 4
+    cs), the time at the end of frame k within 5 ms of (k + 1) / fps."""
+    ends = np.round(100.0 * np.arange(n + 1) / fps)          # centiseconds
+    return [int(10 * d) for d in np.diff(ends)]

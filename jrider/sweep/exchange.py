@@ -7,7 +7,7 @@ of every other member's problem, and its objective there, w_j . c(a_k), costs on
 multiply-add of two (B, 12) arrays. A member whose own local optimum is higher than some
 other member's solution under its weights has not reached the best optimum the sweep
 found; it is solved again from that solution (the donor), and keeps the new result only
-if it CONVERGED, is feasible and is lower. A member that is not converged and feasible
+if it CONVERGED, is feasible and is lower by more than ``rtol`` (relative; EXCHANGE_RTOL). A member that is not converged and feasible
 itself (e.g. an INFEASIBLE verdict, which another member's feasible point disproves, as
 the constraints are the same) is solved again from the best donor in any case. Rounds
 repeat while some member can still improve; a member is not solved again from a donor
@@ -135,7 +135,10 @@ def exchange(weights, sol, terms, raw, *, rounds: int, resolve: Callable,
         c_s, s_s = c_s + c, s_s + s
         report["iterations"][members] += np.asarray(new.inner_iterations)
         own_ok = ok[members]
-        keep = usable(new) & (~own_ok | (np.asarray(new.objective) < np.asarray(sol.objective)[members]))
+        old = np.asarray(sol.objective)[members]
+        # lower by more than rtol, as the donor was chosen: a re-solve that lands on the
+        # member's own optimum again is no improvement, whatever its last digits
+        keep = usable(new) & (~own_ok | (np.asarray(new.objective) < old - rtol * np.abs(old)))
         tried.append(members.size)
         accepted.append(int(keep.sum()))
         if not keep.any():
