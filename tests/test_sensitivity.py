@@ -105,18 +105,31 @@ def ten(free10):
     return _case(base.with_params(torque_limits=limits))
 
 
+#: the central differences' steps: Richardson's extrapolation of the steps EPS and EPS / 2
+#: (error O(EPS^4)). A single step is either too short for the re-solves' own accuracy
+#: (the weight's error grows as 1/eps: 7e-5, 1.5e-4, 2.9e-4 at eps = 2e-4, 1e-4, 5e-5 at
+#: 50 parameters) or too long for the curvature (the others' grows as eps^2).
+EPS = 1e-3
+
+
+def _central(problem, sol, p, d, eps):
+    plus = jrider.solve(problem, params=_along(p, d, eps), x0=sol.params, options=TIGHT)
+    minus = jrider.solve(problem, params=_along(p, d, -eps), x0=sol.params, options=TIGHT)
+    ok = plus.status_name == minus.status_name == "CONVERGED"
+    return ok, (plus.params - minus.params) / (2 * eps), (plus.objective - minus.objective) / (2 * eps)
+
+
 def _check_directions(case: Case, rtol):
     problem, sol, p = case.problem, case.solution, case.problem.params
     for k, name in enumerate(list(case.directions)[:4]):
-        d, eps = case.directions[name], 1e-4
-        plus = jrider.solve(problem, params=_along(p, d, eps), x0=sol.params, options=TIGHT)
-        minus = jrider.solve(problem, params=_along(p, d, -eps), x0=sol.params, options=TIGHT)
-        assert plus.status_name == minus.status_name == "CONVERGED", name
-        fd = (plus.params - minus.params) / (2 * eps)
+        d = case.directions[name]
+        ok1, fd1, fdj1 = _central(problem, sol, p, d, EPS)
+        ok2, fd2, fdj2 = _central(problem, sol, p, d, EPS / 2)
+        assert ok1 and ok2, name
+        fd, fd_J = (4 * fd2 - fd1) / 3, (4 * fdj2 - fdj1) / 3
         err = float(jnp.linalg.norm(fd - case.jac_params[:, k]) / jnp.linalg.norm(fd))
         assert float(jnp.linalg.norm(fd)) > 1e-3, name           # a derivative that can be wrong
         assert err < rtol, f"{name}: relative error {err:.2e}"
-        fd_J = (plus.objective - minus.objective) / (2 * eps)
         assert float(case.jac_objective[k]) == pytest.approx(float(fd_J), rel=1e-6), name
 
 
