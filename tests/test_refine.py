@@ -139,6 +139,19 @@ def test_refinement_terminates_and_then_holds_on_the_dense_grid(trot4, refined4)
     assert math.isfinite(res.rounds[-1].objective)
 
 
+def test_a_later_round_warm_started_takes_fewer_iterations(trot4, refined4):
+    """The last round's problem from the first round's solution: warm (as refine's later
+    rounds are) it reaches the cold solve's optimum in fewer iterations."""
+    from jrider.solver import Status, solve
+    first = solve(trot4)
+    last = refined4.problem
+    cold = solve(last, x0=first.params)
+    warm = solve(last, x0=first.params, warm_start=True)
+    assert int(cold.status) == int(warm.status) == Status.CONVERGED
+    np.testing.assert_allclose(warm.objective, cold.objective, rtol=1e-8)
+    assert int(warm.inner_iterations) < int(cold.inner_iterations)
+
+
 def test_hull_rows_are_kept_once(trot4):
     # the Bernstein coefficients at a knot, shared by the pieces on either side (and at
     # t0 and tf of a periodic trot), are one row each: copies make active sets degenerate

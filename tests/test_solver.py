@@ -311,6 +311,33 @@ def test_interior_point_iteration_cap_is_reported():
     assert int(sol.status) == Status.MAX_ITERATIONS and int(sol.inner_iterations) == 3
 
 
+def test_warm_start_from_near_the_optimum_reaches_it():
+    opt = _tight("interior")
+    ref = solve(HS071, x0=jnp.array([1.0, 5.0, 5.0, 1.0]), options=opt)
+    near = ref.params + jnp.array([0.0, 1e-3, -1e-3, 1e-3])
+    warm = solve(HS071, x0=near, options=opt, warm_start=True)
+    assert int(warm.status) == Status.CONVERGED
+    _check_kkt(warm)
+    np.testing.assert_allclose(warm.params, ref.params, atol=1e-8)
+
+
+def test_a_warm_attempt_without_a_verdict_is_followed_by_a_cold_one():
+    """From a poor start the warm attempt is cut at interior_max_iter // 5 iterations;
+    the cold one that follows is the cold solve, and the counts add both."""
+    opt = dataclasses.replace(_tight("interior"), interior_max_iter=20)
+    x0 = jnp.array([1.0, 5.0, 5.0, 1.0])
+    cold = solve(HS071, x0=x0, options=opt)
+    warm = solve(HS071, x0=x0, options=opt, warm_start=jnp.asarray(True))
+    assert int(cold.status) == int(warm.status) == Status.CONVERGED
+    assert int(warm.inner_iterations) == int(cold.inner_iterations) + 20 // 5
+    np.testing.assert_allclose(warm.params, cold.params, rtol=1e-12, atol=1e-14)
+
+
+def test_warm_start_must_be_a_bool():
+    with pytest.raises(TypeError, match="warm_start"):
+        solve(HS071, warm_start=1)
+
+
 # A feasible problem (optimum x = 1) on which the augmented Lagrangian, with penalties
 # and multipliers capped this low, can only reach a stationary point at x ~ 1.2.
 CAPPED = NLP(n_params=1, residual=lambda a, p: a - 3.0, inequality=lambda a, p: a - 1.0)

@@ -90,12 +90,12 @@ NLP_TINY = tiny_nlp()
 OPTS = SolverOptions()
 
 
-def _separate(nlp, W, x0=None, **fields):
+def _separate(nlp, W, x0=None, warm_start=False, **fields):
     out = []
     for i in range(W.shape[0]):
         p = nlp.params.replace(weights=jnp.asarray(W[i]), **{k: jnp.asarray(v[i]) for k, v in fields.items()})
         out.append(jax.device_get(_solver.solve(nlp, x0=jnp.zeros(4) if x0 is None else x0[i],
-                                                params=p, options=OPTS)))
+                                                params=p, options=OPTS, warm_start=warm_start)))
     return out
 
 
@@ -150,6 +150,19 @@ def test_sweep_of_8_equals_8_separate_solves(sweep8, separate8):
         np.testing.assert_allclose(sweep8.solution.max_violation[i], s.max_violation, rtol=1e-6, atol=1e-9)
     assert sweep8.varied == ("weights", "torque_limits")
     np.testing.assert_array_equal(sweep8.params.weights, W8)
+
+
+def test_a_warm_sweep_equals_warm_separate_solves(sweep8):
+    """Each member warm-started from its neighbour's solution (nearby weights), in one
+    sweep and one by one: the same iterates and counts."""
+    x0 = np.roll(np.asarray(sweep8.solution.params), 1, axis=0)
+    warm = sweep(NLP_TINY, weights=W8, x0=x0, warm_start=True)
+    for i, s in enumerate(_separate(NLP_TINY, W8, x0=x0, warm_start=True)):
+        assert warm.status[i] == Status(int(s.status)).name == "CONVERGED"
+        np.testing.assert_allclose(warm.solution.params[i], s.params, rtol=1e-8, atol=1e-10)
+        assert int(warm.solution.inner_iterations[i]) == int(s.inner_iterations)
+    with pytest.raises(TypeError, match="warm_start"):
+        sweep(NLP_TINY, weights=W8, warm_start="yes")
 
 
 def test_infeasible_member_is_reported_and_the_rest_solved(sweep8):

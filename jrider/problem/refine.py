@@ -1,5 +1,5 @@
 """Limits at every instant: solve, check a dense grid, add the times where anything is
-broken, solve again from the last solution, until the dense check holds.
+broken, solve again from the last solution (warm started), until the dense check holds.
 
 The joint-angle limits of a problem built with ``limits="every_instant"`` hold at every
 instant by construction (the Bernstein hull, :mod:`jrider.problem.bernstein`). The torque
@@ -226,7 +226,8 @@ def refine(problem, *, x0=None, options: Optional[SolverOptions] = None,
     a, rounds, holds = x0, [], False
     for _ in range(max_rounds):
         start = time.perf_counter()
-        sol = solve(prob, x0=a, options=options)
+        # a later round starts from the last round's solution: warm (jrider.solver.solve)
+        sol = solve(prob, x0=a, options=options, warm_start=bool(rounds))
         status = Status(int(sol.status))
         chk = check(prob, sol.params, tolerances)
         ex, holds = chk.excess, chk.holds

@@ -57,14 +57,14 @@ def _solve_al(handle, options, x0, params):
     return solve_impl(handle.obj, x0, params, options)
 
 
-def _solve_interior(handle, options, x0, params):
+def _solve_interior(handle, options, x0, params, warm):
     from jrider.solver.interior import interior_point
-    return interior_point(handle.obj, x0, params, options)
+    return interior_point(handle.obj, x0, params, options, warm=warm)
 
 
-def _interior_unpolished(handle, options, x0, params):
+def _interior_unpolished(handle, options, x0, params, warm):
     from jrider.solver.interior import interior_point
-    return interior_point(handle.obj, x0, params, options, polish=False)
+    return interior_point(handle.obj, x0, params, options, warm=warm, polish=False)
 
 
 def _polish_end(handle, options, end, sol, params):
@@ -72,10 +72,10 @@ def _polish_end(handle, options, end, sol, params):
     return polish_end(handle.obj, end, sol, params, options)
 
 
-def _solve_auto(handle, options, x0, params):
+def _solve_auto(handle, options, x0, params, warm):
     """Both methods in one trace: the augmented Lagrangian where the interior point gave
     no verdict (a lax.cond: a select of both under vmap)."""
-    sol = _solve_interior(handle, options, x0, params)
+    sol = _solve_interior(handle, options, x0, params, warm)
     return jax.lax.cond(decided(sol.status), lambda: sol,
                         lambda: _solve_al(handle, options, x0, params))
 
@@ -91,28 +91,28 @@ def _traced(tree) -> bool:
     return any(isinstance(v, jax.core.Tracer) for v in jax.tree_util.tree_leaves(tree))
 
 
-def _solve_interior_host(handle, options, x0, params) -> Solution:
+def _solve_interior_host(handle, options, x0, params, warm) -> Solution:
     """The interior point from concrete inputs: the end-of-loop polish is a program of
     its own, compiled and run only when the loop's end needs it (few solves do)."""
     from jrider.solver.interior import needs_polish
-    sol, end = _interior_unpolished_jit(handle, options, x0, params)
+    sol, end = _interior_unpolished_jit(handle, options, x0, params, warm)
     if needs_polish(np.asarray(sol.status), np.asarray(sol.max_violation), options):
         sol = _polish_end_jit(handle, options, end, sol, params)
     return sol
 
 
-def _dispatch(handle, options, x0, params) -> Solution:
+def _dispatch(handle, options, x0, params, warm) -> Solution:
     """The solve by ``options.method``, from concrete or traced inputs."""
     if options.method == "augmented_lagrangian":
         return _solve_jit(handle, options, x0, params)
-    traced = _traced((x0, params))
+    traced = _traced((x0, params, warm))
     if options.method == "interior":
         if traced:
-            return _solve_interior_jit(handle, options, x0, params)
-        return _solve_interior_host(handle, options, x0, params)
+            return _solve_interior_jit(handle, options, x0, params, warm)
+        return _solve_interior_host(handle, options, x0, params, warm)
     if traced:
-        return _solve_auto_jit(handle, options, x0, params)
-    sol = _solve_interior_host(handle, options, x0, params)
+        return _solve_auto_jit(handle, options, x0, params, warm)
+    sol = _solve_interior_host(handle, options, x0, params, warm)
     if np.all(decided(np.asarray(sol.status))):
         return sol
     return _solve_jit(handle, options, x0, params)
@@ -182,8 +182,8 @@ def _zero_tangent(x):
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1))
-def _differentiable(handle, options, x0, params) -> Solution:
-    return _dispatch(handle, options, x0, params)
+def _differentiable(handle, options, x0, params, warm) -> Solution:
+    return _dispatch(handle, options, x0, params, warm)
 
 
 @_differentiable.defjvp
@@ -192,19 +192,28 @@ def _differentiable_jvp(handle, options, primals, tangents):
     (:mod:`jrider.solver.implicit`); the start's tangent does not enter (a* is locally
     independent of x0). Diagnostic fields (max_violation, kkt, cost_scale, counts,
     status, active sets) carry zero tangents."""
-    x0, params = primals
-    sol = _dispatch(handle, options, x0, params)
+    x0, params, warm = primals
+    sol = _dispatch(handle, options, x0, params, warm)
     tan = _tangent_jit(handle, sol, params, tangents[1])
     tan = tan._replace(objective=_objective_tangent_jit(handle, sol, params, tangents[1]))
     zero = jax.tree_util.tree_map(_zero_tangent, sol)
     return sol, zero._replace(**tan._asdict())
 
 
-def solve(nlp, *, x0=None, params=None, options: SolverOptions | None = None) -> Solution:
+def solve(nlp, *, x0=None, params=None, options: SolverOptions | None = None,
+          warm_start=False) -> Solution:
     """Solve min |r(a,p)|^2 s.t. h = 0, g <= 0, A a <= b(p) (a :class:`jrider.solver.nlp.NLP`).
 
     x0: (n,) start (default zeros; projected onto A a <= b if outside); params: the
     parameter pytree (default ``nlp.params``); options: :class:`SolverOptions`.
+    warm_start: a bool (or a traced bool scalar: no new compile either way) saying that
+    x0 is the solution of a nearby problem (the same one with more constraints, as in
+    :func:`jrider.refine`'s later rounds, or other weights). The interior point then
+    starts its inequality multipliers at 1 (IPOPT's ``bound_mult_init_val``) rather than
+    on the central path (mu0 / slack), and where that attempt ends without a verdict, or
+    has none after interior_max_iter // 5 iterations, it starts again from x0 as a cold
+    solve does (the Solution counts both attempts' iterations). The augmented
+    Lagrangian ignores it.
     Returns a :class:`Solution`; check ``status`` / ``converged``. The method is
     ``options.method`` ("auto": interior point, then the augmented Lagrangian from the
     same start if that ended neither CONVERGED nor INFEASIBLE; see SolverOptions).
@@ -225,4 +234,14 @@ def solve(nlp, *, x0=None, params=None, options: SolverOptions | None = None) ->
     options = SolverOptions() if options is None else options
     params = nlp.params if params is None else params
     x0 = jnp.zeros((nlp.n_params,), jnp.float64) if x0 is None else x0
-    return _differentiable(_Structure(nlp), options, jnp.asarray(x0, jnp.float64), params)
+    return _differentiable(_Structure(nlp), options, jnp.asarray(x0, jnp.float64), params,
+                           _warm_flag(warm_start))
+
+
+def _warm_flag(warm_start):
+    """warm_start as a bool scalar array: a Python or numpy bool, or a bool array of shape ()."""
+    if isinstance(warm_start, (bool, np.bool_)):
+        return np.asarray(warm_start)
+    if getattr(warm_start, "dtype", None) == jnp.bool_ and getattr(warm_start, "shape", None) == ():
+        return warm_start
+    raise TypeError(f"warm_start must be a bool or a bool scalar array, got {warm_start!r}")

@@ -353,9 +353,10 @@ def _certificate(ctx: Context, res: Residuals, lam, idx, on) -> Certificate:
 
 # -------------------------------------------------------------------- the loop ---
 
-def init(ctx: Context, x0) -> IPState:
+def init(ctx: Context, x0, warm=False) -> IPState:
     """The state at x0 (n,) projected onto A a <= b (inconsistent limits: the loop does
-    not start, INFEASIBLE), slacks pushed into the interior and z centred (s z = mu0)."""
+    not start, INFEASIBLE), slacks pushed into the interior and z centred (s z = mu0), or,
+    warm (a traced bool), z = 1 (IPOPT's constant bound_mult_init_val)."""
     dt = jnp.float64
     x0, lin_ok = project_start(x0, ctx.A_np, ctx.b, ctx.sz, ctx.opt)
     F = ctx.stack_rare(x0)
@@ -363,7 +364,7 @@ def init(ctx: Context, x0) -> IPState:
     J = jnp.sum(r * r)
     inv_J0 = _OBJECTIVE_SCALE / jnp.where(J > 0, J, 1.0)
     s0 = jnp.maximum(-c, _PUSH * jnp.maximum(1.0, jnp.abs(c)))
-    z0 = _MU0 / s0
+    z0 = jnp.where(warm, 1.0, _MU0 / s0)
     inf = jnp.asarray(jnp.inf, dt)
     ok = jnp.all(jnp.isfinite(F))
     theta0 = jnp.sum(jnp.abs(h)) + jnp.sum(jnp.abs(c + s0))
@@ -940,15 +941,68 @@ def _polish(ctx: Context, end: LoopEnd, sol: Solution) -> Solution:
     return kkt_polish(ctx.nlp, cand, ctx.p, ctx.opt)
 
 
-def interior_point(nlp: NLP, x0, p, opt: SolverOptions, *, polish: bool = True):
+class _Attempts(NamedTuple):
+    """The loop over the warm attempt and the cold one that follows it where it gave no
+    verdict: the current attempt's state, whether it started warm, the cold start, and
+    the iterations and barrier decreases of the attempt before."""
+
+    state: IPState
+    warm: jax.Array
+    cold: IPState
+    it_before: jax.Array
+    n_mu_before: jax.Array
+
+
+def _warm_cap(opt: SolverOptions) -> int:
+    """The iterations a warm attempt may take before the cold one replaces it: a warm
+    start that is not done by then has not helped, and the cap bounds what it costs."""
+    return max(1, opt.interior_max_iter // 5)
+
+
+def _undecided(ctx: Context, st: IPState, cap):
+    """The loop has stopped, or reached cap, without a verdict (neither CONVERGED nor
+    INFEASIBLE)."""
+    stopped = ~running(ctx, st) | (st.book.it >= cap)
+    return stopped & ~st.book.converged & ~st.resto.infeasible
+
+
+def _attempts(ctx: Context, x0, warm) -> _Attempts:
+    """The loop from x0, warm (z = 1) or not, and from a warm attempt that ends without a
+    verdict, or none within :func:`_warm_cap` iterations, once more from x0 cold: one
+    while_loop, whose step is traced once."""
+    st0 = init(ctx, x0, warm)
+    cold = st0._replace(iterate=st0.iterate._replace(z=_MU0 / st0.iterate.s))
+    zero = jnp.asarray(0)
+
+    cap = _warm_cap(ctx.opt)
+
+    def again(c: _Attempts):
+        return c.warm & _undecided(ctx, c.state, cap)
+
+    def body(c: _Attempts) -> _Attempts:
+        restart = again(c)
+        nxt = jax.lax.cond(restart, lambda: c.cold, lambda: step(ctx, c.state))
+        return c._replace(state=nxt, warm=c.warm & ~restart,
+                          it_before=jnp.where(restart, c.state.book.it, c.it_before),
+                          n_mu_before=jnp.where(restart, c.state.book.n_mu, c.n_mu_before))
+
+    return jax.lax.while_loop(lambda c: running(ctx, c.state) | again(c), body,
+                              _Attempts(st0, jnp.asarray(warm, bool), cold, zero, zero))
+
+
+def interior_point(nlp: NLP, x0, p, opt: SolverOptions, *, warm=False, polish: bool = True):
     """The traced interior-point solve from x0 (n,) (projected onto A a <= b) at params
-    p: a Solution. polish=False: (Solution, LoopEnd) without the end-of-loop polish, for
-    a caller that decides on the host whether to run :func:`polish_end` (its compile is
-    then paid only by the solves that need it)."""
+    p: a Solution. warm (a bool, traced or not): x0 is the solution of a nearby problem;
+    the multipliers start at 1 instead of on the central path, and an attempt that ends
+    without a verdict is followed by a cold one from x0 (the counts are both attempts').
+    polish=False: (Solution, LoopEnd) without the end-of-loop polish, for a caller that
+    decides on the host whether to run :func:`polish_end` (its compile is then paid only
+    by the solves that need it)."""
     ctx = context(nlp, p, opt)
-    last = jax.lax.while_loop(lambda st: running(ctx, st), lambda st: step(ctx, st),
-                              init(ctx, x0))
-    sol, end = postprocess(ctx, last)
+    out = _attempts(ctx, x0, warm)
+    sol, end = postprocess(ctx, out.state)
+    sol = sol._replace(inner_iterations=sol.inner_iterations + out.it_before,
+                       outer_iterations=sol.outer_iterations + out.n_mu_before)
     if not polish:
         return sol, end
     return jax.lax.cond(needs_polish(sol.status, sol.max_violation, opt),

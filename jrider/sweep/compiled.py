@@ -1,7 +1,7 @@
 """The compiled functions of a sweep, built once per process for each problem structure,
 solver options, mesh and set of varied fields, and compiled ahead of time for each shape.
 
-    one(x0 (n,), varied, base) -> (Solution, terms, raw_terms)     one member's solve
+    one(x0 (n,), varied, base, warm) -> (Solution, terms, raw_terms)   one member's solve
     chunk: jit(shard_map(vmap(one))) over the mesh                  schedules "chunks", "refill"
     queue: jit(one)                                                 schedules "queue", "processes"
     slots: the refill scheduler's start, advance, merge and terms pieces
@@ -151,11 +151,12 @@ def member_terms(problem, a, p):
 
 
 def member_function(problem, nlp, options) -> Callable:
-    """one(x0 (n,), varied, base) -> (Solution, weighted terms, unit-weight terms) of one
-    member (terms None for a bare NLP)."""
-    def one(x0, varied, base):
+    """one(x0 (n,), varied, base, warm) -> (Solution, weighted terms, unit-weight terms) of
+    one member (terms None for a bare NLP); warm: the solve's warm_start (a bool scalar,
+    the same for every member, traced)."""
+    def one(x0, varied, base, warm):
         p = base.replace(**varied)
-        sol = _solver.solve(nlp, x0=x0, params=p, options=options)
+        sol = _solver.solve(nlp, x0=x0, params=p, options=options, warm_start=warm)
         if problem is None:
             return sol, None, None
         return (sol,) + member_terms(problem, sol.params, p)
@@ -166,7 +167,7 @@ def member_function(problem, nlp, options) -> Callable:
 def chunk_function(problem, nlp, options, mesh, keys):
     """jit(shard_map(vmap(solve))) for one problem structure and set of varied fields."""
     one = member_function(problem, nlp, options)
-    return cached("chunks", problem, nlp, options, mesh, keys, lambda: mapped(mesh, one, 2))
+    return cached("chunks", problem, nlp, options, mesh, keys, lambda: mapped(mesh, one, 2, 2))
 
 
 def queue_function(problem, nlp, options, mesh, keys):

@@ -225,9 +225,10 @@ def _second_stage(job: _sc.Job, plan: _Plan, first: StageResult, redo) -> StageR
 
 def run_batch(problem, batched, x0, *, chunk=None, options=None, mesh=None,
               progress: Optional[Callable[[int, int, float], None]] = None,
-              schedule: str = "auto", client=None) -> BatchRun:
+              schedule: str = "auto", client=None, warm_start: bool = False) -> BatchRun:
     """Solve B members (x0 (B, n), batched {field: (B, ...)}) on the mesh, ``chunk`` at a
-    time, by ``schedule`` (see :func:`sweep`). Returns a :class:`BatchRun`.
+    time, by ``schedule`` (see :func:`sweep`), every solve with ``warm_start``
+    (:func:`jrider.solver.solve`). Returns a :class:`BatchRun`.
     progress(done, B, seconds since the last call) is called whenever members finish
     ("processes", "queue": each member; "refill": after a round in which some did;
     "chunks": after each chunk)."""
@@ -237,7 +238,7 @@ def run_batch(problem, batched, x0, *, chunk=None, options=None, mesh=None,
     B = int(x0.shape[0])
     schedule = _schedule_of(schedule, chunk, mesh, B, client)
     plan = _plan(schedule, chunk, mesh, B, client)
-    out = _stages(_sc.Job(prob, nlp, base, batched, x0, options, mesh, progress), plan)
+    out = _stages(_sc.Job(prob, nlp, base, batched, x0, options, mesh, progress, bool(warm_start)), plan)
     reruns = 0
     if isinstance(plan.first, _sc.QueueStage):
         schedule, reruns = plan.first.schedule, plan.first.reruns
@@ -264,7 +265,7 @@ def sweep(problem, *, weights=None, postures=None, models=None, saddles=None, x0
           progress: Optional[Callable[[int, int, float], None]] = None,
           overrides: Optional[Mapping[str, Any]] = None, mesh=None,
           schedule: str = "auto", exchange=False, client=None, store: Optional[str] = None,
-          resume: bool = False, store_every: Optional[int] = None) -> SweepResult:
+          resume: bool = False, store_every: Optional[int] = None, warm_start: bool = False) -> SweepResult:
     """Solve ``problem`` (a Problem or an NLP) for a batch of parameters and/or starts.
 
     weights (B, 12); postures (B, 10) rad; models: sequence of B RiderModel (same
@@ -303,6 +304,10 @@ def sweep(problem, *, weights=None, postures=None, models=None, saddles=None, x0
     members it gave no verdict (neither CONVERGED nor INFEASIBLE) by the augmented
     Lagrangian from their starts, as a single :func:`jrider.solve`; "interior" stops
     after the first stage; "augmented_lagrangian" runs only the second.
+    warm_start: every member's interior point starts warm from its x0
+    (:func:`jrider.solver.solve`; for starts that solve nearby problems, as the later
+    rounds of :func:`jrider.sweep.refine_sweep` do); the coarse stage and the exchange's
+    re-solves start cold.
 
     exchange: False (default), True (:data:`jrider.sweep.exchange.DEFAULT_ROUNDS` rounds)
     or a number of rounds. For a sweep that varies only the weights (and the starts), a
@@ -341,7 +346,10 @@ def sweep(problem, *, weights=None, postures=None, models=None, saddles=None, x0
             store=None if store is None else os.path.join(str(store), "coarse")))
     batch = prepare_batch(problem, weights=weights, postures=postures, models=models,
                           saddles=saddles, overrides=overrides, x0=x0)
-    run_kw = dict(chunk=chunk, options=options, mesh=mesh, schedule=schedule, client=client)
+    if not isinstance(warm_start, (bool, np.bool_)):
+        raise TypeError(f"warm_start must be True or False, got {warm_start!r}")
+    run_kw = dict(chunk=chunk, options=options, mesh=mesh, schedule=schedule, client=client,
+                  warm_start=bool(warm_start))
     resumed = 0
     if store is None:
         run = run_batch(problem, batch.varied, batch.x0, progress=progress, **run_kw)
@@ -381,7 +389,7 @@ def _stored_run(problem, batch: Batch, progress, run_kw: dict, *, store: str, re
     run_kw = dict(run_kw, mesh=mesh, schedule=_schedule_of(run_kw["schedule"], run_kw["chunk"], mesh, B,
                                                            run_kw["client"]))
     options = run_kw["options"] or SolverOptions()
-    fp = _store.fingerprint(prob, nlp, base, batch.varied, batch.x0, options)
+    fp = _store.fingerprint(prob, nlp, base, batch.varied, batch.x0, options, run_kw["warm_start"])
     st = _store.Store(store, fp, B, with_terms=prob is not None).open(resume=resume)
     kept = st.load()
     missing = np.setdiff1d(np.arange(B), kept.members)

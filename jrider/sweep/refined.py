@@ -8,7 +8,8 @@ times are a traced ProblemParams leaf, so every member carries its own (``overri
 ``path_times`` (B, K)) and a round compiles nothing new. After each round every member's
 solution is checked on the dense grid (:func:`jrider.problem.refine.violating_times`); a
 CONVERGED member that breaks a limit beyond its tolerance gets the times of its local
-maxima and takes part in the next round, from its last solution. A member stops when its
+maxima and takes part in the next round, from its last solution (a warm start, as in
+:func:`jrider.refine`). A member stops when its
 check holds (``holds``), when its solve gives no CONVERGED verdict, when no time is left
 to add, or after ``max_rounds`` solves. Where a member needs more path times than the
 problem has slots, the slots double (one new compile), as in :func:`jrider.refine`, and
@@ -124,7 +125,7 @@ def refine_sweep(problem: Problem, *, weights=None, postures=None, overrides=Non
         sub = {f: jax.tree_util.tree_map(lambda x: np.asarray(x)[todo], getattr(res.params, f))
                for f in res.varied if f != "path_times"}
         part = sweep(prob, overrides={**sub, "path_times": PT},
-                     x0=np.asarray(res.solution.params)[todo], **sweep_options)
+                     x0=np.asarray(res.solution.params)[todo], warm_start=True, **sweep_options)
         res = _merged(res, part, todo, K, prob.t0)
         rounds[todo] += 1
     return RefinedSweep(res, holds, rounds, prob, tolerances, time.perf_counter() - start)

@@ -47,8 +47,8 @@ DEFAULT_CHUNK = 256
 
 class Job(NamedTuple):
     """One stage's members: problem (a Problem, or None for a bare NLP), its nlp and base
-    params, varied {field: (B, ...)}, starts x0 (B, n), solver options, the mesh, and
-    progress(done, B, seconds) or None."""
+    params, varied {field: (B, ...)}, starts x0 (B, n), solver options, the mesh,
+    progress(done, B, seconds) or None, and warm: every solve's warm_start."""
 
     problem: Any
     nlp: Any
@@ -58,6 +58,7 @@ class Job(NamedTuple):
     options: Any
     mesh: Any
     progress: Optional[Callable[[int, int, float], None]]
+    warm: bool = False
 
     @property
     def size(self) -> int:
@@ -147,14 +148,15 @@ def run_chunks(job: Job, chunk: int, count=None) -> StageResult:
     B, mesh = job.size, job.mesh
     fn, store = _cc.chunk_function(job.problem, job.nlp, job.options, mesh, job.keys)
     base_dev = _sh.replicate(job.base, mesh)
+    warm_dev = _sh.replicate(np.asarray(job.warm), mesh)
     outs, compile_s, solve_s, n_done = [], 0.0, 0.0, 0
     for idx, keep in chunk_indices(B, chunk):
         xs = _sh.shard_leading(job.x0[idx], mesh)
         vs = _sh.shard_leading(_members.take(job.varied, idx), mesh)
-        exe, dt = _cc.compiled(fn, store, (xs, vs, base_dev))
+        exe, dt = _cc.compiled(fn, store, (xs, vs, base_dev, warm_dev))
         compile_s += dt
         t = time.perf_counter()
-        out = jax.tree_util.tree_map(lambda v: v[:keep], _sh.gather(exe(xs, vs, base_dev)))
+        out = jax.tree_util.tree_map(lambda v: v[:keep], _sh.gather(exe(xs, vs, base_dev, warm_dev)))
         outs.append(out)
         dt = time.perf_counter() - t
         solve_s += dt
@@ -199,10 +201,11 @@ def run_queue(job: Job, workers: int, count=None, engine: Optional[Callable] = N
     fn, store = _cc.queue_function(job.problem, job.nlp, job.options, job.mesh, job.keys)
     dev = job.mesh.devices.flat[0]
     put = lambda tree: jax.device_put(tree, dev)
-    base_dev = put(job.base)
+    fixed = (job.base, np.asarray(job.warm))
+    fixed_dev = put(fixed)
     host = lambda i: (job.x0[i], _members.take(job.varied, i))
     member = lambda i: put(host(i))
-    exe, compile_s = _cc.compiled(fn, store, member(0) + (base_dev,))
+    exe, compile_s = _cc.compiled(fn, store, member(0) + fixed_dev)
     if compile_s > 0.0 and not _cc.loaded_from_cache(store, exe):
         # XLA serialises a CPU executable only before its first run (after it, a program
         # with a sort reports "`LessThan` is not serializable"): serialise it now, for
@@ -222,7 +225,7 @@ def run_queue(job: Job, workers: int, count=None, engine: Optional[Callable] = N
         t = time.perf_counter()
         blob = _serialised(store, exe, compile_s)      # compiles afresh a program from the cache
         setup = time.perf_counter() - t
-        setup += engine(workers, ("jrider", id(exe)), blob, (jax.device_get(job.base),),
+        setup += engine(workers, ("jrider", id(exe)), blob, jax.device_get(fixed),
                         [host(i) for i in range(B)], done)
         compile_s += setup
         t0 += setup
@@ -230,7 +233,7 @@ def run_queue(job: Job, workers: int, count=None, engine: Optional[Callable] = N
         from concurrent.futures import ThreadPoolExecutor, as_completed
 
         def solve_one(i):
-            return i, jax.device_get(exe(*member(i), base_dev))
+            return i, jax.device_get(exe(*member(i), *fixed_dev))
 
         pool = ThreadPoolExecutor(max_workers=workers)
         try:

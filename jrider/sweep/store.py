@@ -52,10 +52,10 @@ def _digest_leaves(h, tree) -> None:
         h.update(a.tobytes())
 
 
-def fingerprint(problem, nlp, base, varied: dict, x0, options) -> str:
+def fingerprint(problem, nlp, base, varied: dict, x0, options, warm_start: bool = False) -> str:
     """sha256 of what decides every member's result: the jrider version, the problem's
     structure (its summary, or the NLP's sizes for a bare NLP), the base ProblemParams, the varied
-    fields {name: (B, ...)}, the starts (B, n) and the solver options."""
+    fields {name: (B, ...)}, the starts (B, n) and the solver options (and warm_start, if set)."""
     from jrider._version import __version__
     h = hashlib.sha256()
     h.update(json.dumps(_identity(problem, nlp, __version__), sort_keys=True, default=str).encode())
@@ -64,6 +64,8 @@ def fingerprint(problem, nlp, base, varied: dict, x0, options) -> str:
     _digest_leaves(h, varied)
     _digest_leaves(h, np.asarray(x0))
     h.update(repr(dataclasses.asdict(options) if dataclasses.is_dataclass(options) else options).encode())
+    if warm_start:
+        h.update(b"warm_start")
     return h.hexdigest()
 
 
