@@ -141,7 +141,8 @@ def test_refinement_terminates_and_then_holds_on_the_dense_grid(trot4, refined4)
 
 def test_a_later_round_warm_started_takes_fewer_iterations(trot4, refined4):
     """The last round's problem from the first round's solution: warm (as refine's later
-    rounds are) it reaches the cold solve's optimum in fewer iterations."""
+    rounds are with warm_start=True) it reaches the cold solve's optimum in fewer
+    iterations here; refine(warm_start=True) reaches refine's optimum."""
     from jrider.solver import Status, solve
     first = solve(trot4)
     last = refined4.problem
@@ -150,6 +151,11 @@ def test_a_later_round_warm_started_takes_fewer_iterations(trot4, refined4):
     assert int(cold.status) == int(warm.status) == Status.CONVERGED
     np.testing.assert_allclose(warm.objective, cold.objective, rtol=1e-8)
     assert int(warm.inner_iterations) < int(cold.inner_iterations)
+    again = refine(trot4, warm_start=True)
+    assert again.converged and len(again.rounds) == len(refined4.rounds)
+    np.testing.assert_allclose(again.solution.objective, refined4.solution.objective, rtol=1e-8)
+    with pytest.raises(TypeError, match="warm_start"):
+        refine(trot4, warm_start="yes")
 
 
 def test_hull_rows_are_kept_once(trot4):

@@ -1,5 +1,5 @@
 """Limits at every instant: solve, check a dense grid, add the times where anything is
-broken, solve again from the last solution (warm started), until the dense check holds.
+broken, solve again from the last solution, until the dense check holds.
 
 The joint-angle limits of a problem built with ``limits="every_instant"`` hold at every
 instant by construction (the Bernstein hull, :mod:`jrider.problem.bernstein`). The torque
@@ -29,7 +29,7 @@ import numpy as np
 
 from jrider.problem import conditions as _cd
 from jrider.problem import trajectory as _tr
-from jrider.solver import Solution, SolverOptions, Status, solve
+from jrider.solver import Solution, SolverOptions, Status, solve, warm_start_flag
 
 __all__ = ["Tolerances", "Round", "Refined", "Check", "refine", "check", "dense_excess",
            "violating_times"]
@@ -211,23 +211,26 @@ def check(problem, a, tolerances: Tolerances = Tolerances()) -> Check:
 
 
 def refine(problem, *, x0=None, options: Optional[SolverOptions] = None,
-           tolerances: Tolerances = Tolerances(), max_rounds: int = 8, log=None) -> Refined:
+           tolerances: Tolerances = Tolerances(), max_rounds: int = 8, log=None,
+           warm_start: bool = False) -> Refined:
     """Solve ``problem`` with its limits refined until they hold on the dense grid (see
     the module docstring). x0: start of the first round (default a = 0); options:
-    SolverOptions of every round; log: a callable given one line per round, or None.
+    SolverOptions of every round; log: a callable given one line per round, or None;
+    warm_start: the rounds after the first start warm from the last round's solution
+    (:func:`jrider.solver.solve`; not faster on every problem, see docs/solver.md).
     The problem needs path slots (``limits="every_instant"``) to add times to; with none,
     it is built with PATH_SLOTS of them."""
     if not isinstance(tolerances, Tolerances):
         raise TypeError(f"tolerances must be a Tolerances, got {tolerances!r}")
     if isinstance(max_rounds, bool) or not isinstance(max_rounds, (int, np.integer)) or max_rounds < 1:
         raise ValueError(f"max_rounds must be an integer >= 1, got {max_rounds!r}")
+    warm_start = warm_start_flag(warm_start)
     from jrider.problem.core import PATH_SLOTS
     prob = problem if problem.path_slots else problem.with_path_slots(PATH_SLOTS)
     a, rounds, holds = x0, [], False
     for _ in range(max_rounds):
         start = time.perf_counter()
-        # a later round starts from the last round's solution: warm (jrider.solver.solve)
-        sol = solve(prob, x0=a, options=options, warm_start=bool(rounds))
+        sol = solve(prob, x0=a, options=options, warm_start=warm_start and bool(rounds))
         status = Status(int(sol.status))
         chk = check(prob, sol.params, tolerances)
         ex, holds = chk.excess, chk.holds

@@ -238,6 +238,14 @@ def solve(nlp, *, x0=None, params=None, options: SolverOptions | None = None,
                            _warm_flag(warm_start))
 
 
+def warm_start_flag(warm_start) -> bool:
+    """A host-side ``warm_start`` (of :func:`jrider.sweep.sweep`, :func:`jrider.refine`)
+    as a bool; a TypeError naming it unless it is a Python or numpy bool."""
+    if not isinstance(warm_start, (bool, np.bool_)):
+        raise TypeError(f"warm_start must be True or False, got {warm_start!r}")
+    return bool(warm_start)
+
+
 def _warm_flag(warm_start):
     """warm_start as a bool scalar array: a Python or numpy bool, or a bool array of shape ()."""
     if isinstance(warm_start, (bool, np.bool_)):

@@ -24,7 +24,7 @@ import numpy as np
 
 from jrider.problem.core import Problem, ProblemParams
 from jrider.problem.start import COARSE_PIECES, projected
-from jrider.solver import Solution, SolverOptions, Status
+from jrider.solver import Solution, SolverOptions, Status, warm_start_flag
 from jrider.solver.result import decided
 from jrider.sweep import exchange as _ex
 from jrider.sweep import members as _members
@@ -346,10 +346,8 @@ def sweep(problem, *, weights=None, postures=None, models=None, saddles=None, x0
             store=None if store is None else os.path.join(str(store), "coarse")))
     batch = prepare_batch(problem, weights=weights, postures=postures, models=models,
                           saddles=saddles, overrides=overrides, x0=x0)
-    if not isinstance(warm_start, (bool, np.bool_)):
-        raise TypeError(f"warm_start must be True or False, got {warm_start!r}")
     run_kw = dict(chunk=chunk, options=options, mesh=mesh, schedule=schedule, client=client,
-                  warm_start=bool(warm_start))
+                  warm_start=warm_start_flag(warm_start))
     resumed = 0
     if store is None:
         run = run_batch(problem, batch.varied, batch.x0, progress=progress, **run_kw)

@@ -8,8 +8,8 @@ times are a traced ProblemParams leaf, so every member carries its own (``overri
 ``path_times`` (B, K)) and a round compiles nothing new. After each round every member's
 solution is checked on the dense grid (:func:`jrider.problem.refine.violating_times`); a
 CONVERGED member that breaks a limit beyond its tolerance gets the times of its local
-maxima and takes part in the next round, from its last solution (a warm start, as in
-:func:`jrider.refine`). A member stops when its
+maxima and takes part in the next round, from its last solution (warm started with
+``warm_start=True``, as in :func:`jrider.refine`). A member stops when its
 check holds (``holds``), when its solve gives no CONVERGED verdict, when no time is left
 to add, or after ``max_rounds`` solves. Where a member needs more path times than the
 problem has slots, the slots double (one new compile), as in :func:`jrider.refine`, and
@@ -26,7 +26,7 @@ import numpy as np
 
 from jrider.problem.core import PATH_SLOTS, Problem
 from jrider.problem.refine import Tolerances, check
-from jrider.solver import Status
+from jrider.solver import Status, warm_start_flag
 from jrider.sweep.batch import member_params
 
 __all__ = ["RefinedSweep", "refine_sweep"]
@@ -65,12 +65,13 @@ def _merge(total, part, idx):
 
 def refine_sweep(problem: Problem, *, weights=None, postures=None, overrides=None, x0=None,
                  tolerances: Tolerances = Tolerances(), max_rounds: int = 8, log=None,
-                 **sweep_options) -> RefinedSweep:
+                 warm_start: bool = False, **sweep_options) -> RefinedSweep:
     """Sweep ``problem`` over weights (B, 12), postures (B, 10) and/or overrides
     {ProblemParams field: (B, ...)}, each member refined until its limits hold on the
     dense grid (module docstring). x0: (n,) or (B, n) starts (default a = 0);
     sweep_options: passed to every round's :func:`jrider.sweep.sweep` (schedule, chunk,
-    options, ...); log: a callable given one line per round, or None."""
+    options, ...); log: a callable given one line per round, or None; warm_start: the
+    rounds after the first start warm, as in :func:`jrider.refine`."""
     from jrider.sweep.core import sweep
     if not isinstance(problem, Problem):
         raise TypeError(f"refine_sweep needs a jrider Problem, got {type(problem).__name__}")
@@ -78,6 +79,7 @@ def refine_sweep(problem: Problem, *, weights=None, postures=None, overrides=Non
         raise TypeError(f"tolerances must be a Tolerances, got {tolerances!r}")
     if isinstance(max_rounds, bool) or not isinstance(max_rounds, (int, np.integer)) or max_rounds < 1:
         raise ValueError(f"max_rounds must be an integer >= 1, got {max_rounds!r}")
+    warm_start = warm_start_flag(warm_start)
     overrides = dict(overrides or {})
     if "path_times" in overrides:
         raise ValueError("refine_sweep sets the path times itself; leave path_times out of overrides")
@@ -125,7 +127,8 @@ def refine_sweep(problem: Problem, *, weights=None, postures=None, overrides=Non
         sub = {f: jax.tree_util.tree_map(lambda x: np.asarray(x)[todo], getattr(res.params, f))
                for f in res.varied if f != "path_times"}
         part = sweep(prob, overrides={**sub, "path_times": PT},
-                     x0=np.asarray(res.solution.params)[todo], warm_start=True, **sweep_options)
+                     x0=np.asarray(res.solution.params)[todo], warm_start=warm_start,
+                     **sweep_options)
         res = _merged(res, part, todo, K, prob.t0)
         rounds[todo] += 1
     return RefinedSweep(res, holds, rounds, prob, tolerances, time.perf_counter() - start)
