@@ -9,7 +9,8 @@ grid, add the times where a torque limit or position condition is broken beyond 
 tolerance (jrider.problem.refine.violating_times), solve again from the last solution,
 until the check holds or a solve fails (at most --max-rounds solves). jrider's time is
 jrider.refine's wall time, refinement rounds included: cold (compilation included) and
-the median of warm repeats. The peers' time is the sum of their solve times, their JAX
+the median of warm repeats; with --warm-start, jrider.refine(..., warm_start=True) too
+(row "jrider warm": the rounds after the first start their multipliers warm). The peers' time is the sum of their solve times, their JAX
 functions compiled beforehand (reported apart).
 
     python benchmarks/refine.py --pieces 4 8                        # the riding trot
@@ -58,9 +59,9 @@ def peer_refine(name, problem, *, max_rounds, tol):
                 objective=float(r.objective), solve_s=solve_s, compile_s=compile_s)
 
 
-def jrider_refine(problem, *, max_rounds, tol, repeats):
+def jrider_refine(problem, *, max_rounds, tol, repeats, warm_start=False):
     def once():
-        return jrider.refine(problem, tolerances=tol, max_rounds=max_rounds)
+        return jrider.refine(problem, tolerances=tol, max_rounds=max_rounds, warm_start=warm_start)
     t0 = time.perf_counter()
     res = once()
     cold = time.perf_counter() - t0
@@ -72,17 +73,21 @@ def jrider_refine(problem, *, max_rounds, tol, repeats):
     rounds = [dict(path_times=r.path_times, status=r.status.name, objective=r.objective,
                    position_excess_m=r.excess.position, torque_excess_Nm=r.excess.torque,
                    seconds=r.seconds, added=r.added) for r in res.rounds]
-    return dict(name="jrider", rounds=rounds, holds=res.holds, success=res.converged,
+    return dict(name="jrider warm" if warm_start else "jrider", rounds=rounds, holds=res.holds, success=res.converged,
                 objective=float(res.solution.objective), cold_s=cold,
                 solve_s=float(np.median(warm)) if warm else cold)
 
 
-def bench(n_pieces, *, formulation, peers, max_rounds, repeats, tol):
+def bench(n_pieces, *, formulation, peers, max_rounds, repeats, tol, warm):
     problem = jrider.sitting_trot(n_pieces, formulation=formulation)
     print(f"== {formulation}, {n_pieces} pieces, {problem.n_params} parameters", flush=True)
     out = {"formulation": formulation, "n_pieces": n_pieces, "n_params": problem.n_params,
            "jrider": jrider_refine(problem, max_rounds=max_rounds, tol=tol, repeats=repeats)}
     print("  jrider", out["jrider"], flush=True)
+    if warm:
+        out["jrider warm"] = jrider_refine(problem, max_rounds=max_rounds, tol=tol,
+                                           repeats=repeats, warm_start=True)
+        print("  jrider warm", out["jrider warm"], flush=True)
     for name in peers:
         out[name] = peer_refine(name, problem, max_rounds=max_rounds, tol=tol)
         print(f"  {name}", out[name], flush=True)
@@ -90,14 +95,14 @@ def bench(n_pieces, *, formulation, peers, max_rounds, repeats, tol):
 
 
 def table(results) -> str:
-    lines = [f"{'params':>6} {'solver':>8} {'rounds':>6} {'holds':>5} {'ok':>5} {'J*':>12} "
+    lines = [f"{'params':>6} {'solver':>11} {'rounds':>6} {'holds':>5} {'ok':>5} {'J*':>12} "
              f"{'time s':>8} {'compile s':>9} {'x jrider':>8}"]
     for r in results:
         jr = r["jrider"]["solve_s"]
         for name in ["jrider"] + [k for k in r if k not in ("formulation", "n_pieces", "n_params", "jrider")]:
             e = r[name]
-            comp = e.get("cold_s", 0.0) - e["solve_s"] if name == "jrider" else e["compile_s"]
-            lines.append(f"{r['n_params']:>6} {name:>8} {len(e['rounds']):>6} {str(e['holds']):>5} "
+            comp = max(0.0, e["cold_s"] - e["solve_s"]) if "cold_s" in e else e["compile_s"]
+            lines.append(f"{r['n_params']:>6} {name:>11} {len(e['rounds']):>6} {str(e['holds']):>5} "
                          f"{str(e['success']):>5} {e['objective']:>12.6g} {e['solve_s']:>8.2f} "
                          f"{comp:>9.1f} {e['solve_s'] / jr:>8.2f}")
     return "\n".join(lines)
@@ -110,12 +115,14 @@ def main(argv=None) -> int:
     ap.add_argument("--peers", nargs="*", default=["ipopt", "slsqp"], choices=["ipopt", "slsqp"])
     ap.add_argument("--max-rounds", type=int, default=8)
     ap.add_argument("--repeats", type=int, default=1, help="warm repeats of jrider.refine")
+    ap.add_argument("--warm-start", action="store_true",
+                    help="also time jrider.refine(..., warm_start=True) (row 'jrider warm')")
     ap.add_argument("--json", default=None, help="results file (default benchmarks/results/refine.json)")
     args = ap.parse_args(argv)
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}, {os.cpu_count()} CPU cores")
     tol = Tolerances()
     results = [bench(k, formulation=args.formulation, peers=args.peers, max_rounds=args.max_rounds,
-                     repeats=args.repeats, tol=tol) for k in args.pieces]
+                     repeats=args.repeats, tol=tol, warm=args.warm_start) for k in args.pieces]
     return print_and_save(results, table, args.json)
 
 
