@@ -167,6 +167,9 @@ BAD = {
     "negative gaze band": lambda d: ["stop", "--gaze-band-deg", "-5"],
     "a bit the arm cannot reach": lambda d: ["trot", "--formulation", "riding", "--bit-m", "3,0"],
     "a bit of one number": lambda d: ["trot", "--bit-m", "0.9"],
+    "more equality constraints than parameters": lambda d: [
+        "trot", "--formulation", "thesis", "--limits", "grid", "--grid", "quadrature",
+        "--boundary", "periodic", "--pieces", "8"],
 }
 
 

@@ -626,14 +626,22 @@ def run(args, settings, command: str) -> int:
     with ctx:
         t0 = time.perf_counter()
         problem = build_problem(args, settings)      # its errors are bad input: print nothing first
+        over = problem.overdetermined()
+        if over is not None and args.grid != "knots":
+            raise UsageError(f"{over}; impose them at fewer times (--grid knots, the default) or "
+                             "give the trajectory more parameters (--pieces)")
         build_s = time.perf_counter() - t0
         progress(f"built the {CASES[args.case].replace('_', ' ')} problem "
                  f"({args.pieces} pieces, degree {args.degree}, formulation {args.formulation})")
+        if over is not None:       # the thesis' own stop: its least-violation verdict
+            progress(f"warning: {over}; solving for the least-violation trajectory")
         progress(f"{problem.n_params} parameters; compiling and solving (the first solve "
                  "compiles the solver: 10-60 s on 2 CPU cores, less when "
                  + ("the compilation cache has it)" if settings.get("cache") else
                     "cached, but --no-cache is set)"))
-        sol, refined, timings = solve(problem, args, progress)
+        with warnings.catch_warnings():    # said once above, as a progress line
+            warnings.filterwarnings("ignore", ".*over-determined", RuntimeWarning)
+            sol, refined, timings = solve(problem, args, progress)
         if refined is not None:
             problem = refined.problem
         progress(f"solver: {sol.status_name}, J* = {float(sol.objective):.6g}, max violation "

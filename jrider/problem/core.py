@@ -269,6 +269,31 @@ class Problem:
         return self.spec.n_params
 
     @property
+    def n_equality(self) -> int:
+        """Equality constraints h(a) = 0: the position conditions (seat, stirrup) imposed
+        exactly on the constraint grid."""
+        return self.nlp.n_equality()
+
+    def overdetermined(self) -> Optional[str]:
+        """A sentence saying that the equality constraints outnumber the parameters (no
+        point satisfies them unless they are dependent; IPOPT refuses such a problem as
+        Not_Enough_Degrees_Of_Freedom), or None."""
+        ne, n = self.n_equality, self.n_params
+        if ne <= n:
+            return None
+        return (f"{ne} equality constraints (the position conditions exact at "
+                f"{self.grid.size} constraint-grid times) on {n} parameters: the problem is "
+                "over-determined")
+
+    def warn_if_overdetermined(self) -> None:
+        """A RuntimeWarning with :meth:`overdetermined`'s sentence where it has one: the
+        solve that follows can only end INFEASIBLE or MAX_ITERATIONS."""
+        over = self.overdetermined()
+        if over is not None:
+            import warnings
+            warnings.warn(f"{over}; expect no CONVERGED solve", RuntimeWarning, stacklevel=3)
+
+    @property
     def t0(self) -> float:
         return self.spec.t0
 
