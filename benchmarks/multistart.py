@@ -14,7 +14,9 @@ compile is reported apart); a peer's is the sum of its solves (its JAX functions
 compiled before the clock starts). Each solver's best is its lowest objective among its
 feasible members (violation <= 1e-6, scaled as the NLP scales its constraints), its
 distinct optima are clustered as ``multistart`` clusters its own (objectives within 1e-6
-relative, parameters within 1e-3). "from a = 0" is start 0 alone. The results go to
+relative, parameters within 1e-3). "from a = 0" is start 0 alone. jrider's one solve from
+a = 0 (jrider.solve, warm median) is timed too, and the multistart's time over it
+printed. The results go to
 benchmarks/results/multistart.json (or ``--json PATH``), with the command, the commit and
 the machine.
 """
@@ -74,6 +76,10 @@ def bench(n_pieces, *, starts, seed, spread, peers, repeats, mesh, dual_step="pr
                  np.asarray(sol.converged), warm, its, np.asarray(sol.params),
                  compile_s=first - warm)
     jr["statuses"] = list(ms.status)
+    one_first, one = timed(lambda: jrider.solve(problem, options=opt).params, repeats)
+    jr["one_solve_seconds"], jr["one_solve_compile_seconds"] = one, one_first - one
+    log(f"  jrider: one solve from a = 0 {one:.3f} s warm; the multistart is "
+        f"{warm / one:.1f}x one solve")
     log(f"  jrider: first call {first:.1f} s, warm {jr['seconds']:.2f} s (median of {repeats}); "
         f"best J {jr['best_objective']:.8g} (member {jr['best_member']}), from a = 0 "
         f"{jr['zero_objective']:.8g}; {jr['feasible']}/{starts} feasible, "
