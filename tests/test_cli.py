@@ -88,6 +88,9 @@ def test_case_writes_every_file(runs, case):
     assert set(s["cost_terms"]) == {*jrider.problem.TERM_NAMES, "smoothing"}
     assert s["J"] == pytest.approx(sum(s["cost_terms"].values()), rel=1e-12)
     ref = s["refinement"]
+    # the stop on the thesis' knots at 4 pieces: 12 position rows on 10 parameters
+    assert s["problem"]["overdetermined"] == (s["problem"]["n_equality"] > s["problem"]["n_params"])
+    assert s["problem"]["overdetermined"] == (case == "stop")
     if case == "stop":
         assert ref is None
     else:

@@ -115,6 +115,8 @@ def problem_summary(problem) -> dict:
         "name": problem.name, "n_params": int(problem.n_params), "n_pieces": int(spec.n_pieces),
         "degree": int(spec.degree), "continuity": int(spec.continuity),
         "n_grid_points": int(np.asarray(problem.grid).size),
+        "n_equality": int(problem.n_equality),
+        "overdetermined": problem.overdetermined() is not None,
         "formulation": problem.formulation, "limits": problem.limits,
         "boundary": [b.kind for b in spec.boundary],
         "conditions": condition_summary(problem),
