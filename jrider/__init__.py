@@ -49,9 +49,8 @@ def solve(problem, *, x0=None, params=None, options=None) -> Solution:
     ``sol.converged``. Differentiable in ``params`` (jvp, grad, jacfwd, vjp, under jit and
     vmap; :mod:`jrider.solver.implicit`): NaN derivatives where it did not converge."""
     nlp = problem.nlp if isinstance(problem, Problem) else problem
-    if isinstance(problem, Problem):
-        problem.warn_if_overdetermined()
-        params = problem.params if params is None else params
+    if params is None and isinstance(problem, Problem):
+        params = problem.params
     return _solver.solve(nlp, x0=x0, params=params, options=options)
 
 __all__ = [

@@ -352,7 +352,5 @@ def test_more_equalities_than_parameters_is_said_before_any_solve():
     over = sitting_trot(8, formulation="thesis", limits="grid", grid="quadrature", boundary="periodic")
     assert over.n_equality == 96 and over.n_params == 80
     assert "96 equality constraints" in over.overdetermined() and "80 parameters" in over.overdetermined()
-    with pytest.warns(RuntimeWarning, match="over-determined"):
-        over.warn_if_overdetermined()
     fine = sitting_trot()
     assert fine.n_equality <= fine.n_params and fine.overdetermined() is None

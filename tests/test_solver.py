@@ -333,6 +333,14 @@ def test_a_warm_attempt_without_a_verdict_is_followed_by_a_cold_one():
     np.testing.assert_allclose(warm.params, cold.params, rtol=1e-12, atol=1e-14)
 
 
+def test_more_equalities_than_unknowns_is_warned_before_the_solve():
+    two = NLP(n_params=1, residual=lambda a, p: a,
+              equality=lambda a, p: jnp.stack([a[0] - 1.0, a[0] - 2.0]))
+    with pytest.warns(RuntimeWarning, match="2 equality constraints on 1 unknowns: the problem is over-determined"):
+        sol = solve(two)
+    assert int(sol.status) != Status.CONVERGED
+
+
 def test_warm_start_must_be_a_bool():
     with pytest.raises(TypeError, match="warm_start"):
         solve(HS071, warm_start=1)

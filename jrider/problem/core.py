@@ -285,14 +285,6 @@ class Problem:
                 f"{self.grid.size} constraint-grid times) on {n} parameters: the problem is "
                 "over-determined")
 
-    def warn_if_overdetermined(self) -> None:
-        """A RuntimeWarning with :meth:`overdetermined`'s sentence where it has one: the
-        solve that follows can only end INFEASIBLE or MAX_ITERATIONS."""
-        over = self.overdetermined()
-        if over is not None:
-            import warnings
-            warnings.warn(f"{over}; expect no CONVERGED solve", RuntimeWarning, stacklevel=3)
-
     @property
     def t0(self) -> float:
         return self.spec.t0

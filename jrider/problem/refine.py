@@ -225,7 +225,6 @@ def refine(problem, *, x0=None, options: Optional[SolverOptions] = None,
     if isinstance(max_rounds, bool) or not isinstance(max_rounds, (int, np.integer)) or max_rounds < 1:
         raise ValueError(f"max_rounds must be an integer >= 1, got {max_rounds!r}")
     warm_start = warm_start_flag(warm_start)
-    problem.warn_if_overdetermined()
     from jrider.problem.core import PATH_SLOTS
     prob = problem if problem.path_slots else problem.with_path_slots(PATH_SLOTS)
     a, rounds, holds = x0, [], False

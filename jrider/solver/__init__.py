@@ -231,11 +231,23 @@ def solve(nlp, *, x0=None, params=None, options: SolverOptions | None = None,
     solves then compile only the loop's program.
     """
     nlp = getattr(nlp, "nlp", nlp)          # a jrider Problem carries its NLP
+    _warn_if_overdetermined(nlp)
     options = SolverOptions() if options is None else options
     params = nlp.params if params is None else params
     x0 = jnp.zeros((nlp.n_params,), jnp.float64) if x0 is None else x0
     return _differentiable(_Structure(nlp), options, jnp.asarray(x0, jnp.float64), params,
                            _warm_flag(warm_start))
+
+
+def _warn_if_overdetermined(nlp) -> None:
+    """A RuntimeWarning where the equality constraints outnumber the unknowns: no point
+    satisfies them unless they are dependent (IPOPT refuses such a problem as
+    Not_Enough_Degrees_Of_Freedom), so the solve can only end without CONVERGED."""
+    ne = nlp.n_equality()
+    if ne > nlp.n_params:
+        import warnings
+        warnings.warn(f"{ne} equality constraints on {nlp.n_params} unknowns: the problem is "
+                      "over-determined; expect no CONVERGED solve", RuntimeWarning, stacklevel=3)
 
 
 def warm_start_flag(warm_start) -> bool:

@@ -306,8 +306,8 @@ def sweep(problem, *, weights=None, postures=None, models=None, saddles=None, x0
     after the first stage; "augmented_lagrangian" runs only the second.
     warm_start: every member's interior point starts warm from its x0
     (:func:`jrider.solver.solve`; for starts that solve nearby problems, as the later
-    rounds of :func:`jrider.sweep.refine_sweep` do); the coarse stage and the exchange's
-    re-solves start cold.
+    rounds of :func:`jrider.sweep.refine_sweep` with ``warm_start=True`` do); the coarse
+    stage and the exchange's re-solves start cold.
 
     exchange: False (default), True (:data:`jrider.sweep.exchange.DEFAULT_ROUNDS` rounds)
     or a number of rounds. For a sweep that varies only the weights (and the starts), a
