@@ -64,7 +64,21 @@ a floor that a point with several active constraints never gets under.) Stopped 
 steps (a crawl), the phase tries once more from the start; a second stationary stop is
 the INFEASIBLE verdict at the lesser violation of the two (local infeasibility, as
 IPOPT's). A stop between the tolerance and infeasible_violation is STALLED, not a
-verdict.
+verdict. A try whose v falls by less than _RESTO_PROGRESS (0.1 %) of itself over
+_RESTO_WINDOW (20) steps stops as at a stationary point: near a local minimum of v that
+is flat or degenerate (the curvature of [h; g+] nearly singular, kinks of g+ switching)
+Newton's method converges only linearly, by ~1e-8 of v per step, and a verdict would
+otherwise take hundreds of steps; at that rate v cannot fall much in any number of
+steps the loop has left.
+
+The barrier steps of an infeasible problem crawl as well: the linearised constraints
+are inconsistent with s > 0, and the fraction to the boundary cuts every step to ~1e-3.
+IPOPT enters its restoration phase only when the line search fails; here, as soon as an
+iterate that violates the constraints by more than ``infeasible_violation`` has lowered
+theta by less than _SLOW_FALL (10 %) over _SLOW_WINDOW (10) iterations at one mu, the
+iteration enters the restoration phase as if the line search had failed (its verdict,
+or its return to the barrier problem, then comes in tens of steps rather than
+hundreds).
 
 Undecided ends. A loop that stops STALLED or at MAX_ITERATIONS within _POLISH_FROM of
 feasible ends with the KKT-Newton polish (:mod:`jrider.solver.polish`) on the active set
@@ -103,10 +117,14 @@ from jrider.solver.result import KKT, Solution, Status
 _DEBUG = False
 _FILTER = 64      # filter entries kept
 _MU0 = 0.1        # first barrier parameter (IPOPT's)
+_SLOW_WINDOW = 10  # barrier iterations over which an infeasible iterate's theta must fall
+_SLOW_FALL = 0.1  # by this fraction, or the restoration phase begins
 _PUSH = 1e-2      # slacks start at least this far inside, relative (IPOPT's bound_push)
 _RESTORED = 1e-2  # the restoration returns once the violation is below this times its start
 _RESTO_CRAWL = 100  # steps of a first restoration try before it starts again from the start
 _RESTO_GN = 20    # Gauss-Newton steps of the second restoration try before exact curvature
+_RESTO_WINDOW = 20  # a restoration try that lowers v by less than _RESTO_PROGRESS of itself
+_RESTO_PROGRESS = 1e-3  # over _RESTO_WINDOW steps stops as at a stationary point
 _POLISH_FROM = 1e-4  # an undecided end this close to feasible is polished (kkt_polish)
 _OBJECTIVE_SCALE = 2.0  # f~ = 2 |r|^2 / J0: the barrier's weight against the objective
 _KAPPA_SIGMA = 1e10  # z stays within [1/kappa, kappa] of mu / s (IPOPT's kappa_sigma)
@@ -178,6 +196,8 @@ class Barrier(NamedTuple):
     filt_k: jax.Array   # next filter slot (a ring: the oldest entry goes first)
     theta_lim: jax.Array  # (2,) (theta_min, theta_max) of the filter, from theta at the start
     delta: jax.Array    # last inertia correction (0 if none was needed)
+    theta_mark: jax.Array  # theta at the last multiple of _SLOW_WINDOW iterations at this
+                           # mu and since the last restoration (+inf: none)
 
 
 class Restoration(NamedTuple):
@@ -189,6 +209,7 @@ class Restoration(NamedTuple):
     attempt: jax.Array  # 0: from where the line search failed; 1: from the start
     it0: jax.Array      # iteration at which the current attempt began
     x_start: jax.Array  # (n,) the projected start
+    v_mark: jax.Array   # v at the attempt's last multiple of _RESTO_WINDOW steps (+inf: none)
     best_x: jax.Array   # (n,) least-violation point of the restorations
     best_feas: jax.Array
     infeasible: jax.Array  # both attempts stopped at stationary points of the violation
@@ -373,9 +394,10 @@ def init(ctx: Context, x0, warm=False) -> IPState:
     return IPState(
         iterate=Iterate(x=x0, s=s0, y=jnp.zeros((ctx.sz.ne,), dt), z=z0),
         barrier=Barrier(mu=jnp.asarray(_MU0, dt), filt=jnp.full((_FILTER, 2), jnp.inf, dt),
-                        filt_k=i0, theta_lim=lim, delta=jnp.asarray(0.0, dt)),
+                        filt_k=i0, theta_lim=lim, delta=jnp.asarray(0.0, dt),
+                        theta_mark=inf),
         resto=Restoration(active=jnp.asarray(False), theta_start=inf,
-                          tau=jnp.asarray(-1.0, dt), attempt=i0, it0=i0, x_start=x0,
+                          tau=jnp.asarray(-1.0, dt), attempt=i0, it0=i0, x_start=x0, v_mark=inf,
                           best_x=x0, best_feas=inf, infeasible=~lin_ok),
         book=Bookkeeping(inv_J0=inv_J0, it=i0, n_mu=i0, converged=jnp.asarray(False),
                          failed=~ok | ~lin_ok, finite=ok, stat=inf,
@@ -761,7 +783,14 @@ def _take_step(ctx: Context, st: IPState, ls: LineSearch, found: Found, d: Direc
     filt = jnp.where(f_type, ls.filt, ls.filt.at[bar.filt_k].set(
         jnp.stack([(1.0 - 1e-5) * ls.theta0, ls.phib0 - 1e-8 * ls.theta0])))
     filt_k = jnp.where(f_type, bar.filt_k, (bar.filt_k + 1) % filt.shape[0])
-    ls_ok = ok & fac.ok
+    # clearly infeasible and theta not falling by _SLOW_FALL over _SLOW_WINDOW iterations
+    # at one mu: the barrier steps crawl (the linearised constraints are inconsistent
+    # with s > 0), and the restoration decides sooner
+    at_mark = (st.book.it + 1) % _SLOW_WINDOW == 0
+    mark = jnp.where(ls.n_mu > st.book.n_mu, jnp.inf, bar.theta_mark)
+    slow = at_mark & (ls.theta0 > (1.0 - _SLOW_FALL) * mark) & (res.feas > ctx.opt.infeasible_violation)
+    mark = jnp.where(at_mark, ls.theta0, mark)
+    ls_ok = ok & fac.ok & ~slow
     if _DEBUG:
         jax.debug.print("mu {m} |dx| {a} az {c} theta {d} th1 {e} phib {f} ph1 {g} "
                         "dphi {h} soc {i} ftype {j} alpha {k} ok {l}",
@@ -778,7 +807,8 @@ def _take_step(ctx: Context, st: IPState, ls: LineSearch, found: Found, d: Direc
     y_n = jnp.where(soc.ok, soc.y, it.y + alpha_y * d.dy)
     book = st.book._replace(n_mu=ls.n_mu, stat=res.stat, feas=res.feas, comp=res.comp)
     new = st._replace(iterate=Iterate(x=x_n, s=s_n, y=y_n, z=z_n),
-                      barrier=bar._replace(mu=mu, filt=filt, filt_k=filt_k, delta=fac.delta),
+                      barrier=bar._replace(mu=mu, filt=filt, filt_k=filt_k, delta=fac.delta,
+                                           theta_mark=mark),
                       book=book._replace(it=st.book.it + 1))
     fail_filt = bar.filt.at[bar.filt_k].set(jnp.stack([ls.theta0, ls.phib0]))
     fail_k = (bar.filt_k + 1) % filt.shape[0]
@@ -786,7 +816,8 @@ def _take_step(ctx: Context, st: IPState, ls: LineSearch, found: Found, d: Direc
     enter = st._replace(
         barrier=bar._replace(mu=mu, filt=fail_filt, filt_k=fail_k),
         resto=st.resto._replace(active=jnp.asarray(True), theta_start=ls.theta0,
-                                tau=jnp.asarray(-1.0, jnp.float64), it0=it0),
+                                tau=jnp.asarray(-1.0, jnp.float64), it0=it0,
+                                v_mark=jnp.asarray(jnp.inf, jnp.float64)),
         book=book._replace(it=n_it))
     return jax.tree.map(lambda a, o: jnp.where(ls_ok, a, o), new, enter)
 
@@ -866,7 +897,14 @@ def _restoration_step(ctx: Context, st: IPState, F, JF, finite, S) -> IPState:
     feas_n = feasibility(F_n, x_n, ctx.A, ctx.b, ctx.sz)
     # stationary: no step lowers v by more than rounding, or v's projected gradient
     # (the QP's affine multipliers included) vanishes
-    stationary = finite & ((~tr.ok) | (v - tr.vt <= 1e-12 * v) | (tr.pr.stat <= opt.tol_stationarity))
+    # (or, as good as stationary for a verdict, v falls by less than _RESTO_PROGRESS of
+    # itself over _RESTO_WINDOW steps: module docstring)
+    k = bk.it + 1 - rs.it0
+    at_mark = k % _RESTO_WINDOW == 0
+    v_now = jnp.where(tr.ok, tr.vt, v)
+    slow = at_mark & (rs.v_mark - v_now <= _RESTO_PROGRESS * v_now)
+    stationary = finite & ((~tr.ok) | (v - tr.vt <= 1e-12 * v) | (tr.pr.stat <= opt.tol_stationarity)
+                           | slow)
     stuck = stationary & (feas_n > opt.infeasible_violation)
     # stopped at or below infeasible_violation but above the tolerance: a precision
     # limit or a shallow local minimum of v, not a verdict: STALLED
@@ -904,12 +942,14 @@ def _restoration_step(ctx: Context, st: IPState, F, JF, finite, S) -> IPState:
     out = st._replace(
         iterate=st.iterate._replace(x=x),
         resto=rs._replace(tau=tau, attempt=attempt, it0=it0, best_x=best_x,
+                          v_mark=jnp.where(again, jnp.inf, jnp.where(at_mark, v_now, rs.v_mark)),
                           best_feas=best_feas, infeasible=verdict),
         book=bk._replace(it=n_it, failed=failed, finite=finite, feas=feas))
     returned = out._replace(
         iterate=out.iterate._replace(s=s_n, z=jnp.clip(mu / s_n, 0.0, 1e3),
                                      y=jnp.zeros_like(st.iterate.y)),
-        barrier=out.barrier._replace(delta=jnp.asarray(0.0, jnp.float64)),
+        barrier=out.barrier._replace(delta=jnp.asarray(0.0, jnp.float64),
+                                     theta_mark=jnp.asarray(jnp.inf, jnp.float64)),
         resto=out.resto._replace(active=jnp.asarray(False), attempt=jnp.asarray(0)))
     return jax.tree.map(lambda a, o: jnp.where(back, a, o), returned, out)
 
