@@ -3,7 +3,8 @@ n_p = 8 converges to a local optimum that SLSQP, started there, cannot improve; 
 thesis default (n_p = 4) is reported infeasible no worse than SLSQP's best; a weighting
 on which the augmented Lagrangian stalls in a locally infeasible region is rescued by the
 feasibility restoration; the 90-parameter trot converges through the interior point's
-restoration phase.
+restoration phase; a refinement round with no feasible point near it is decided
+by the interior point itself, and its verdict survives SLSQP on the violation.
 
 About a minute per problem on 2 cores (most of it the solver's compile)."""
 from __future__ import annotations
@@ -174,7 +175,7 @@ def test_host_side_polish_is_the_traced_polish(trot8):
     w = log_uniform_weights(1024, low=0.1, high=10.0, seed=0)[105]
     nlp = dataclasses.replace(problem.nlp, params=problem.params.replace(weights=jax.numpy.asarray(w)))
     x0 = jax.numpy.zeros((nlp.n_params,))
-    loop_sol, _ = _interior_unpolished_jit(_Structure(nlp), opt, x0, nlp.params)
+    loop_sol, _ = _interior_unpolished_jit(_Structure(nlp), opt, x0, nlp.params, False)
     assert needs_polish(np.asarray(loop_sol.status), np.asarray(loop_sol.max_violation), opt)
     host = jrider.solve(nlp, x0=x0, options=opt)
     traced = jax.jit(lambda x0, p: jrider.solve(nlp, x0=x0, params=p, options=opt))(x0, nlp.params)
@@ -295,3 +296,33 @@ def test_full_dual_step_converges_where_the_primal_step_gave_a_false_verdict(tro
 def test_interior_dual_step_is_checked():
     with pytest.raises(ValueError, match="interior_dual_step.*'half'"):
         SolverOptions(interior_dual_step="half")
+
+
+def test_an_infeasible_refinement_round_is_decided_by_the_interior_point():
+    # The riding trot at 5 pieces (50 parameters): the refinement's second round, with the
+    # 8 times the first round's optimum breaks on the 1 ms grid, has no feasible point
+    # near it. The interior point alone gives the verdict (it took 500 iterations without
+    # one, crawling at mu0 and then in its restoration phase; IPOPT: 120 iterations),
+    # and the verdict is honest: SLSQP minimising the violation from the verdict's point,
+    # under the same affine limits, lowers it by less than 1 %.
+    from jrider.problem.refine import Tolerances, check
+    problem = jrider.sitting_trot(5)
+    first = jrider.solve(problem)
+    assert int(first.status) == Status.CONVERGED, first.status_name
+    new = check(problem, np.asarray(first.params), Tolerances()).new
+    assert new.size > 0
+    second = problem.with_path_times(np.concatenate([problem.path_times, new]))
+    sol = jrider.solve(second, x0=first.params, options=SolverOptions(method="interior"))
+    assert int(sol.status) == Status.INFEASIBLE, sol.status_name
+    assert int(sol.inner_iterations) < 250, int(sol.inner_iterations)
+    nlp, p = second.nlp, second.params
+    viol = jax.jit(lambda a: 0.5 * (jax.numpy.sum(nlp.equality(a, p) ** 2)
+                                    + jax.numpy.sum(jax.numpy.maximum(nlp.inequality(a, p), 0.0) ** 2)))
+    A, b = nlp.linear_A, np.asarray(nlp.linear_b(p))
+    v0 = float(viol(sol.params))
+    r = minimize(lambda a: float(viol(a)), np.asarray(sol.params),
+                 jac=lambda a: np.asarray(jax.grad(viol)(a)), method="SLSQP",
+                 constraints=[dict(type="ineq", fun=lambda a: b - A @ a, jac=lambda a: -A)],
+                 options=dict(maxiter=500, ftol=1e-14))
+    assert np.max(A @ r.x - b) <= 1e-8
+    assert float(viol(r.x)) >= 0.99 * v0, (float(viol(r.x)), v0)
