@@ -192,15 +192,15 @@ def trot12():
 
 @pytest.mark.slow
 def test_trot_np12_interior_point_restores_feasibility_and_converges(trot12):
-    # 90 parameters from a = 0: the filter line search fails far from feasibility
-    # (theta ~ 10 after 101 iterations, where a method without restoration stalls); the
-    # restoration phase lowers the violation and hands back to the barrier problem.
-    # Checked against the NLP's own derivatives, not the solver's residuals.
+    # 90 parameters from a = 0: the barrier steps crawl far from feasibility (theta ~ 10,
+    # where a method without restoration stalls); the restoration phase, entered once
+    # theta falls by less than 10 % over 10 iterations, lowers the violation and hands
+    # back to the barrier problem. Checked against the NLP's own derivatives, not the
+    # solver's residuals.
     problem, sol = trot12
     assert int(sol.status) == Status.CONVERGED, sol.status_name
     stat, feas, comp = _first_order(problem.nlp, sol)
     assert stat <= 1e-8 and feas <= 1e-8 and comp <= 1e-8, (stat, feas, comp)
-    assert int(sol.inner_iterations) > 101        # it did get past the old failure point
 
 
 @pytest.mark.slow
@@ -208,7 +208,7 @@ def test_trot_np12_from_the_coarse_start_converges_lower_in_fewer_iterations(tro
     # jrider.coarse_start: the thesis' 4-piece problem (INFEASIBLE: no point meets every
     # limit) solved and its least-violation angles projected onto 12 pieces, exactly, as
     # 4 pieces nest in 12. From there the interior point skips the crawl it makes from
-    # a = 0 (J 951 240 in 77 iterations against 982 328 in 186)
+    # a = 0 (J 951 240 in 77 iterations against 1 028 090 in 103)
     problem, sol0 = trot12
     opt = SolverOptions(method="interior")
     start = jrider.coarse_start(problem, options=opt)
