@@ -68,7 +68,9 @@ class SolverOptions:
                           well above the violations at which feasible trot problems stall
                           for a few outer iterations (~1e-5) and well below those of
                           infeasible ones (~0.5). The interior point's restoration uses the
-                          same threshold for its verdict.
+                          same threshold for its verdict, and the interior point begins
+                          its restoration early at an iterate this far from feasible
+                          whose barrier steps stall (:mod:`jrider.solver.interior`).
     feasibility_restoration: when the augmented Lagrangian is stuck as above, minimise the
                           violation alone (|h|^2/2 + |g+|^2/2 under A a <= b), first from
                           its point, then, if that fails, from the start: INFEASIBLE only
