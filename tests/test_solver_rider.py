@@ -318,10 +318,11 @@ def test_an_infeasible_refinement_round_is_decided_by_the_interior_point():
     nlp, p = second.nlp, second.params
     viol = jax.jit(lambda a: 0.5 * (jax.numpy.sum(nlp.equality(a, p) ** 2)
                                     + jax.numpy.sum(jax.numpy.maximum(nlp.inequality(a, p), 0.0) ** 2)))
+    dviol = jax.jit(jax.grad(viol))
     A, b = nlp.linear_A, np.asarray(nlp.linear_b(p))
     v0 = float(viol(sol.params))
     r = minimize(lambda a: float(viol(a)), np.asarray(sol.params),
-                 jac=lambda a: np.asarray(jax.grad(viol)(a)), method="SLSQP",
+                 jac=lambda a: np.asarray(dviol(a)), method="SLSQP",
                  constraints=[dict(type="ineq", fun=lambda a: b - A @ a, jac=lambda a: -A)],
                  options=dict(maxiter=500, ftol=1e-14))
     assert np.max(A @ r.x - b) <= 1e-8
