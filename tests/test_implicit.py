@@ -187,11 +187,16 @@ def test_derivatives_agree_with_casadi_parametric_ipopt(toy):
     out = S(**args)
     np.testing.assert_allclose(np.ravel(out["x"]), toy.params, rtol=1e-8, atol=1e-10)
     # nlpsol's derivative takes every row with a nonzero multiplier as active, and IPOPT
-    # leaves ~1e-14 on the inactive disc: its row is left unbounded there (a* does not
-    # depend on an inactive row near the optimum)
-    sens = S.factory("sens", S.name_in(), ["jac:x:p", "jac:f:p"])
-    d = sens(x0=args["x0"], p=p0, lbx=-np.inf, ubx=np.inf, lbg=args["lbg"],
-             ubg=[0, np.inf, 0], lam_x0=0, lam_g0=0)
+    # leaves one on the inactive disc even with its bound removed (1e-14, or 1e-39,
+    # depending on the start's last bits): the derivative is taken of the problem
+    # without that row, which near the optimum, where the disc is inactive (toy), is
+    # the same problem
+    S2 = ca.nlpsol("S2", "ipopt", dict(x=x, p=p, f=ca.dot(r, r), g=ca.vertcat(g[0], g[2])),
+                   {"ipopt.print_level": 0, "print_time": False, "ipopt.tol": 1e-12,
+                    "ipopt.bound_relax_factor": 0.0, "calc_lam_p": False})
+    sens = S2.factory("sens", S2.name_in(), ["jac:x:p", "jac:f:p"])
+    d = sens(x0=args["x0"], p=p0, lbx=-np.inf, ubx=np.inf, lbg=[0, -np.inf], ubg=[0, 0],
+             lam_x0=0, lam_g0=0)
     jac = jax.jacfwd(lambda v: _optimum(_unflat(v)).params)(_flat(P0))
     grad = jax.grad(lambda v: _optimum(_unflat(v)).objective)(_flat(P0))
     np.testing.assert_allclose(jac, np.asarray(d["jac_x_p"]), rtol=1e-6, atol=1e-9)

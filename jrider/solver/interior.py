@@ -16,12 +16,8 @@ conditions
 with the exact Hessian W of the Lagrangian (Gauss-Newton part plus the second order of
 [r; h; g] weighted by [2 r / J0; y; z_g], :meth:`jrider.solver.nlp.NLP.derivatives`). s and
 z are eliminated (Sigma = z / s), leaving (W + Jcᵀ Sigma Jc + delta I) dx + Jhᵀ dy = rhs,
-Jh dx = -h, solved by a Cholesky and a Schur complement on the equalities. Near the end
-the active rows' Sigma (~ z^2 / mu) would swamp W in K's float64 entries, and the steps
-would stop solving the Newton equations while x no longer moves (a stall short of the
-optimum): K keeps at most 1e4 of each row's Sigma, and the excess of the largest rows
-joins the equalities in the Schur complement, as rows of the augmented system
-(:class:`Stiff`; exact, as IPOPT's factorisation of the whole system is). delta is
+Jh dx = -h, solved by a Cholesky and a Schur complement on the equalities (regularised
+by 1e-12 of its own size: the shift rho JhᵀJh below makes it about 1 / rho). delta is
 IPOPT's inertia correction (0 if K + rho JhᵀJh factors; otherwise grown x8 from
 delta_last / 3 until it does). The inertia test is on the null space of the equalities,
 as IPOPT's is: asking K itself to be positive definite adds corrections that the
@@ -134,7 +130,6 @@ _POLISH_FROM = 1e-4  # an undecided end this close to feasible is polished (kkt_
 _OBJECTIVE_SCALE = 2.0  # f~ = 2 |r|^2 / J0: the barrier's weight against the objective
 _KAPPA_SIGMA = 1e10  # z stays within [1/kappa, kappa] of mu / s (IPOPT's kappa_sigma)
 _CANDIDATE = 1e-2  # the polish's active set is chosen among the rows with z >= this * s
-_SIGMA_SPLIT = 1e4  # Sigma = z / s beyond this goes to the Schur complement (_stiff_rows)
 
 
 # ----------------------------------------------------------------- the problem ---
@@ -427,7 +422,7 @@ def _hessian_weights(ctx: Context, st: IPState, gauss_newton, F):
                   jnp.concatenate([2.0 * inv_J0 * F[:m], it.y, it.z[:ni]]))
     w = jnp.where(gauss_newton, 0.0, w)
     d = jnp.concatenate([jnp.full((m,), 2.0 * inv_J0), jnp.zeros((ne,), jnp.float64),
-                         _stiff_rows(ctx, it.s, it.z).sigma_K[:ni]])
+                         it.z[:ni] / it.s[:ni]])
     return jax.lax.stop_gradient(w), jnp.where(resto, 0.0, d)
 
 
@@ -523,41 +518,13 @@ def _lower_barrier(ctx: Context, mu, n_mu, res: Residuals, s, z):
     return mu, n_mu
 
 
-class Stiff(NamedTuple):
-    """The inequality rows whose barrier weight Sigma = z / s is too large for K.
-
-    Near the end the active rows' Sigma grows like z^2 / mu: assembled into
-    K = W + Jcᵀ Sigma Jc it swamps W in float64 (a Sigma of 1e10 on rows of norm 500
-    leaves K's entries an absolute error of about 0.3), and the computed steps stop
-    solving the Newton equations while x no longer moves. K keeps at most
-    _SIGMA_SPLIT of each row's Sigma; the excess E of the (at most n) largest goes
-    into the Schur complement with the equalities, as rows Jc_i dx - w_i / E_i = 0
-    of the augmented system (exact: Jcᵀ Sigma Jc = Jcᵀ Sigma_K Jc + J_Aᵀ E J_A)."""
-
-    idx: jax.Array      # (k,) the rows considered (the k = min(nc, n) largest Sigma)
-    on: jax.Array       # (k,) whose Sigma exceeds _SIGMA_SPLIT: split
-    sigma_K: jax.Array  # (nc,) Sigma with the split rows capped at _SIGMA_SPLIT
-    excess: jax.Array   # (k,) Sigma - _SIGMA_SPLIT where on, 1 elsewhere
-
-
-def _stiff_rows(ctx: Context, s, z) -> Stiff:
-    sigma = z / s
-    if min(ctx.nc, ctx.sz.n) == 0:
-        none = jnp.zeros((0,), jnp.float64)
-        return Stiff(idx=jnp.zeros((0,), jnp.int32), on=none > 0, sigma_K=sigma, excess=none)
-    top, idx = jax.lax.top_k(sigma, min(ctx.nc, ctx.sz.n))
-    on = top > _SIGMA_SPLIT
-    sigma_K = sigma.at[idx].set(jnp.where(on, _SIGMA_SPLIT, top))
-    return Stiff(idx=idx, on=on, sigma_K=sigma_K, excess=jnp.where(on, top - _SIGMA_SPLIT, 1.0))
-
-
-def _barrier_matrix(ctx: Context, res: Residuals, H, stiff: Stiff):
-    """(K (n, n), rho, w_scale): K = W + Jcᵀ Sigma_K Jc (+ rho JhᵀJh), where H = W +
-    Jgᵀ Sigma_K,g Jg came from nlp.derivatives (the affine rows' part is added here);
+def _barrier_matrix(ctx: Context, res: Residuals, H, s, z):
+    """(K (n, n), rho, w_scale): K = W + Jcᵀ Sigma Jc (+ rho JhᵀJh), where H = W +
+    Jgᵀ Sigma_g Jg came from nlp.derivatives (the affine rows' part is added here);
     w_scale = max(1, max |diag W|)."""
     ne, ni, A = ctx.sz.ne, ctx.sz.ni, ctx.A
     H = 0.5 * (H + H.T)
-    Sigma = stiff.sigma_K
+    Sigma = z / s
     K = H + A.T @ (Sigma[ni:, None] * A)
     diag_W = jnp.diag(H) - jnp.sum(Sigma[:ni, None] * res.Jc[:ni] ** 2, axis=0)
     rho = None
@@ -618,8 +585,8 @@ class NewtonSystem(NamedTuple):
     """The factored barrier Newton system at an iterate."""
 
     L: jax.Array        # (n, n) Cholesky factor of K + delta I
-    KiB: jax.Array      # (n, ne + k) K^-1 Bᵀ, B = [Jh; the split rows of Jc (0 if not on)]
-    schur: jax.Array    # (ne + k, ne + k) B K^-1 Bᵀ + diag(1e-12 of its largest, 1 / E)
+    KiJ: jax.Array      # (n, ne) K^-1 Jhᵀ
+    schur: jax.Array    # (ne, ne) Jh K^-1 Jhᵀ (+ 1e-12 of its largest diagonal entry, I)
     rho: Any            # the shift rho of K + rho JhᵀJh (None without equalities)
     Jh: jax.Array
     Jc: jax.Array
@@ -627,7 +594,6 @@ class NewtonSystem(NamedTuple):
     r_c: jax.Array      # (nc,) mu - s z
     s: jax.Array
     z: jax.Array
-    stiff: Stiff
 
 
 class Direction(NamedTuple):
@@ -639,39 +605,38 @@ class Direction(NamedTuple):
     dz: jax.Array
 
 
-def _system(ctx: Context, L, res: Residuals, rho, r_c, s, z, stiff: Stiff) -> NewtonSystem:
-    """The Schur complement on the equalities and the split rows (:class:`Stiff`), for
-    a factor L of K."""
-    ne, dt = ctx.sz.ne, jnp.float64
-    B = jnp.concatenate([res.Jh, res.Jc[stiff.idx] * stiff.on[:, None]])
-    KiB = jax.scipy.linalg.cho_solve((L, True), B.T)                      # (n, ne + k)
-    S = B @ KiB
-    # the equalities' regularisation is relative: K's shift rho JhᵀJh makes their block
-    # about 1 / rho, which an absolute 1e-12 would swamp (dy then ~ 0, y stuck)
-    # (1e-12 itself where the block vanishes: Jh = 0 at the iterate)
-    big = jnp.max(jnp.abs(jnp.diag(S)[:ne]), initial=0.0)
-    reg = 1e-12 * jnp.where(big > 0, big, 1.0)
-    D = jnp.concatenate([jnp.full((ne,), reg, dt), 1.0 / stiff.excess])
-    schur = S + jnp.diag(D)
-    return NewtonSystem(L=L, KiB=KiB, schur=schur, rho=rho, Jh=res.Jh, Jc=res.Jc,
-                        r_d=res.r_d, r_c=r_c, s=s, z=z, stiff=stiff)
+def _system(ctx: Context, L, res: Residuals, rho, r_c, s, z) -> NewtonSystem:
+    """The Schur complement on the equalities, for a factor L of K."""
+    ne, n, dt = ctx.sz.ne, ctx.sz.n, jnp.float64
+    if not ne:
+        KiJ, schur = jnp.zeros((n, 0), dt), jnp.zeros((0, 0), dt)
+    else:
+        KiJ = jax.scipy.linalg.cho_solve((L, True), res.Jh.T)          # (n, ne)
+        S = res.Jh @ KiJ
+        # regularised relative to its own size: K's shift rho JhᵀJh makes S about
+        # 1 / rho, which falls as K's diagonal (the active rows' z / s) grows, to 1e-16
+        # and below near the end, where an absolute 1e-12 swamped it (dy ~ 0: the
+        # equality multipliers stopped moving, and the iteration stalled short of the
+        # optimum); 1e-12 itself where S vanishes (Jh = 0 at the iterate)
+        big = jnp.max(jnp.abs(jnp.diag(S)))
+        schur = S + 1e-12 * jnp.where(big > 0, big, 1.0) * jnp.eye(ne, dtype=dt)
+    return NewtonSystem(L=L, KiJ=KiJ, schur=schur, rho=rho, Jh=res.Jh, Jc=res.Jc,
+                        r_d=res.r_d, r_c=r_c, s=s, z=z)
 
 
 def _direction(ctx: Context, sy: NewtonSystem, r_p, h) -> Direction:
-    """The Newton direction for primal residuals (r_p = c + s (nc,), h (ne,)). The split
-    rows' excess E enters as w = E (Jc_i dx + r_p_i), so that no term E r_p (which
-    grows like 1 / s) reaches K's right-hand side to cancel there."""
-    ne, st = ctx.sz.ne, sy.stiff
+    """The Newton direction for primal residuals (r_p = c + s (nc,), h (ne,))."""
     solve_K = lambda v: jax.scipy.linalg.cho_solve((sy.L, True), v)
-    rhs = -sy.r_d - sy.Jc.T @ (sy.r_c / sy.s + st.sigma_K * r_p)
-    if ne:
-        rhs = rhs - sy.rho * (sy.Jh.T @ h)
-    u = solve_K(rhs)
-    e = jnp.concatenate([h, r_p[st.idx] * st.on])
-    v = jnp.linalg.solve(sy.schur, sy.KiB.T @ rhs + e)
-    dx = u - sy.KiB @ v
+    rhs = -sy.r_d - sy.Jc.T @ ((sy.r_c + sy.z * r_p) / sy.s)
+    if ctx.sz.ne:
+        u = solve_K(rhs - sy.rho * (sy.Jh.T @ h))
+        dy = jnp.linalg.solve(sy.schur, sy.Jh @ u + h)
+        dx = u - sy.KiJ @ dy
+    else:
+        dy = jnp.zeros((0,), jnp.float64)
+        dx = solve_K(rhs)
     ds = -r_p - sy.Jc @ dx
-    return Direction(dx=dx, dy=v[:ne], ds=ds, dz=(sy.r_c - sy.z * ds) / sy.s)
+    return Direction(dx=dx, dy=dy, ds=ds, dz=(sy.r_c - sy.z * ds) / sy.s)
 
 
 def _newton_step(ctx: Context, st: IPState, F, res: Residuals, H) -> IPState:
@@ -682,12 +647,11 @@ def _newton_step(ctx: Context, st: IPState, F, res: Residuals, H) -> IPState:
     s, z = it.s, it.z
     mu, n_mu = _lower_barrier(ctx, bar.mu, st.book.n_mu, res, s, z)
     tau = jnp.maximum(0.99, 1.0 - mu)        # the fraction to the boundary keeps max(0.01, mu)
-    stiff = _stiff_rows(ctx, s, z)
-    K, rho, w_scale = _barrier_matrix(ctx, res, H, stiff)
+    K, rho, w_scale = _barrier_matrix(ctx, res, H, s, z)
     fac = _factor(ctx, K, bar.delta, w_scale)
     r_p = res.c + s
     r_c = mu - s * z
-    sy = _system(ctx, fac.L, res, rho, r_c, s, z, stiff)
+    sy = _system(ctx, fac.L, res, rho, r_c, s, z)
     d = _direction(ctx, sy, r_p, res.h)
     a_max = max_step(s, d.ds, tau)
     a_z = max_step(z, d.dz, tau)
