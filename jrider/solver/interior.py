@@ -16,8 +16,7 @@ conditions
 with the exact Hessian W of the Lagrangian (Gauss-Newton part plus the second order of
 [r; h; g] weighted by [2 r / J0; y; z_g], :meth:`jrider.solver.nlp.NLP.derivatives`). s and
 z are eliminated (Sigma = z / s), leaving (W + Jcᵀ Sigma Jc + delta I) dx + Jhᵀ dy = rhs,
-Jh dx = -h, solved by a Cholesky and a Schur complement on the equalities (regularised
-by 1e-12 of its own size: the shift rho JhᵀJh below makes it about 1 / rho). delta is
+Jh dx = -h, solved by a Cholesky and a Schur complement on the equalities. delta is
 IPOPT's inertia correction (0 if K + rho JhᵀJh factors; otherwise grown x8 from
 delta_last / 3 until it does). The inertia test is on the null space of the equalities,
 as IPOPT's is: asking K itself to be positive definite adds corrections that the
@@ -469,9 +468,8 @@ def postprocess(ctx: Context, st: IPState) -> tuple[Solution, LoopEnd]:
 # ------------------------------------------------------- the barrier iteration ---
 
 def _barrier_step(ctx: Context, st: IPState, F, JF, finite, H) -> IPState:
-    """The strict tests at the iterate, with its multipliers and, at a feasible point,
-    with the least-squares certificate's (preferred where both pass), and unless they
-    pass, one Newton step."""
+    """The strict tests at the iterate (with its multipliers, then, at a feasible point,
+    with the least-squares certificate's), and unless they pass, one Newton step."""
     opt, it, mu = ctx.opt, st.iterate, st.barrier.mu
     res = _residuals(ctx, F, JF, it.x, it.s, it.y, it.z, st.book.inv_J0)
     # the products count only once mu can fall no further (the module's docstring)
@@ -486,11 +484,7 @@ def _barrier_step(ctx: Context, st: IPState, F, JF, finite, H) -> IPState:
     if ctx.nc:
         fail = lambda: Certificate(passed=jnp.asarray(False), y=it.y, z=it.z, stat=stat,
                                    comp=comp)
-        # also where the iterate's multipliers pass: the certificate's, where they pass
-        # too, are those of the active set alone (the iterate's carry O(mu / s) on the
-        # inactive rows, which vary with the path), so the optimum's multipliers are a
-        # smooth function of the parameters, as its derivatives assume
-        cert = jax.lax.cond(finite & (feas <= opt.tol_feasibility),
+        cert = jax.lax.cond(~conv & finite & (feas <= opt.tol_feasibility),
                             lambda: _certify(ctx, res, it.s, it.z), fail)
         certified = here._replace(
             iterate=here.iterate._replace(y=cert.y, z=jnp.maximum(cert.z, 0.0)),
@@ -586,7 +580,7 @@ class NewtonSystem(NamedTuple):
 
     L: jax.Array        # (n, n) Cholesky factor of K + delta I
     KiJ: jax.Array      # (n, ne) K^-1 Jhᵀ
-    schur: jax.Array    # (ne, ne) Jh K^-1 Jhᵀ (+ 1e-12 of its largest diagonal entry, I)
+    schur: jax.Array    # (ne, ne) Jh K^-1 Jhᵀ (+ 1e-12 I)
     rho: Any            # the shift rho of K + rho JhᵀJh (None without equalities)
     Jh: jax.Array
     Jc: jax.Array
@@ -612,14 +606,7 @@ def _system(ctx: Context, L, res: Residuals, rho, r_c, s, z) -> NewtonSystem:
         KiJ, schur = jnp.zeros((n, 0), dt), jnp.zeros((0, 0), dt)
     else:
         KiJ = jax.scipy.linalg.cho_solve((L, True), res.Jh.T)          # (n, ne)
-        S = res.Jh @ KiJ
-        # regularised relative to its own size: K's shift rho JhᵀJh makes S about
-        # 1 / rho, which falls as K's diagonal (the active rows' z / s) grows, to 1e-16
-        # and below near the end, where an absolute 1e-12 swamped it (dy ~ 0: the
-        # equality multipliers stopped moving, and the iteration stalled short of the
-        # optimum); 1e-12 itself where S vanishes (Jh = 0 at the iterate)
-        big = jnp.max(jnp.abs(jnp.diag(S)))
-        schur = S + 1e-12 * jnp.where(big > 0, big, 1.0) * jnp.eye(ne, dtype=dt)
+        schur = res.Jh @ KiJ + 1e-12 * jnp.eye(ne, dtype=dt)
     return NewtonSystem(L=L, KiJ=KiJ, schur=schur, rho=rho, Jh=res.Jh, Jc=res.Jc,
                         r_d=res.r_d, r_c=r_c, s=s, z=z)
 
@@ -806,10 +793,10 @@ def _take_step(ctx: Context, st: IPState, ls: LineSearch, found: Found, d: Direc
     ls_ok = ok & fac.ok & ~slow
     if _DEBUG:
         jax.debug.print("mu {m} |dx| {a} az {c} theta {d} th1 {e} phib {f} ph1 {g} "
-                        "dphi {h} soc {i} ftype {j} alpha {k} ok {l} delta {dl} stat {st}",
+                        "dphi {h} soc {i} ftype {j} alpha {k} ok {l}",
                         m=mu, a=jnp.max(jnp.abs(d.dx)), c=a_z, d=ls.theta0, e=found.theta1,
                         f=ls.phib0, g=found.phi1, h=ls.dphi, i=soc.ok, j=f_type, k=alpha,
-                        l=ls_ok, dl=fac.delta, st=res.stat)
+                        l=ls_ok)
     x_n = jnp.where(soc.ok, soc.x, it.x + alpha * d.dx)
     s_n = jnp.where(soc.ok, soc.s, it.s + alpha * d.ds)
     z_n = jnp.where(soc.ok, soc.z, it.z + jnp.minimum(alpha, a_z) * d.dz)
