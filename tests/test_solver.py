@@ -580,3 +580,58 @@ def test_nnls_without_sign_constrained_unknowns_is_least_squares():
     r = nnls(jnp.asarray(M), jnp.asarray(b), n_free=3)
     np.testing.assert_allclose(r.u, np.linalg.lstsq(M, b, rcond=None)[0], rtol=1e-12)
     assert bool(r.converged)
+
+
+@pytest.mark.parametrize("split", [True, False])
+def test_newton_direction_solves_the_whole_system_when_barrier_weights_are_huge(split, monkeypatch):
+    """Near the end the active rows' Sigma = z / s reaches 1e12 on rows of norm 100. The
+    reduced direction, with the excess Sigma kept apart in the Schur complement, solves
+    the unreduced primal-dual system (dx, dy, ds, dz) to 1e-7; with every Sigma assembled
+    into K the Hessian is lost in K's rounding, and the direction is off in the null
+    space of the active rows."""
+    from jrider.solver import interior as ip
+    if not split:
+        monkeypatch.setattr(ip, "_SIGMA_SPLIT", np.inf)
+    n = 6
+    scale = jnp.array([100.0, 100.0, 1.0, 1.0])
+    nlp = NLP(n_params=n, residual=lambda a, p: a - 0.3,
+              equality=lambda a, p: jnp.array([a[0] ** 2 + a[1] - 1.0, a[2] - a[3] * a[4]]),
+              inequality=lambda a, p: scale * jnp.array([a[0] + a[5] ** 2, a[1] - a[2] + a[3],
+                                                         jnp.sin(a[4]), a[5] - a[0]]),
+              linear_A=np.array([[1.0, 0, 0, 0, 0, 1.0], [0, 0, 1.0, 1.0, 0, 0]]),
+              linear_b=lambda p: jnp.ones(2))
+    ctx = ip.context(nlp, nlp.params, SolverOptions())
+    rng = np.random.default_rng(3)
+    x = jnp.asarray(rng.normal(size=n))
+    F, JF = nlp.stack_and_jacobian_compact(x, nlp.params)
+    s = jnp.array([1e-12, 2e-12, 0.5, 0.3, 1e-11, 0.7])     # rows 0, 1, 4 nearly active
+    z = jnp.asarray(rng.uniform(0.5, 2.0, size=6))
+    y = jnp.asarray(rng.normal(size=2))
+    res = ip._residuals(ctx, F, JF, x, s, y, z, jnp.asarray(0.5))
+    G = rng.normal(size=(n, n))
+    W = jnp.asarray(G @ G.T / n + 0.1 * np.eye(n))              # the Lagrangian's Hessian
+    stiff = ip._stiff_rows(ctx, s, z)
+    assert int(jnp.sum(stiff.on)) == (3 if split else 0)
+    Jg = res.Jc[:4]
+    H = W + Jg.T @ (stiff.sigma_K[:4, None] * Jg)           # as nlp.derivatives gives it
+    K, rho, w_scale = ip._barrier_matrix(ctx, res, H, stiff)
+    fac = ip._factor(ctx, K, jnp.asarray(0.0), w_scale)
+    assert float(fac.delta) == 0.0
+    mu = 1e-12
+    r_p, r_c = res.c + s, mu - s * z
+    d = ip._direction(ctx, ip._system(ctx, fac.L, res, rho, r_c, s, z, stiff), r_p, res.h)
+    # the unreduced system, solved directly
+    Jh, Jc, nc = np.asarray(res.Jh), np.asarray(res.Jc), 6
+    M = np.zeros((n + 2 + 2 * nc, n + 2 + 2 * nc))
+    M[:n, :n], M[:n, n:n + 2], M[:n, n + 2 + nc:] = W, Jh.T, Jc.T
+    M[n:n + 2, :n] = Jh
+    M[n + 2:n + 2 + nc, :n], M[n + 2:n + 2 + nc, n + 2:n + 2 + nc] = Jc, np.eye(nc)
+    M[n + 2 + nc:, n + 2:n + 2 + nc], M[n + 2 + nc:, n + 2 + nc:] = np.diag(z), np.diag(s)
+    rhs = np.concatenate([-np.asarray(res.r_d), -np.asarray(res.h), -np.asarray(r_p), np.asarray(r_c)])
+    exact = np.linalg.solve(M, rhs)
+    err = np.max(np.abs(np.asarray(d.dx) - exact[:n])) / np.max(np.abs(exact[:n]))
+    if split:
+        assert err < 1e-7
+        np.testing.assert_allclose(d.dy, exact[n:n + 2], rtol=1e-6)
+    else:
+        assert err > 1e-3
