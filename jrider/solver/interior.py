@@ -16,15 +16,7 @@ conditions
 with the exact Hessian W of the Lagrangian (Gauss-Newton part plus the second order of
 [r; h; g] weighted by [2 r / J0; y; z_g], :meth:`jrider.solver.nlp.NLP.derivatives`). s and
 z are eliminated (Sigma = z / s), leaving (W + Jcᵀ Sigma Jc + delta I) dx + Jhᵀ dy = rhs,
-Jh dx = -h, solved by a Cholesky and a Schur complement on the equalities. Near the end
-the active rows' Sigma (~ z^2 / mu) would swamp W in K's float64 entries, and the steps
-would stop solving the Newton equations while x no longer moves (a stall short of the
-optimum): K keeps at most 1e4 of each row's Sigma, and the excess of the largest rows
-joins the equalities in the Schur complement, as rows of the augmented system
-(:class:`Stiff`; exact, as IPOPT's factorisation of the whole system is). The inertia
-correction is still chosen on the whole K (the part K keeps alone would ask for
-corrections the whole Sigma makes unnecessary); where the kept part plus that delta has
-no Cholesky factor, the step is the whole K's, as without the split. delta is
+Jh dx = -h, solved by a Cholesky and a Schur complement on the equalities. delta is
 IPOPT's inertia correction (0 if K + rho JhᵀJh factors; otherwise grown x8 from
 delta_last / 3 until it does). The inertia test is on the null space of the equalities,
 as IPOPT's is: asking K itself to be positive definite adds corrections that the
@@ -137,7 +129,6 @@ _POLISH_FROM = 1e-4  # an undecided end this close to feasible is polished (kkt_
 _OBJECTIVE_SCALE = 2.0  # f~ = 2 |r|^2 / J0: the barrier's weight against the objective
 _KAPPA_SIGMA = 1e10  # z stays within [1/kappa, kappa] of mu / s (IPOPT's kappa_sigma)
 _CANDIDATE = 1e-2  # the polish's active set is chosen among the rows with z >= this * s
-_SIGMA_SPLIT = 1e4  # Sigma = z / s beyond this goes to the Schur complement (_stiff_rows)
 
 
 # ----------------------------------------------------------------- the problem ---
@@ -430,7 +421,7 @@ def _hessian_weights(ctx: Context, st: IPState, gauss_newton, F):
                   jnp.concatenate([2.0 * inv_J0 * F[:m], it.y, it.z[:ni]]))
     w = jnp.where(gauss_newton, 0.0, w)
     d = jnp.concatenate([jnp.full((m,), 2.0 * inv_J0), jnp.zeros((ne,), jnp.float64),
-                         _stiff_rows(ctx, it.s, it.z).sigma_K[:ni]])
+                         it.z[:ni] / it.s[:ni]])
     return jax.lax.stop_gradient(w), jnp.where(resto, 0.0, d)
 
 
@@ -477,9 +468,8 @@ def postprocess(ctx: Context, st: IPState) -> tuple[Solution, LoopEnd]:
 # ------------------------------------------------------- the barrier iteration ---
 
 def _barrier_step(ctx: Context, st: IPState, F, JF, finite, H) -> IPState:
-    """The strict tests at the iterate, with its multipliers and, at a feasible point,
-    with the least-squares certificate's (preferred where both pass), and unless they
-    pass, one Newton step."""
+    """The strict tests at the iterate (with its multipliers, then, at a feasible point,
+    with the least-squares certificate's), and unless they pass, one Newton step."""
     opt, it, mu = ctx.opt, st.iterate, st.barrier.mu
     res = _residuals(ctx, F, JF, it.x, it.s, it.y, it.z, st.book.inv_J0)
     # the products count only once mu can fall no further (the module's docstring)
@@ -494,11 +484,7 @@ def _barrier_step(ctx: Context, st: IPState, F, JF, finite, H) -> IPState:
     if ctx.nc:
         fail = lambda: Certificate(passed=jnp.asarray(False), y=it.y, z=it.z, stat=stat,
                                    comp=comp)
-        # also where the iterate's multipliers pass: the certificate's, where they pass
-        # too, are those of the active set alone (the iterate's carry O(mu / s) on the
-        # inactive rows, which vary with the path), so the optimum's multipliers are a
-        # smooth function of the parameters, as its derivatives assume
-        cert = jax.lax.cond(finite & (feas <= opt.tol_feasibility),
+        cert = jax.lax.cond(~conv & finite & (feas <= opt.tol_feasibility),
                             lambda: _certify(ctx, res, it.s, it.z), fail)
         certified = here._replace(
             iterate=here.iterate._replace(y=cert.y, z=jnp.maximum(cert.z, 0.0)),
@@ -526,41 +512,13 @@ def _lower_barrier(ctx: Context, mu, n_mu, res: Residuals, s, z):
     return mu, n_mu
 
 
-class Stiff(NamedTuple):
-    """The inequality rows whose barrier weight Sigma = z / s is too large for K.
-
-    Near the end the active rows' Sigma grows like z^2 / mu: assembled into
-    K = W + Jcᵀ Sigma Jc it swamps W in float64 (a Sigma of 1e10 on rows of norm 500
-    leaves K's entries an absolute error of about 0.3), and the computed steps stop
-    solving the Newton equations while x no longer moves. K keeps at most
-    _SIGMA_SPLIT of each row's Sigma; the excess E of the (at most n) largest goes
-    into the Schur complement with the equalities, as rows Jc_i dx - w_i / E_i = 0
-    of the augmented system (exact: Jcᵀ Sigma Jc = Jcᵀ Sigma_K Jc + J_Aᵀ E J_A)."""
-
-    idx: jax.Array      # (k,) the rows considered (the k = min(nc, n) largest Sigma)
-    on: jax.Array       # (k,) whose Sigma exceeds _SIGMA_SPLIT: split
-    sigma_K: jax.Array  # (nc,) Sigma with the split rows capped at _SIGMA_SPLIT
-    excess: jax.Array   # (k,) Sigma - _SIGMA_SPLIT where on, 1 elsewhere
-
-
-def _stiff_rows(ctx: Context, s, z) -> Stiff:
-    sigma = z / s
-    if min(ctx.nc, ctx.sz.n) == 0:
-        none = jnp.zeros((0,), jnp.float64)
-        return Stiff(idx=jnp.zeros((0,), jnp.int32), on=none > 0, sigma_K=sigma, excess=none)
-    top, idx = jax.lax.top_k(sigma, min(ctx.nc, ctx.sz.n))
-    on = top > _SIGMA_SPLIT
-    sigma_K = sigma.at[idx].set(jnp.where(on, _SIGMA_SPLIT, top))
-    return Stiff(idx=idx, on=on, sigma_K=sigma_K, excess=jnp.where(on, top - _SIGMA_SPLIT, 1.0))
-
-
-def _barrier_matrix(ctx: Context, res: Residuals, H, stiff: Stiff):
-    """(K (n, n), rho, w_scale): K = W + Jcᵀ Sigma_K Jc (+ rho JhᵀJh), where H = W +
-    Jgᵀ Sigma_K,g Jg came from nlp.derivatives (the affine rows' part is added here);
+def _barrier_matrix(ctx: Context, res: Residuals, H, s, z):
+    """(K (n, n), rho, w_scale): K = W + Jcᵀ Sigma Jc (+ rho JhᵀJh), where H = W +
+    Jgᵀ Sigma_g Jg came from nlp.derivatives (the affine rows' part is added here);
     w_scale = max(1, max |diag W|)."""
     ne, ni, A = ctx.sz.ne, ctx.sz.ni, ctx.A
     H = 0.5 * (H + H.T)
-    Sigma = stiff.sigma_K
+    Sigma = z / s
     K = H + A.T @ (Sigma[ni:, None] * A)
     diag_W = jnp.diag(H) - jnp.sum(Sigma[:ni, None] * res.Jc[:ni] ** 2, axis=0)
     rho = None
@@ -621,8 +579,8 @@ class NewtonSystem(NamedTuple):
     """The factored barrier Newton system at an iterate."""
 
     L: jax.Array        # (n, n) Cholesky factor of K + delta I
-    KiB: jax.Array      # (n, ne + k) K^-1 Bᵀ, B = [Jh; the split rows of Jc (0 if not on)]
-    schur: jax.Array    # (ne + k, ne + k) B K^-1 Bᵀ + diag(1e-12 of its largest, 1 / E)
+    KiJ: jax.Array      # (n, ne) K^-1 Jhᵀ
+    schur: jax.Array    # (ne, ne) Jh K^-1 Jhᵀ (+ 1e-12 I)
     rho: Any            # the shift rho of K + rho JhᵀJh (None without equalities)
     Jh: jax.Array
     Jc: jax.Array
@@ -630,7 +588,6 @@ class NewtonSystem(NamedTuple):
     r_c: jax.Array      # (nc,) mu - s z
     s: jax.Array
     z: jax.Array
-    stiff: Stiff
 
 
 class Direction(NamedTuple):
@@ -642,39 +599,31 @@ class Direction(NamedTuple):
     dz: jax.Array
 
 
-def _system(ctx: Context, L, res: Residuals, rho, r_c, s, z, stiff: Stiff) -> NewtonSystem:
-    """The Schur complement on the equalities and the split rows (:class:`Stiff`), for
-    a factor L of K."""
-    ne, dt = ctx.sz.ne, jnp.float64
-    B = jnp.concatenate([res.Jh, res.Jc[stiff.idx] * stiff.on[:, None]])
-    KiB = jax.scipy.linalg.cho_solve((L, True), B.T)                      # (n, ne + k)
-    S = B @ KiB
-    # the equalities' regularisation is relative: K's shift rho JhᵀJh makes their block
-    # about 1 / rho, which an absolute 1e-12 would swamp (dy then ~ 0, y stuck)
-    # (1e-12 itself where the block vanishes: Jh = 0 at the iterate)
-    big = jnp.max(jnp.abs(jnp.diag(S)[:ne]), initial=0.0)
-    reg = 1e-12 * jnp.where(big > 0, big, 1.0)
-    D = jnp.concatenate([jnp.full((ne,), reg, dt), 1.0 / stiff.excess])
-    schur = S + jnp.diag(D)
-    return NewtonSystem(L=L, KiB=KiB, schur=schur, rho=rho, Jh=res.Jh, Jc=res.Jc,
-                        r_d=res.r_d, r_c=r_c, s=s, z=z, stiff=stiff)
+def _system(ctx: Context, L, res: Residuals, rho, r_c, s, z) -> NewtonSystem:
+    """The Schur complement on the equalities, for a factor L of K."""
+    ne, n, dt = ctx.sz.ne, ctx.sz.n, jnp.float64
+    if not ne:
+        KiJ, schur = jnp.zeros((n, 0), dt), jnp.zeros((0, 0), dt)
+    else:
+        KiJ = jax.scipy.linalg.cho_solve((L, True), res.Jh.T)          # (n, ne)
+        schur = res.Jh @ KiJ + 1e-12 * jnp.eye(ne, dtype=dt)
+    return NewtonSystem(L=L, KiJ=KiJ, schur=schur, rho=rho, Jh=res.Jh, Jc=res.Jc,
+                        r_d=res.r_d, r_c=r_c, s=s, z=z)
 
 
 def _direction(ctx: Context, sy: NewtonSystem, r_p, h) -> Direction:
-    """The Newton direction for primal residuals (r_p = c + s (nc,), h (ne,)). The split
-    rows' excess E enters as w = E (Jc_i dx + r_p_i), so that no term E r_p (which
-    grows like 1 / s) reaches K's right-hand side to cancel there."""
-    ne, st = ctx.sz.ne, sy.stiff
+    """The Newton direction for primal residuals (r_p = c + s (nc,), h (ne,))."""
     solve_K = lambda v: jax.scipy.linalg.cho_solve((sy.L, True), v)
-    rhs = -sy.r_d - sy.Jc.T @ (sy.r_c / sy.s + st.sigma_K * r_p)
-    if ne:
-        rhs = rhs - sy.rho * (sy.Jh.T @ h)
-    u = solve_K(rhs)
-    e = jnp.concatenate([h, r_p[st.idx] * st.on])
-    v = jnp.linalg.solve(sy.schur, sy.KiB.T @ rhs + e)
-    dx = u - sy.KiB @ v
+    rhs = -sy.r_d - sy.Jc.T @ ((sy.r_c + sy.z * r_p) / sy.s)
+    if ctx.sz.ne:
+        u = solve_K(rhs - sy.rho * (sy.Jh.T @ h))
+        dy = jnp.linalg.solve(sy.schur, sy.Jh @ u + h)
+        dx = u - sy.KiJ @ dy
+    else:
+        dy = jnp.zeros((0,), jnp.float64)
+        dx = solve_K(rhs)
     ds = -r_p - sy.Jc @ dx
-    return Direction(dx=dx, dy=v[:ne], ds=ds, dz=(sy.r_c - sy.z * ds) / sy.s)
+    return Direction(dx=dx, dy=dy, ds=ds, dz=(sy.r_c - sy.z * ds) / sy.s)
 
 
 def _newton_step(ctx: Context, st: IPState, F, res: Residuals, H) -> IPState:
@@ -685,22 +634,11 @@ def _newton_step(ctx: Context, st: IPState, F, res: Residuals, H) -> IPState:
     s, z = it.s, it.z
     mu, n_mu = _lower_barrier(ctx, bar.mu, st.book.n_mu, res, s, z)
     tau = jnp.maximum(0.99, 1.0 - mu)        # the fraction to the boundary keeps max(0.01, mu)
-    stiff = _stiff_rows(ctx, s, z)
-    K, rho, w_scale = _barrier_matrix(ctx, res, H, stiff)
-    # the inertia correction of the whole K; the step from the kept part's factor where
-    # that part plus delta factors, else from the whole K's (no split)
-    B = res.Jc[stiff.idx] * stiff.on[:, None]
-    K_full = K + B.T @ (jnp.where(stiff.on, stiff.excess, 0.0)[:, None] * B)
-    fac = _factor(ctx, K_full, bar.delta, w_scale)
-    L_r = jnp.linalg.cholesky(K + fac.delta * jnp.eye(ctx.sz.n))
-    ok_r = jnp.all(jnp.isfinite(L_r)) & (jnp.min(jnp.diag(L_r)) ** 2 > 1e-10 * w_scale)
-    sigma = z / s
-    plain = Stiff(idx=stiff.idx, on=stiff.on & False, sigma_K=sigma, excess=jnp.ones_like(stiff.excess))
-    stiff = jax.tree.map(lambda a, b: jnp.where(ok_r, a, b), stiff, plain)
-    L = jnp.where(ok_r, L_r, fac.L)
+    K, rho, w_scale = _barrier_matrix(ctx, res, H, s, z)
+    fac = _factor(ctx, K, bar.delta, w_scale)
     r_p = res.c + s
     r_c = mu - s * z
-    sy = _system(ctx, L, res, rho, r_c, s, z, stiff)
+    sy = _system(ctx, fac.L, res, rho, r_c, s, z)
     d = _direction(ctx, sy, r_p, res.h)
     a_max = max_step(s, d.ds, tau)
     a_z = max_step(z, d.dz, tau)
@@ -855,10 +793,10 @@ def _take_step(ctx: Context, st: IPState, ls: LineSearch, found: Found, d: Direc
     ls_ok = ok & fac.ok & ~slow
     if _DEBUG:
         jax.debug.print("mu {m} |dx| {a} az {c} theta {d} th1 {e} phib {f} ph1 {g} "
-                        "dphi {h} soc {i} ftype {j} alpha {k} ok {l} delta {dl} stat {st}",
+                        "dphi {h} soc {i} ftype {j} alpha {k} ok {l}",
                         m=mu, a=jnp.max(jnp.abs(d.dx)), c=a_z, d=ls.theta0, e=found.theta1,
                         f=ls.phib0, g=found.phi1, h=ls.dphi, i=soc.ok, j=f_type, k=alpha,
-                        l=ls_ok, dl=fac.delta, st=res.stat)
+                        l=ls_ok)
     x_n = jnp.where(soc.ok, soc.x, it.x + alpha * d.dx)
     s_n = jnp.where(soc.ok, soc.s, it.s + alpha * d.ds)
     z_n = jnp.where(soc.ok, soc.z, it.z + jnp.minimum(alpha, a_z) * d.dz)
