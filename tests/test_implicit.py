@@ -177,10 +177,9 @@ def test_derivatives_agree_with_casadi_parametric_ipopt(toy):
     r = weight * (x - target) + 0.1 * x[0] * x[1]
     g = ca.vertcat(x[2] - curvature * x[0] ** 2 + 0.2, x[0] ** 2 + x[1] ** 2 - 2 * curvature,
                    x[0] + x[1] - bound)
-    S = ca.nlpsol("S", "ipopt", dict(x=x, p=p, f=ca.dot(r, r), g=g),
-                  {"ipopt.print_level": 0, "print_time": False, "ipopt.tol": 1e-12,
-                   "ipopt.bound_relax_factor": 0.0,
-                   "calc_lam_p": False})
+    opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.tol": 1e-12,
+            "ipopt.bound_relax_factor": 0.0, "calc_lam_p": False}
+    S = ca.nlpsol("S", "ipopt", dict(x=x, p=p, f=ca.dot(r, r), g=g), opts)
     # jax flattens the dict's leaves in key order: bound, curvature, target, weight
     p0 = np.asarray(_flat(P0))
     args = dict(x0=np.asarray(toy.params), p=p0, lbg=[0, -np.inf, -np.inf], ubg=[0, 0, 0])
@@ -191,9 +190,7 @@ def test_derivatives_agree_with_casadi_parametric_ipopt(toy):
     # depending on the start's last bits): the derivative is taken of the problem
     # without that row, which near the optimum, where the disc is inactive (toy), is
     # the same problem
-    S2 = ca.nlpsol("S2", "ipopt", dict(x=x, p=p, f=ca.dot(r, r), g=ca.vertcat(g[0], g[2])),
-                   {"ipopt.print_level": 0, "print_time": False, "ipopt.tol": 1e-12,
-                    "ipopt.bound_relax_factor": 0.0, "calc_lam_p": False})
+    S2 = ca.nlpsol("S2", "ipopt", dict(x=x, p=p, f=ca.dot(r, r), g=ca.vertcat(g[0], g[2])), opts)
     sens = S2.factory("sens", S2.name_in(), ["jac:x:p", "jac:f:p"])
     d = sens(x0=args["x0"], p=p0, lbx=-np.inf, ubx=np.inf, lbg=[0, -np.inf], ubg=[0, 0],
              lam_x0=0, lam_g0=0)
