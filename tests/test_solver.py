@@ -580,3 +580,84 @@ def test_nnls_without_sign_constrained_unknowns_is_least_squares():
     r = nnls(jnp.asarray(M), jnp.asarray(b), n_free=3)
     np.testing.assert_allclose(r.u, np.linalg.lstsq(M, b, rcond=None)[0], rtol=1e-12)
     assert bool(r.converged)
+
+
+def _stiff_case(seed, s_active, w_scale):
+    """A 6-parameter problem whose rows 0, 1 and 4 (norm 100, 100, 1) are nearly active
+    (slacks s_active), and its reduced matrix for a positive definite Hessian W."""
+    from jrider.solver import interior as ip
+    n = 6
+    scale = jnp.array([100.0, 100.0, 1.0, 1.0])
+    nlp = NLP(n_params=n, residual=lambda a, p: a - 0.3,
+              equality=lambda a, p: jnp.array([a[0] ** 2 + a[1] - 1.0, a[2] - a[3] * a[4]]),
+              inequality=lambda a, p: scale * jnp.array([a[0] + a[5] ** 2, a[1] - a[2] + a[3],
+                                                         jnp.sin(a[4]), a[5] - a[0]]),
+              linear_A=np.array([[1.0, 0, 0, 0, 0, 1.0], [0, 0, 1.0, 1.0, 0, 0]]),
+              linear_b=lambda p: jnp.ones(2))
+    ctx = ip.context(nlp, nlp.params, SolverOptions())
+    rng = np.random.default_rng(seed)
+    x = jnp.asarray(rng.normal(size=n))
+    F, JF = nlp.stack_and_jacobian_compact(x, nlp.params)
+    s = jnp.array([s_active, 2 * s_active, 0.5, 0.3, 10 * s_active, 0.7])
+    z = jnp.asarray(rng.uniform(0.5, 2.0, size=6))
+    y = jnp.asarray(rng.normal(size=2))
+    res = ip._residuals(ctx, F, JF, x, s, y, z, jnp.asarray(0.5))
+    G = rng.normal(size=(n, n))
+    W = jnp.asarray(w_scale * (G @ G.T / n + 0.1 * np.eye(n)))     # the Lagrangian's Hessian
+    stiff = ip._stiff_rows(ctx, s, z)
+    Jg = res.Jc[:4]
+    H = W + Jg.T @ (stiff.sigma_K[:4, None] * Jg)           # as nlp.derivatives gives it
+    return ctx, res, W, s, z, stiff, ip._reduced(ctx, res, H, stiff)
+
+
+def test_inertia_test_sees_the_hessian_when_barrier_weights_are_huge(monkeypatch):
+    """W is positive definite, so the inertia correction is 0. At Sigma ~ 1e14 on rows
+    of norm 100 the assembled K = W + Jcᵀ Sigma Jc has lost W to rounding, and its
+    Cholesky asks for corrections on most draws; in the stiff rows' basis it does not."""
+    from jrider.solver import interior as ip
+
+    def deltas():
+        out = []
+        for seed in range(6):
+            ctx, res, W, s, z, stiff, red = _stiff_case(seed, 1e-14, 1e-2)
+            out.append(float(ip._factor(ctx, red.T, jnp.asarray(0.0), red.w_scale).delta))
+        return np.array(out)
+
+    assert np.all(deltas() == 0.0)
+    monkeypatch.setattr(ip, "_SIGMA_SPLIT", np.inf)
+    assert np.sum(deltas() > 0.0) >= 2
+
+
+@pytest.mark.parametrize("split", [True, False])
+def test_newton_direction_solves_the_whole_system_when_barrier_weights_are_huge(split, monkeypatch):
+    """Near the end the active rows' Sigma = z / s reaches 1e12 on rows of norm 100. The
+    reduced direction, with the excess Sigma entering in the basis of the stiff rows'
+    SVD, solves the unreduced primal-dual system (dx, dy, ds, dz) to 1e-7; with every
+    Sigma assembled into K the Hessian is lost in K's rounding, and the direction is off
+    in the null space of the active rows."""
+    from jrider.solver import interior as ip
+    if not split:
+        monkeypatch.setattr(ip, "_SIGMA_SPLIT", np.inf)
+    n = 6
+    ctx, res, W, s, z, stiff, red = _stiff_case(3, 1e-12, 1.0)
+    assert int(jnp.sum(stiff.on)) == (3 if split else 0)
+    fac = ip._factor(ctx, red.T, jnp.asarray(0.0), red.w_scale)
+    assert float(fac.delta) == 0.0
+    mu = 1e-12
+    r_p, r_c = res.c + s, mu - s * z
+    d = ip._direction(ctx, ip._system(ctx, fac.L, red, res, r_c, s, z, stiff), r_p, res.h)
+    # the unreduced system, solved directly
+    Jh, Jc, nc = np.asarray(res.Jh), np.asarray(res.Jc), 6
+    M = np.zeros((n + 2 + 2 * nc, n + 2 + 2 * nc))
+    M[:n, :n], M[:n, n:n + 2], M[:n, n + 2 + nc:] = W, Jh.T, Jc.T
+    M[n:n + 2, :n] = Jh
+    M[n + 2:n + 2 + nc, :n], M[n + 2:n + 2 + nc, n + 2:n + 2 + nc] = Jc, np.eye(nc)
+    M[n + 2 + nc:, n + 2:n + 2 + nc], M[n + 2 + nc:, n + 2 + nc:] = np.diag(z), np.diag(s)
+    rhs = np.concatenate([-np.asarray(res.r_d), -np.asarray(res.h), -np.asarray(r_p), np.asarray(r_c)])
+    exact = np.linalg.solve(M, rhs)
+    err = np.max(np.abs(np.asarray(d.dx) - exact[:n])) / np.max(np.abs(exact[:n]))
+    if split:
+        assert err < 1e-7
+        np.testing.assert_allclose(d.dy, exact[n:n + 2], rtol=1e-6)
+    else:
+        assert err > 1e-3

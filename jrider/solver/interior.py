@@ -16,7 +16,14 @@ conditions
 with the exact Hessian W of the Lagrangian (Gauss-Newton part plus the second order of
 [r; h; g] weighted by [2 r / J0; y; z_g], :meth:`jrider.solver.nlp.NLP.derivatives`). s and
 z are eliminated (Sigma = z / s), leaving (W + Jcᵀ Sigma Jc + delta I) dx + Jhᵀ dy = rhs,
-Jh dx = -h, solved by a Cholesky and a Schur complement on the equalities. delta is
+Jh dx = -h, solved by a Cholesky and a Schur complement on the equalities. Near the end
+the active rows' Sigma (~ z^2 / mu) would swamp W in K's float64 entries: the steps would
+stop solving the Newton equations while x no longer moves (a stall short of the
+optimum), and the inertia test would see curvature that is not there. K keeps at most
+1e4 of each row's Sigma; the excess E of the largest rows enters through the SVD of
+those rows scaled by sqrt(E), in whose basis it is diagonal (:class:`Stiff`,
+:func:`_reduced`): the whole matrix is assembled, tested and factored in that basis
+without the rounding. delta is
 IPOPT's inertia correction (0 if K + rho JhᵀJh factors; otherwise grown x8 from
 delta_last / 3 until it does). The inertia test is on the null space of the equalities,
 as IPOPT's is: asking K itself to be positive definite adds corrections that the
@@ -129,6 +136,7 @@ _POLISH_FROM = 1e-4  # an undecided end this close to feasible is polished (kkt_
 _OBJECTIVE_SCALE = 2.0  # f~ = 2 |r|^2 / J0: the barrier's weight against the objective
 _KAPPA_SIGMA = 1e10  # z stays within [1/kappa, kappa] of mu / s (IPOPT's kappa_sigma)
 _CANDIDATE = 1e-2  # the polish's active set is chosen among the rows with z >= this * s
+_SIGMA_SPLIT = 1e4  # Sigma = z / s beyond this goes to the Schur complement (_stiff_rows)
 
 
 # ----------------------------------------------------------------- the problem ---
@@ -421,7 +429,7 @@ def _hessian_weights(ctx: Context, st: IPState, gauss_newton, F):
                   jnp.concatenate([2.0 * inv_J0 * F[:m], it.y, it.z[:ni]]))
     w = jnp.where(gauss_newton, 0.0, w)
     d = jnp.concatenate([jnp.full((m,), 2.0 * inv_J0), jnp.zeros((ne,), jnp.float64),
-                         it.z[:ni] / it.s[:ni]])
+                         _stiff_rows(ctx, it.s, it.z).sigma_K[:ni]])
     return jax.lax.stop_gradient(w), jnp.where(resto, 0.0, d)
 
 
@@ -468,8 +476,9 @@ def postprocess(ctx: Context, st: IPState) -> tuple[Solution, LoopEnd]:
 # ------------------------------------------------------- the barrier iteration ---
 
 def _barrier_step(ctx: Context, st: IPState, F, JF, finite, H) -> IPState:
-    """The strict tests at the iterate (with its multipliers, then, at a feasible point,
-    with the least-squares certificate's), and unless they pass, one Newton step."""
+    """The strict tests at the iterate, with its multipliers and, at a feasible point,
+    with the least-squares certificate's (preferred where both pass), and unless they
+    pass, one Newton step."""
     opt, it, mu = ctx.opt, st.iterate, st.barrier.mu
     res = _residuals(ctx, F, JF, it.x, it.s, it.y, it.z, st.book.inv_J0)
     # the products count only once mu can fall no further (the module's docstring)
@@ -484,7 +493,11 @@ def _barrier_step(ctx: Context, st: IPState, F, JF, finite, H) -> IPState:
     if ctx.nc:
         fail = lambda: Certificate(passed=jnp.asarray(False), y=it.y, z=it.z, stat=stat,
                                    comp=comp)
-        cert = jax.lax.cond(~conv & finite & (feas <= opt.tol_feasibility),
+        # also where the iterate's multipliers pass: the certificate's, where they pass
+        # too, are those of the active set alone (the iterate's carry O(mu / s) on the
+        # inactive rows, which vary with the path), so the optimum's multipliers are a
+        # smooth function of the parameters, as its derivatives assume
+        cert = jax.lax.cond(finite & (feas <= opt.tol_feasibility),
                             lambda: _certify(ctx, res, it.s, it.z), fail)
         certified = here._replace(
             iterate=here.iterate._replace(y=cert.y, z=jnp.maximum(cert.z, 0.0)),
@@ -512,13 +525,52 @@ def _lower_barrier(ctx: Context, mu, n_mu, res: Residuals, s, z):
     return mu, n_mu
 
 
-def _barrier_matrix(ctx: Context, res: Residuals, H, s, z):
-    """(K (n, n), rho, w_scale): K = W + Jcᵀ Sigma Jc (+ rho JhᵀJh), where H = W +
-    Jgᵀ Sigma_g Jg came from nlp.derivatives (the affine rows' part is added here);
-    w_scale = max(1, max |diag W|)."""
-    ne, ni, A = ctx.sz.ne, ctx.sz.ni, ctx.A
+class Stiff(NamedTuple):
+    """The inequality rows whose barrier weight Sigma = z / s is too large for K.
+
+    Near the end the active rows' Sigma grows like z^2 / mu: assembled into
+    K = W + Jcᵀ Sigma Jc it swamps W in float64 (a Sigma of 1e10 on rows of norm 500
+    leaves K's entries an absolute error of about 0.3, W's own size), and the computed
+    steps stop solving the Newton equations, and the inertia test sees curvature that is
+    not there. K keeps at most _SIGMA_SPLIT of each row's Sigma; the excess E of the (at
+    most n) largest enters through the SVD of their rows scaled by sqrt(E),
+    sqrt(E) Jc_A = U S Vh: in the basis Vh it is diag(S^2, 0), so the whole matrix
+    Vh K Vhᵀ + diag(S^2) is assembled without the rounding (:func:`_reduced`)."""
+
+    idx: jax.Array      # (k,) the rows considered (the k = min(nc, n) largest Sigma)
+    on: jax.Array       # (k,) whose Sigma exceeds _SIGMA_SPLIT: split
+    sigma_K: jax.Array  # (nc,) Sigma with the split rows capped at _SIGMA_SPLIT
+    excess: jax.Array   # (k,) Sigma - _SIGMA_SPLIT where on, 0 elsewhere
+
+
+def _stiff_rows(ctx: Context, s, z) -> Stiff:
+    sigma = z / s
+    if min(ctx.nc, ctx.sz.n) == 0:
+        none = jnp.zeros((0,), jnp.float64)
+        return Stiff(idx=jnp.zeros((0,), jnp.int32), on=none > 0, sigma_K=sigma, excess=none)
+    top, idx = jax.lax.top_k(sigma, min(ctx.nc, ctx.sz.n))
+    on = top > _SIGMA_SPLIT
+    sigma_K = sigma.at[idx].set(jnp.where(on, _SIGMA_SPLIT, top))
+    return Stiff(idx=idx, on=on, sigma_K=sigma_K, excess=jnp.where(on, top - _SIGMA_SPLIT, 0.0))
+
+
+class Reduced(NamedTuple):
+    """The reduced barrier matrix in the stiff rows' basis (:class:`Stiff`)."""
+
+    T: jax.Array        # (n, n) Vh (K + rho JhᵀJh) Vhᵀ + diag(S^2, 0), K with Sigma_K
+    Vh: jax.Array       # (n, n) orthogonal: x = Vhᵀ xi
+    U: jax.Array        # (k, k) and S (k,): sqrt(E) Jc_A = U diag(S) Vh[:k]
+    S: jax.Array
+    rho: Any            # the shift rho of the equalities (None without equalities)
+    w_scale: jax.Array  # max(1, max |diag W|)
+
+
+def _reduced(ctx: Context, res: Residuals, H, stiff: Stiff) -> Reduced:
+    """K = W + Jcᵀ Sigma Jc (+ rho JhᵀJh) as :class:`Reduced`, where H = W +
+    Jgᵀ Sigma_K,g Jg came from nlp.derivatives (the affine rows' part is added here)."""
+    ne, ni, n, A = ctx.sz.ne, ctx.sz.ni, ctx.sz.n, ctx.A
     H = 0.5 * (H + H.T)
-    Sigma = z / s
+    Sigma = stiff.sigma_K
     K = H + A.T @ (Sigma[ni:, None] * A)
     diag_W = jnp.diag(H) - jnp.sum(Sigma[:ni, None] * res.Jc[:ni] ** 2, axis=0)
     rho = None
@@ -530,8 +582,13 @@ def _barrier_matrix(ctx: Context, res: Residuals, H, s, z):
         rho = 1e2 * jnp.maximum(jnp.max(jnp.abs(jnp.diag(K))), 1.0) / jnp.maximum(
             jnp.max(jnp.diag(JhJh)), 1e-300)
         K = K + rho * JhJh
-    w_scale = jnp.maximum(jnp.max(jnp.abs(diag_W)), 1.0)
-    return K, rho, w_scale
+    k = stiff.idx.shape[0]
+    Bt = jnp.sqrt(stiff.excess)[:, None] * res.Jc[stiff.idx]              # (k, n)
+    U, S, Vh = jnp.linalg.svd(Bt, full_matrices=True)
+    T = Vh @ K @ Vh.T
+    T = 0.5 * (T + T.T) + jnp.diag(jnp.zeros((n,), jnp.float64).at[:k].set(S * S))
+    return Reduced(T=T, Vh=Vh, U=U, S=S, rho=rho,
+                   w_scale=jnp.maximum(jnp.max(jnp.abs(diag_W)), 1.0))
 
 
 class Factor(NamedTuple):
@@ -576,18 +633,20 @@ def _factor(ctx: Context, K, delta_last, w_scale) -> Factor:
 
 
 class NewtonSystem(NamedTuple):
-    """The factored barrier Newton system at an iterate."""
+    """The factored barrier Newton system at an iterate, in the basis of :class:`Reduced`."""
 
-    L: jax.Array        # (n, n) Cholesky factor of K + delta I
-    KiJ: jax.Array      # (n, ne) K^-1 Jhᵀ
-    schur: jax.Array    # (ne, ne) Jh K^-1 Jhᵀ (+ 1e-12 I)
-    rho: Any            # the shift rho of K + rho JhᵀJh (None without equalities)
+    L: jax.Array        # (n, n) Cholesky factor of T + delta I
+    red: Reduced
+    JhV: jax.Array      # (ne, n) Jh Vhᵀ
+    TiJ: jax.Array      # (n, ne) (T + delta I)^-1 (Jh Vhᵀ)ᵀ
+    schur: jax.Array    # (ne, ne) JhV TiJ + 1e-12 of its largest diagonal entry
     Jh: jax.Array
     Jc: jax.Array
     r_d: jax.Array      # (n,) gradient of the Lagrangian
     r_c: jax.Array      # (nc,) mu - s z
     s: jax.Array
     z: jax.Array
+    stiff: Stiff
 
 
 class Direction(NamedTuple):
@@ -599,29 +658,39 @@ class Direction(NamedTuple):
     dz: jax.Array
 
 
-def _system(ctx: Context, L, res: Residuals, rho, r_c, s, z) -> NewtonSystem:
-    """The Schur complement on the equalities, for a factor L of K."""
-    ne, n, dt = ctx.sz.ne, ctx.sz.n, jnp.float64
-    if not ne:
-        KiJ, schur = jnp.zeros((n, 0), dt), jnp.zeros((0, 0), dt)
-    else:
-        KiJ = jax.scipy.linalg.cho_solve((L, True), res.Jh.T)          # (n, ne)
-        schur = res.Jh @ KiJ + 1e-12 * jnp.eye(ne, dtype=dt)
-    return NewtonSystem(L=L, KiJ=KiJ, schur=schur, rho=rho, Jh=res.Jh, Jc=res.Jc,
-                        r_d=res.r_d, r_c=r_c, s=s, z=z)
+def _system(ctx: Context, L, red: Reduced, res: Residuals, r_c, s, z,
+            stiff: Stiff) -> NewtonSystem:
+    """The Schur complement on the equalities, for a factor L of red.T (+ delta I)."""
+    ne, dt = ctx.sz.ne, jnp.float64
+    JhV = res.Jh @ red.Vh.T
+    TiJ = jax.scipy.linalg.cho_solve((L, True), JhV.T)                   # (n, ne)
+    S = JhV @ TiJ
+    # regularised relative to its size: K's shift rho JhᵀJh makes the block about
+    # 1 / rho, which an absolute 1e-12 would swamp (dy then ~ 0, y stuck)
+    # (1e-12 itself where the block vanishes: Jh = 0 at the iterate)
+    big = jnp.max(jnp.abs(jnp.diag(S)), initial=0.0)
+    schur = S + 1e-12 * jnp.where(big > 0, big, 1.0) * jnp.eye(ne, dtype=dt)
+    return NewtonSystem(L=L, red=red, JhV=JhV, TiJ=TiJ, schur=schur, Jh=res.Jh, Jc=res.Jc,
+                        r_d=res.r_d, r_c=r_c, s=s, z=z, stiff=stiff)
 
 
 def _direction(ctx: Context, sy: NewtonSystem, r_p, h) -> Direction:
-    """The Newton direction for primal residuals (r_p = c + s (nc,), h (ne,))."""
-    solve_K = lambda v: jax.scipy.linalg.cho_solve((sy.L, True), v)
-    rhs = -sy.r_d - sy.Jc.T @ ((sy.r_c + sy.z * r_p) / sy.s)
-    if ctx.sz.ne:
-        u = solve_K(rhs - sy.rho * (sy.Jh.T @ h))
-        dy = jnp.linalg.solve(sy.schur, sy.Jh @ u + h)
-        dx = u - sy.KiJ @ dy
+    """The Newton direction for primal residuals (r_p = c + s (nc,), h (ne,)). The stiff
+    rows' term E r_p of the right-hand side (which grows like 1 / s) enters in the basis
+    Vh, where it lies in the first k coordinates exactly."""
+    ne, k, st, red = ctx.sz.ne, sy.stiff.idx.shape[0], sy.stiff, sy.red
+    rhs = -sy.r_d - sy.Jc.T @ (sy.r_c / sy.s + st.sigma_K * r_p)
+    if ne:
+        rhs = rhs - red.rho * (sy.Jh.T @ h)
+    stiff_rhs = red.S * (red.U.T @ (jnp.sqrt(st.excess) * r_p[st.idx]))
+    rhs_V = (red.Vh @ rhs).at[:k].add(-stiff_rhs)
+    u = jax.scipy.linalg.cho_solve((sy.L, True), rhs_V)
+    if ne:
+        dy = jnp.linalg.solve(sy.schur, sy.JhV @ u + h)
+        xi = u - sy.TiJ @ dy
     else:
-        dy = jnp.zeros((0,), jnp.float64)
-        dx = solve_K(rhs)
+        dy, xi = jnp.zeros((0,), jnp.float64), u
+    dx = red.Vh.T @ xi
     ds = -r_p - sy.Jc @ dx
     return Direction(dx=dx, dy=dy, ds=ds, dz=(sy.r_c - sy.z * ds) / sy.s)
 
@@ -634,11 +703,12 @@ def _newton_step(ctx: Context, st: IPState, F, res: Residuals, H) -> IPState:
     s, z = it.s, it.z
     mu, n_mu = _lower_barrier(ctx, bar.mu, st.book.n_mu, res, s, z)
     tau = jnp.maximum(0.99, 1.0 - mu)        # the fraction to the boundary keeps max(0.01, mu)
-    K, rho, w_scale = _barrier_matrix(ctx, res, H, s, z)
-    fac = _factor(ctx, K, bar.delta, w_scale)
+    stiff = _stiff_rows(ctx, s, z)
+    red = _reduced(ctx, res, H, stiff)
+    fac = _factor(ctx, red.T, bar.delta, red.w_scale)
     r_p = res.c + s
     r_c = mu - s * z
-    sy = _system(ctx, fac.L, res, rho, r_c, s, z)
+    sy = _system(ctx, fac.L, red, res, r_c, s, z, stiff)
     d = _direction(ctx, sy, r_p, res.h)
     a_max = max_step(s, d.ds, tau)
     a_z = max_step(z, d.dz, tau)
@@ -793,10 +863,10 @@ def _take_step(ctx: Context, st: IPState, ls: LineSearch, found: Found, d: Direc
     ls_ok = ok & fac.ok & ~slow
     if _DEBUG:
         jax.debug.print("mu {m} |dx| {a} az {c} theta {d} th1 {e} phib {f} ph1 {g} "
-                        "dphi {h} soc {i} ftype {j} alpha {k} ok {l}",
+                        "dphi {h} soc {i} ftype {j} alpha {k} ok {l} delta {dl} stat {st}",
                         m=mu, a=jnp.max(jnp.abs(d.dx)), c=a_z, d=ls.theta0, e=found.theta1,
                         f=ls.phib0, g=found.phi1, h=ls.dphi, i=soc.ok, j=f_type, k=alpha,
-                        l=ls_ok)
+                        l=ls_ok, dl=fac.delta, st=res.stat)
     x_n = jnp.where(soc.ok, soc.x, it.x + alpha * d.dx)
     s_n = jnp.where(soc.ok, soc.s, it.s + alpha * d.ds)
     z_n = jnp.where(soc.ok, soc.z, it.z + jnp.minimum(alpha, a_z) * d.dz)
