@@ -74,7 +74,8 @@ def jrider_refine(problem, *, max_rounds, tol, repeats, warm_start=False):
                    position_excess_m=r.excess.position, torque_excess_Nm=r.excess.torque,
                    seconds=r.seconds, added=r.added) for r in res.rounds]
     return dict(name="jrider warm" if warm_start else "jrider", rounds=rounds, holds=res.holds, success=res.converged,
-                objective=float(res.solution.objective), cold_s=cold,
+                objective=float(res.solution.objective),
+                max_violation=float(res.solution.max_violation), cold_s=cold,
                 solve_s=float(np.median(warm)) if warm else cold)
 
 
@@ -96,14 +97,15 @@ def bench(n_pieces, *, formulation, peers, max_rounds, repeats, tol, warm):
 
 def table(results) -> str:
     lines = [f"{'params':>6} {'solver':>11} {'rounds':>6} {'holds':>5} {'ok':>5} {'J*':>12} "
-             f"{'time s':>8} {'compile s':>9} {'x jrider':>8}"]
+             f"{'viol':>8} {'time s':>8} {'compile s':>9} {'x jrider':>8}"]
     for r in results:
         jr = r["jrider"]["solve_s"]
         for name in ["jrider"] + [k for k in r if k not in ("formulation", "n_pieces", "n_params", "jrider")]:
             e = r[name]
             comp = max(0.0, e["cold_s"] - e["solve_s"]) if "cold_s" in e else e["compile_s"]
+            viol = e.get("max_violation", e["rounds"][-1].get("max_violation", float("nan")))
             lines.append(f"{r['n_params']:>6} {name:>11} {len(e['rounds']):>6} {str(e['holds']):>5} "
-                         f"{str(e['success']):>5} {e['objective']:>12.6g} {e['solve_s']:>8.2f} "
+                         f"{str(e['success']):>5} {e['objective']:>12.6g} {viol:>8.2g} {e['solve_s']:>8.2f} "
                          f"{comp:>9.1f} {e['solve_s'] / jr:>8.2f}")
     return "\n".join(lines)
 

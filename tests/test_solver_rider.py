@@ -208,7 +208,7 @@ def test_trot_np12_from_the_coarse_start_converges_lower_in_fewer_iterations(tro
     # jrider.coarse_start: the thesis' 4-piece problem (INFEASIBLE: no point meets every
     # limit) solved and its least-violation angles projected onto 12 pieces, exactly, as
     # 4 pieces nest in 12. From there the interior point skips the crawl it makes from
-    # a = 0 (J 951 240 in 77 iterations against 1 028 090 in 103)
+    # a = 0 (J 951 240 in 71 iterations against 1 018 822 in 110)
     problem, sol0 = trot12
     opt = SolverOptions(method="interior")
     start = jrider.coarse_start(problem, options=opt)
