@@ -14,7 +14,8 @@ jrider's time is the wall time of the whole call, every round and dense check in
 program is compiled by a first call on 2 members, reported apart. IPOPT solves the first ``--serial`` members; its solutions per second are
 extrapolated from its mean time per member (linear in B). Agreement, member by member on
 that subset: both CONVERGED with the dense check holding, and jrider's objective no
-higher than IPOPT's + 1e-6 relative. The results go to benchmarks/results/refine_sweep.json
+higher than IPOPT's + 1e-6 relative. ``--warm-start``: jrider's later rounds start warm
+(IPOPT's stay cold). The results go to benchmarks/results/refine_sweep.json
 (or ``--json PATH``), with the command, the commit and the machine.
 """
 from __future__ import annotations
@@ -38,7 +39,7 @@ from jrider.sweep import log_uniform_weights, refine_sweep  # noqa: E402
 REL_TOL = 1e-6
 
 
-def bench(size, serial, pieces, max_rounds, schedule, slots):
+def bench(size, serial, pieces, max_rounds, schedule, slots, warm_start=False):
     # room for `slots` path times from the start: a member that needs more doubles them,
     # a new structure that every later call would compile again (the sweep's programs are
     # kept per NLP object, and each doubling makes a new one)
@@ -47,17 +48,19 @@ def bench(size, serial, pieces, max_rounds, schedule, slots):
     W = base[None] * log_uniform_weights(size, low=0.1, high=10.0, seed=0)
     tol = Tolerances()
     t0 = time.perf_counter()
-    refine_sweep(problem, weights=W[:2], max_rounds=max_rounds, schedule=schedule)   # compiles
+    refine_sweep(problem, weights=W[:2], max_rounds=max_rounds, schedule=schedule,   # compiles
+                 warm_start=warm_start)
     warmup = time.perf_counter() - t0
     t0 = time.perf_counter()
-    res = refine_sweep(problem, weights=W, max_rounds=max_rounds, schedule=schedule)
+    res = refine_sweep(problem, weights=W, max_rounds=max_rounds, schedule=schedule,
+                       warm_start=warm_start)
     wall = time.perf_counter() - t0
     status = np.asarray(res.sweep.status)
     jr = dict(wall_s=wall, warmup_2_members_s=warmup, rate=size / wall,
               converged_and_holds=int(res.converged.sum()), holds=int(res.holds.sum()),
               statuses={s: int(np.sum(status == s)) for s in sorted(set(status))},
               rounds={int(k): int(np.sum(res.rounds == k)) for k in sorted(set(res.rounds))},
-              schedule=res.sweep.schedule)
+              schedule=res.sweep.schedule, warm_start=warm_start)
     print("  jrider", jr, flush=True)
     peers, seconds, compile_s = [], [], 0.0
     for i in range(serial):
@@ -102,10 +105,13 @@ def main(argv=None) -> int:
     ap.add_argument("--max-rounds", type=int, default=8)
     ap.add_argument("--schedule", default="processes")
     ap.add_argument("--slots", type=int, default=32, help="path slots to start with (default 32)")
+    ap.add_argument("--warm-start", action="store_true",
+                    help="jrider's rounds after the first start warm (refine_sweep(warm_start=True))")
     ap.add_argument("--json", default=None, help="results file (default benchmarks/results/refine_sweep.json)")
     args = ap.parse_args(argv)
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}, {os.cpu_count()} CPU cores")
-    results = [bench(args.size, args.serial, args.pieces, args.max_rounds, args.schedule, args.slots)]
+    results = [bench(args.size, args.serial, args.pieces, args.max_rounds, args.schedule, args.slots,
+                     warm_start=args.warm_start)]
     return print_and_save(results, table, args.json)
 
 
