@@ -583,7 +583,7 @@ def test_nnls_without_sign_constrained_unknowns_is_least_squares():
 
 
 def _stiff_case(seed, s_active, w_scale):
-    """A 6-parameter problem whose rows 0, 1 and 4 (norm 100, 100, 1) are nearly active
+    """A 6-parameter problem whose rows 0, 1 and 4 (norms about 100, 100 and 1.4) are nearly active
     (slacks s_active), and its reduced matrix for a positive definite Hessian W."""
     from jrider.solver import interior as ip
     n = 6

@@ -136,7 +136,7 @@ _POLISH_FROM = 1e-4  # an undecided end this close to feasible is polished (kkt_
 _OBJECTIVE_SCALE = 2.0  # f~ = 2 |r|^2 / J0: the barrier's weight against the objective
 _KAPPA_SIGMA = 1e10  # z stays within [1/kappa, kappa] of mu / s (IPOPT's kappa_sigma)
 _CANDIDATE = 1e-2  # the polish's active set is chosen among the rows with z >= this * s
-_SIGMA_SPLIT = 1e4  # Sigma = z / s beyond this goes to the Schur complement (_stiff_rows)
+_SIGMA_SPLIT = 1e4  # Sigma = z / s beyond this enters in the stiff rows' SVD basis (_stiff_rows)
 
 
 # ----------------------------------------------------------------- the problem ---
