@@ -396,6 +396,34 @@ def test_restoration_verdict_is_a_stationary_point_of_the_violation():
     assert int(sol.outer_iterations) < SolverOptions().max_outer
 
 
+def test_restoration_returns_on_the_violation_not_on_the_restored_slacks():
+    """Four rows active at (0.5, 0.5), and a restoration that began at theta 3e-3 (the
+    filter holds that iterate). One step from just outside reaches the constraints;
+    theta at the restored slacks (mu / 100 on each active row: 4e-3) lies in the failed
+    iterate's shadow, the violation itself does not: the phase returns."""
+    from jrider.solver import interior as ip
+    nlp = NLP(n_params=2, residual=lambda a, p: a - 2.0,
+              inequality=lambda a, p: jnp.array([a[0] - 0.5, a[1] - 0.5, a[0] + a[1] - 1.0,
+                                                 2.0 * a[0] - 1.0]))
+    ctx = ip.context(nlp, nlp.params, SolverOptions())
+    st = ip.init(ctx, jnp.array([0.5 + 1e-5, 0.5 + 1e-5]))
+    theta_start = 3e-3
+    filt = st.barrier.filt.at[0].set(jnp.array([theta_start, -1e3]))
+    st = st._replace(barrier=st.barrier._replace(filt=filt, filt_k=jnp.asarray(1)),
+                     resto=st.resto._replace(active=jnp.asarray(True),
+                                             theta_start=jnp.asarray(theta_start)))
+    out = jax.jit(lambda st: ip.step(ctx, st))(st)
+    x = out.iterate.x
+    F = nlp.stack(x, nlp.params)
+    _, h, c = ip._split(ctx, F, x)
+    th_v = float(jnp.sum(jnp.abs(h)) + jnp.sum(jnp.maximum(c, 0.0)))
+    th, _ = ip._measures(ctx, F, x, jnp.maximum(-c, 1e-2 * st.barrier.mu), st.barrier.mu,
+                         st.book.inv_J0)
+    assert th_v <= 1e-2 * theta_start < theta_start < float(th)
+    assert not bool(out.resto.active)                       # back in the barrier problem
+    np.testing.assert_allclose(out.iterate.s, np.maximum(-np.asarray(c), 1e-3))
+
+
 # --------------------------------------------------------------------- jit / vmap ---
 
 @METHODS

@@ -229,6 +229,11 @@ def test_static_chunks_with_padding_equal_unchunked(sweep8, al8):
         sweep(NLP_TINY, weights=W8, schedule="fifo")
 
 
+def _blas_threads():
+    from threadpoolctl import threadpool_info
+    return max(i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas")
+
+
 def test_queue_is_the_cpu_default_and_equals_its_other_widths(sweep8, al8):
     """schedule="auto" on this process's CPUs without a chunk is the work queue of
     single-member solves in host threads; any number of workers gives the same numbers
@@ -239,10 +244,14 @@ def test_queue_is_the_cpu_default_and_equals_its_other_widths(sweep8, al8):
     assert resolve_schedule("auto", 4, mesh) == "refill"           # a chunk to batch
     assert sweep8.schedule == "queue" and sweep8.n_devices == 1
     assert sweep8.chunk == default_workers() >= 1
-    seen = []
+    seen, blas = [], []
+    blas_before = _blas_threads()
     r = sweep(NLP_TINY, weights=W8, overrides={"torque_limits": TL8}, schedule="queue", chunk=3,
-              progress=lambda done, total, s: seen.append((done, total)))
+              progress=lambda done, total, s: (seen.append((done, total)), blas.append(_blas_threads())))
     assert r.chunk == 3 and r.compile_seconds == 0.0           # sweep8's executable
+    # the workers' LAPACK calls run on one BLAS thread each while they solve, and the
+    # process gets its own setting back after
+    assert blas == [1] * B8 and _blas_threads() == blas_before
     # the interior point decides every member here (the infeasible one too): one call each
     assert sorted(seen) == [(k, B8) for k in range(1, B8 + 1)], seen
     np.testing.assert_array_equal(r.solution.params, sweep8.solution.params)

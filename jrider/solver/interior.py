@@ -62,11 +62,13 @@ enters the filter and the loop minimises the violation alone, v = |h|^2/2 + |g+|
 projected Levenberg-Marquardt steps (:mod:`jrider.solver.lm`, the affine limits kept by
 their QP). It returns to the barrier problem, with slacks s = max(-c, mu/100), z = mu/s
 and y = 0, once the violation |h|_1 + |c+|_1 is below 1/100 of theta where the phase
-began and the point is acceptable to the filter. (IPOPT's 0.9 returns to a point only
-just acceptable, whose steps the fraction to the boundary cuts short again; 1/1000 leaves
-the restored slacks too close to their bounds. The test is on the violation itself:
-theta at the returned slacks counts mu/100 for every constraint within mu/100 of active,
-a floor that a point with several active constraints never gets under.) Stopped above
+began and (that violation, the barrier objective) is acceptable to the filter. (IPOPT's
+0.9 returns to a point only just acceptable, whose steps the fraction to the boundary cuts
+short again; 1/1000 leaves the restored slacks too close to their bounds. Both tests are
+on the violation itself: theta at the returned slacks counts mu/100 for every constraint
+within mu/100 of active, a floor that a point with several active constraints never gets
+under, nor, once it lies above the filter's entry for the failed iterate, out of the
+filter's shadow.) Stopped above
 ``infeasible_violation`` at a stationary point of v, or not returned after _RESTO_CRAWL
 steps (a crawl), the phase tries once more from the start; a second stationary stop is
 the INFEASIBLE verdict at the lesser violation of the two (local infeasibility, as
@@ -987,7 +989,7 @@ def _restoration_step(ctx: Context, st: IPState, F, JF, finite, S) -> IPState:
     feasible_here = stationary & (feas_n <= opt.tol_feasibility)
     done_feasible = feasible_here & (bk.feas <= opt.tol_feasibility)
     back = finite & ~done_feasible & (
-        (tr.ok & (th_v <= _RESTORED * rs.theta_start) & ~_dominated(st.barrier.filt, th, ph))
+        (tr.ok & (th_v <= _RESTORED * rs.theta_start) & ~_dominated(st.barrier.filt, th_v, ph))
         | feasible_here)
     better = feas_n < rs.best_feas
     best_x = jnp.where(better, x_n, rs.best_x)

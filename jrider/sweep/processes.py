@@ -30,8 +30,10 @@ from typing import Callable, Optional, Sequence
 
 import numpy as np
 
-#: environment of a worker: one intra-op thread (XLA's CPU client reads NPROC), CPU only
-WORKER_ENV = {"NPROC": "1", "PJRT_NPROC": "1", "JAX_PLATFORMS": "cpu"}
+#: environment of a worker: one intra-op thread (XLA's CPU client reads NPROC), one BLAS
+#: thread (the LAPACK calls XLA makes on CPUs), CPU only
+WORKER_ENV = {"NPROC": "1", "PJRT_NPROC": "1", "OPENBLAS_NUM_THREADS": "1",
+              "OMP_NUM_THREADS": "1", "JAX_PLATFORMS": "cpu"}
 
 
 def available() -> bool:

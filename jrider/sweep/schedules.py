@@ -26,6 +26,7 @@ from typing import Any, Callable, NamedTuple, Optional
 
 import jax
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from jrider.solver import Solution
 from jrider.sweep import compiled as _cc
@@ -236,9 +237,13 @@ def run_queue(job: Job, workers: int, count=None, engine: Optional[Callable] = N
             return i, jax.device_get(exe(*member(i), *fixed_dev))
 
         pool = ThreadPoolExecutor(max_workers=workers)
+        # one BLAS thread per worker thread: the LAPACK calls of concurrent members (the
+        # solver's SVD and Cholesky factors) otherwise queue for OpenBLAS's one pool
+        # (benchmarks/results/multistart.json: 32 starts in about half the time)
         try:
-            for fut in as_completed([pool.submit(solve_one, i) for i in range(B)]):
-                done(*fut.result())
+            with threadpool_limits(limits=1, user_api="blas"):
+                for fut in as_completed([pool.submit(solve_one, i) for i in range(B)]):
+                    done(*fut.result())
         finally:                # interrupted: the members not yet started are dropped
             pool.shutdown(wait=True, cancel_futures=True)
     sol, terms, raw = jax.tree_util.tree_map(lambda *xs: np.stack(xs), *outs)
