@@ -174,7 +174,7 @@ def test_refine_sweep_is_refine_member_by_member(trot4, refined4):
     of that member (the same rounds, objective and hold), its path times its own."""
     from jrider.sweep import refine_sweep
     W = np.stack([np.ones(12), np.linspace(0.5, 2.0, 12)])
-    res = refine_sweep(trot4, weights=W, schedule="queue")
+    res = refine_sweep(trot4, weights=W, schedule="queue", slot_buckets=False)
     assert res.sweep.size == 2 and res.holds.shape == (2,)
     for i in range(2):              # (member 0 has trot4's own unit weights)
         one = refined4 if i == 0 else refine(trot4.with_params(weights=W[i]))
@@ -186,6 +186,78 @@ def test_refine_sweep_is_refine_member_by_member(trot4, refined4):
     assert res.converged.all()
     with pytest.raises(ValueError, match="path_times"):
         refine_sweep(trot4, weights=W, overrides={"path_times": np.zeros((2, PATH_SLOTS))})
+    with pytest.raises(TypeError, match="slot_buckets"):
+        refine_sweep(trot4, weights=W, slot_buckets="yes")
+
+
+def test_refine_sweep_in_slot_buckets_reaches_the_same_optima(trot4):
+    """Each member in the fewest path slots that hold its times (the first round in none):
+    the same verdicts and optima as in the problem's own slots, and each member's result,
+    widened to the widest bucket, is a first-order point of that structure's NLP (its void
+    slots' rows inactive, with zero multipliers)."""
+    from jrider.sweep import refine_sweep, slot_bucket
+    from jrider.sweep.batch import member_params
+    W = np.stack([np.ones(12), np.linspace(0.5, 2.0, 12), np.linspace(2.0, 0.5, 12)])
+    one = refine_sweep(trot4, weights=W, schedule="queue", slot_buckets=False)
+    res = refine_sweep(trot4, weights=W, schedule="queue")
+    assert res.converged.all() and one.converged.all()
+    np.testing.assert_array_equal(res.holds, one.holds)
+    np.testing.assert_allclose(res.sweep.solution.objective, one.sweep.solution.objective, rtol=1e-7)
+    pt = np.asarray(res.sweep.params.path_times)
+    used = (pt > trot4.t0).sum(axis=1)
+    assert res.problem.path_slots == pt.shape[1] == max(slot_bucket(int(n)) for n in used)
+    assert res.problem.path_slots <= one.problem.path_slots
+    # a member solved in fewer slots than the widest bucket: its result is widened
+    assert min(slot_bucket(int(n)) for n in used) < res.problem.path_slots
+    nlp = res.problem.nlp
+    assert np.asarray(res.sweep.solution.multipliers_ineq).shape == (3, nlp.inequality(
+        np.asarray(res.sweep.solution.params)[0], res.problem.params).shape[0])
+    for i in range(3):
+        member = res.problem._at(member_params(res.sweep.params, res.sweep.varied, i))
+        sol = jax.tree_util.tree_map(lambda x: np.asarray(x)[i], res.sweep.solution)
+        stat, feas = _stationarity(member, sol)
+        assert stat <= 1e-6 and feas <= 1e-8, (i, stat, feas)
+
+
+def _stationarity(problem, sol):
+    """(stationarity, feasibility) of a Solution recomputed with jax.jacfwd of the NLP's
+    own functions at problem's params, scaled as the solver scales them."""
+    nlp, p, a = problem.nlp, problem.params, sol.params
+    J0 = float(sol.cost_scale)
+    grad_f = np.asarray(jax.grad(lambda x: nlp.objective(x, p))(a)) / J0
+    A, b = np.asarray(nlp.linear_A), np.asarray(nlp.linear_b(p))
+    Jh = np.asarray(jax.jacfwd(nlp.equality)(a, p))
+    Jg = np.asarray(jax.jacfwd(nlp.inequality)(a, p))
+    y, z, zl = (np.asarray(v) / J0 for v in (sol.multipliers_eq, sol.multipliers_ineq,
+                                             sol.multipliers_linear))
+    r_d = grad_f + Jh.T @ y + Jg.T @ z + A.T @ zl
+    c = np.concatenate([np.asarray(nlp.inequality(a, p)), A @ np.asarray(a) - b])
+    feas = max(np.abs(np.asarray(nlp.equality(a, p))).max(initial=0.0), c.max(), 0.0)
+    return np.abs(r_d).max() / max(1.0, np.abs(grad_f).max()), feas
+
+
+@pytest.mark.parametrize("formulation", ["thesis", "riding"])
+def test_inequality_rows_map_into_a_layout_with_more_slots(trot4, formulation):
+    """g of a layout with K path slots is g of the same problem with 2K slots at the
+    mapped rows (the same path times in the first slots); the other rows are void slots',
+    constant and inactive."""
+    prob = trot4 if formulation == "thesis" else sitting_trot(4)
+    times = np.array([0.111, 0.5, 0.87])
+    q = prob.with_path_times(times)
+    w = prob.with_path_slots(2 * prob.path_slots).with_path_times(times)
+    assert w.path_slots == 2 * q.path_slots
+    a = jnp.asarray(np.random.default_rng(5).normal(size=q.n_params) * 0.05)
+    g = np.asarray(q.nlp.inequality(a, q.params))
+    gw = np.asarray(w.nlp.inequality(a, w.params))
+    rows = _fn.inequality_row_map(q.layout, w.layout)
+    np.testing.assert_allclose(gw[rows], g, rtol=1e-12, atol=1e-12)
+    rest = np.setdiff1d(np.arange(gw.size), rows)
+    assert rows.size == g.size and np.unique(rows).size == rows.size
+    assert rest.size == gw.size - g.size > 0 and np.all(gw[rest] < 0)
+    gw2 = np.asarray(w.nlp.inequality(2 * a, w.params))
+    np.testing.assert_array_equal(gw2[rest], gw[rest])                   # constant
+    with pytest.raises(ValueError, match="path slots"):
+        _fn.inequality_row_map(w.layout, q.layout)
 
 
 def test_added_times_keep_their_distance_from_the_path_times():

@@ -390,6 +390,33 @@ def split_inequality(lay: Layout, g):
     return tq, bd
 
 
+def _inequality_keys(lay: Layout) -> list:
+    """One key per row of g, (sign, kind, index, time); time ("g", i) a grid or band time,
+    ("p", k) a path slot: the same row of two layouts that differ only in their slots
+    has the same key."""
+    path = [("p", k) for k in range(lay.path_slots)]
+    torque = [("T", j, t) for j in range(10) for t in [("g", i) for i in range(lay.grid.times.size)] + path
+              ] if lay.torque_constraints else []
+    c = lay.conditions
+    band = ([("D", d, t) for d in range(len(c.drifts)) for t in path]
+            + [("B", b, t) for b in range(len(c.bands))
+               for t in [("g", i) for i in range(lay.band_times.size)] + path])
+    signed = lambda sign, keys: [(sign,) + k for k in keys]
+    return signed("+", torque) + signed("+", band) + signed("-", torque) + signed("-", band)
+
+
+def inequality_row_map(lay: Layout, wider: Layout) -> np.ndarray:
+    """(n_g,) the index of each of ``lay``'s inequality rows in ``wider``'s, a layout of
+    the same problem with at least as many path slots (slot k stays slot k): the rows of
+    the slots ``lay`` lacks are those of void slots, constant and inactive."""
+    same = lambda L: (L.torque_constraints, L.conditions, L.grid.times.size, L.band_times.size)
+    if same(wider) != same(lay) or wider.path_slots < lay.path_slots:
+        raise ValueError(f"inequality_row_map: the layouts differ in more than their path slots "
+                         f"({lay.path_slots} -> {wider.path_slots})")
+    at = {k: i for i, k in enumerate(_inequality_keys(wider))}
+    return np.asarray([at[k] for k in _inequality_keys(lay)], dtype=np.int64)
+
+
 def torque_inequality(lay: Layout, a, p):
     """The nonlinear inequalities g(a), feasible when <= 0: the torque limits on the grid
     and the path times (if constrained), and the band rows."""

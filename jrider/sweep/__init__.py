@@ -21,11 +21,11 @@ from jrider.sweep.multistart import (
     interior_centre,
     multistart,
 )
-from jrider.sweep.refined import RefinedSweep, refine_sweep
+from jrider.sweep.refined import SLOT_BUCKETS, RefinedSweep, refine_sweep, slot_bucket
 from jrider.sweep.schedules import PROCESSES_FROM, SCHEDULES, default_chunk, default_workers, resolve_schedule
 from jrider.sweep.sharding import batch_mesh, use_cpu_devices
 
-__all__ = ["sweep", "SweepResult", "gradients", "refine_sweep", "RefinedSweep", "multistart", "MultistartResult", "LocalOptimum",
+__all__ = ["sweep", "SweepResult", "gradients", "refine_sweep", "RefinedSweep", "SLOT_BUCKETS", "slot_bucket", "multistart", "MultistartResult", "LocalOptimum",
            "log_uniform_weights", "simplex_weights", "grid_weights", "load_design",
            "feasible_starts", "interior_centre", "cluster_optima", "member_angles", "batch_mesh", "use_cpu_devices",
            "prepare_batch", "run_batch", "default_chunk", "default_workers", "resolve_schedule",

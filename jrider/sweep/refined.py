@@ -25,11 +25,12 @@ import jax
 import numpy as np
 
 from jrider.problem.core import PATH_SLOTS, Problem
+from jrider.problem.functions import inequality_row_map
 from jrider.problem.refine import Tolerances, check
 from jrider.solver import Status, warm_start_flag
 from jrider.sweep.batch import member_params
 
-__all__ = ["RefinedSweep", "refine_sweep"]
+__all__ = ["RefinedSweep", "SLOT_BUCKETS", "refine_sweep", "slot_bucket"]
 
 
 class RefinedSweep(NamedTuple):
@@ -63,15 +64,37 @@ def _merge(total, part, idx):
     return jax.tree_util.tree_map(put, total, part)
 
 
+#: the path slots a member is solved in (``slot_buckets=True``): the fewest of these that
+#: hold its path times, doubling beyond the last. An iteration costs about linearly in the
+#: slots, void ones included (docs/problem.md), and most members need far fewer than the
+#: most that any member needs; each bucket is one structure, compiled once
+SLOT_BUCKETS = (0, 8, 16, 32)
+
+
+def slot_bucket(n_times: int, buckets=SLOT_BUCKETS) -> int:
+    """The fewest slots of ``buckets`` (then doubling the last) that hold n_times."""
+    for b in buckets:
+        if b >= n_times:
+            return int(b)
+    b = max(int(buckets[-1]), 1)
+    while b < n_times:
+        b *= 2
+    return b
+
+
 def refine_sweep(problem: Problem, *, weights=None, postures=None, overrides=None, x0=None,
                  tolerances: Tolerances = Tolerances(), max_rounds: int = 8, log=None,
-                 warm_start: bool = False, **sweep_options) -> RefinedSweep:
+                 warm_start: bool = False, slot_buckets: bool = True,
+                 **sweep_options) -> RefinedSweep:
     """Sweep ``problem`` over weights (B, 12), postures (B, 10) and/or overrides
     {ProblemParams field: (B, ...)}, each member refined until its limits hold on the
     dense grid (module docstring). x0: (n,) or (B, n) starts (default a = 0);
     sweep_options: passed to every round's :func:`jrider.sweep.sweep` (schedule, chunk,
     options, ...); log: a callable given one line per round, or None; warm_start: the
-    rounds after the first start warm, as in :func:`jrider.refine`."""
+    rounds after the first start warm, as in :func:`jrider.refine`; slot_buckets: each
+    member is solved in the fewest path slots of SLOT_BUCKETS that hold its path times
+    (the first round in none); False: every member in ``problem``'s slots (PATH_SLOTS if
+    it has none), doubled for all where one needs more."""
     from jrider.sweep.core import sweep
     if not isinstance(problem, Problem):
         raise TypeError(f"refine_sweep needs a jrider Problem, got {type(problem).__name__}")
@@ -79,15 +102,20 @@ def refine_sweep(problem: Problem, *, weights=None, postures=None, overrides=Non
         raise TypeError(f"tolerances must be a Tolerances, got {tolerances!r}")
     if isinstance(max_rounds, bool) or not isinstance(max_rounds, (int, np.integer)) or max_rounds < 1:
         raise ValueError(f"max_rounds must be an integer >= 1, got {max_rounds!r}")
+    if not isinstance(slot_buckets, (bool, np.bool_)):
+        raise TypeError(f"slot_buckets must be a bool, got {slot_buckets!r}")
     warm_start = warm_start_flag(warm_start)
     overrides = dict(overrides or {})
     if "path_times" in overrides:
         raise ValueError("refine_sweep sets the path times itself; leave path_times out of overrides")
-    prob = problem if problem.path_slots else problem.with_path_slots(PATH_SLOTS)
+    if slot_buckets:
+        prob = problem.with_path_slots(0)
+    else:
+        prob = problem if problem.path_slots else problem.with_path_slots(PATH_SLOTS)
     start = time.perf_counter()
     B = _batch_size(prob, weights, postures, overrides, x0)
-    # the path times vary from the first round (all void), so that every round runs the
-    # same compiled program
+    # the path times vary from the first round (all void), so that every round of one
+    # structure runs the same compiled program
     void = np.full((B, prob.path_slots), prob.t0)
     res = sweep(prob, weights=weights, postures=postures, x0=x0,
                 overrides={**overrides, "path_times": void}, **sweep_options)
@@ -111,25 +139,32 @@ def refine_sweep(problem: Problem, *, weights=None, postures=None, overrides=Non
         todo = np.asarray(next_todo, int)
         if todo.size == 0 or k + 1 == max_rounds:
             break
-        slots = prob.path_slots
-        while slots < max(times[i].size for i in todo):
-            slots *= 2
-        if slots != prob.path_slots:
-            # another structure: every member is solved again in it (those already done
-            # from their solutions, at their path times), so that one batched Solution
-            # holds them all
-            prob = prob.with_path_slots(slots)
-            todo = np.arange(B)
-        K = prob.path_slots
-        PT = np.full((todo.size, K), prob.t0)
-        for r, i in enumerate(todo):
-            PT[r, :times[i].size] = np.sort(times[i])
-        sub = {f: jax.tree_util.tree_map(lambda x: np.asarray(x)[todo], getattr(res.params, f))
-               for f in res.varied if f != "path_times"}
-        part = sweep(prob, overrides={**sub, "path_times": PT},
-                     x0=np.asarray(res.solution.params)[todo], warm_start=warm_start,
-                     **sweep_options)
-        res = _merged(res, part, todo, K, prob.t0)
+        if slot_buckets:
+            groups: dict = {}
+            for i in todo:
+                groups.setdefault(slot_bucket(times[i].size), []).append(int(i))
+        else:
+            slots = prob.path_slots
+            while slots < max(times[i].size for i in todo):
+                slots *= 2
+            if slots != prob.path_slots:
+                # another structure: every member is solved again in it (those already
+                # done from their solutions, at their path times), so that one batched
+                # Solution holds them all
+                todo = np.arange(B)
+            groups = {slots: [int(i) for i in todo]}
+        for K, idx in sorted(groups.items()):
+            idx = np.asarray(idx, int)
+            part_prob = problem.with_path_slots(K)
+            PT = np.full((idx.size, K), prob.t0)
+            for r, i in enumerate(idx):
+                PT[r, :times[i].size] = np.sort(times[i])
+            sub = {f: jax.tree_util.tree_map(lambda x: np.asarray(x)[idx], getattr(res.params, f))
+                   for f in res.varied if f != "path_times"}
+            part = sweep(part_prob, overrides={**sub, "path_times": PT},
+                         x0=np.asarray(res.solution.params)[idx], warm_start=warm_start,
+                         **sweep_options)
+            res, prob = _merged(res, prob, part, part_prob, idx)
         rounds[todo] += 1
     return RefinedSweep(res, holds, rounds, prob, tolerances, time.perf_counter() - start)
 
@@ -139,27 +174,44 @@ def _batch_size(prob, weights, postures, overrides, x0) -> int:
     return prepare_batch(prob, weights=weights, postures=postures, overrides=overrides, x0=x0).size
 
 
-def _merged(res, part, idx, K, t0):
-    """res with members idx replaced by part's, the path times of every member padded to
-    K slots (t0: void)."""
-    params = res.params
-    pt = np.asarray(params.path_times)
+def _widened(res, prob: Problem, wide: Problem):
+    """res (solved in ``prob``'s path slots) as if solved in ``wide``'s (at least as many):
+    the void slots' inequality rows inactive, with zero multipliers."""
+    if wide.path_slots == prob.path_slots:
+        return res
+    rows = inequality_row_map(prob.layout, wide.layout)
+    sol = res.solution
+    lay = wide.layout
+    B, ni = np.asarray(sol.params).shape[0], 2 * (10 * lay.n_torque_times + lay.n_band)
+    z = np.zeros((B, ni))
+    z[:, rows] = np.asarray(sol.multipliers_ineq)
+    active = np.zeros((B, ni), bool)
+    active[:, rows] = np.asarray(sol.active_ineq)
+    pt = np.asarray(res.params.path_times)
+    pt = np.concatenate([pt, np.full((B, wide.path_slots - pt.shape[-1]), wide.t0)], axis=1)
+    return res._replace(solution=sol._replace(multipliers_ineq=z, active_ineq=active),
+                        params=res.params.replace(path_times=pt))
+
+
+def _merged(res, prob: Problem, part, part_prob: Problem, idx):
+    """(res with members idx replaced by part's, the structure of the result): the one of
+    prob and part_prob with more path slots, the other result widened to it."""
+    wide = part_prob if part_prob.path_slots > prob.path_slots else prob
+    res, part = _widened(res, prob, wide), _widened(part, part_prob, wide)
     B = res.size
-    if len(idx) == B:       # every member solved again (a new structure): part is the result
-        return part._replace(x0=res.x0, compile_seconds=res.compile_seconds + part.compile_seconds,
-                             solve_seconds=res.solve_seconds + part.solve_seconds)
-    if pt.shape[-1] < K:
-        pt = np.concatenate([pt, np.full((B, K - pt.shape[-1]), t0)], axis=1)
-    pt = np.array(pt, copy=True)
+    seconds = dict(compile_seconds=res.compile_seconds + part.compile_seconds,
+                   solve_seconds=res.solve_seconds + part.solve_seconds)
+    if len(idx) == B:       # every member solved again: part is the result
+        return part._replace(x0=res.x0, **seconds), wide
+    pt = np.array(res.params.path_times, copy=True)
     pt[idx] = np.asarray(part.params.path_times)
     return res._replace(
         solution=_merge(res.solution, part.solution, idx),
         status=_statuses(res.status, part.status, idx),
-        params=params.replace(path_times=pt),
+        params=res.params.replace(path_times=pt),
         terms=None if res.terms is None else _merge(res.terms, part.terms, idx),
         raw_terms=None if res.raw_terms is None else _merge(res.raw_terms, part.raw_terms, idx),
-        compile_seconds=res.compile_seconds + part.compile_seconds,
-        solve_seconds=res.solve_seconds + part.solve_seconds)
+        **seconds), wide
 
 
 def _statuses(total, part, idx):
