@@ -30,13 +30,25 @@ from _timing import print_and_save  # noqa: E402
 
 import jrider  # noqa: E402
 from jrider.problem.refine import Tolerances, check  # noqa: E402
+from jrider.sweep import slot_bucket  # noqa: E402
 
 
-def peer_refine(name, problem, *, max_rounds, tol):
+def _in_bucket(problem, times):
+    """problem with the path times ``times`` in the fewest slots of SLOT_BUCKETS that hold
+    them, as jrider.sweep.refine_sweep solves a member."""
+    prob = problem.with_path_slots(slot_bucket(len(times)))
+    pt = np.full(prob.path_slots, prob.t0)
+    pt[:len(times)] = np.sort(times)
+    return prob.with_params(path_times=pt)
+
+
+def peer_refine(name, problem, *, max_rounds, tol, buckets=False):
     """The refinement loop with a peer solver: its rounds, total solve seconds, the JAX
-    functions' compile seconds, and the last round's result."""
+    functions' compile seconds, and the last round's result. buckets: each round in the
+    fewest path slots that hold its times (as refine_sweep(slot_buckets=True))."""
     solver = _peers.PEERS[name]
-    prob, x, rounds, solve_s, compile_s = problem, np.zeros(problem.n_params), [], 0.0, 0.0
+    prob = _in_bucket(problem, []) if buckets else problem
+    x, rounds, solve_s, compile_s = np.zeros(problem.n_params), [], 0.0, 0.0
     fns = None
     for _ in range(max_rounds):
         if fns is None or fns.nlp.stacked is not prob.nlp.stacked:   # a new structure
@@ -54,7 +66,8 @@ def peer_refine(name, problem, *, max_rounds, tol):
         x = r.params
         if not r.success or holds or new.size == 0:
             break
-        prob = prob.with_path_times(np.concatenate([prob.path_times, new]))
+        times = np.concatenate([prob.path_times, new])
+        prob = _in_bucket(problem, times) if buckets else prob.with_path_times(times)
     return dict(name=name, rounds=rounds, holds=bool(holds), success=bool(r.success),
                 objective=float(r.objective), solve_s=solve_s, compile_s=compile_s)
 

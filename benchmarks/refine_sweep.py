@@ -8,10 +8,14 @@ with CasADi + IPOPT (exact Hessian) on the same jrider functions
     python benchmarks/refine_sweep.py --size 32 --serial 4 --json out.json
 
 Weightings: the normalised weights times log-uniform factors in [0.1, 10] (seed 0). Both
-start every member from a = 0, the problem with room for ``--slots`` path times (32).
-jrider's time is the wall time of the whole call, every round and dense check included
-(and the compile of a structure with more slots, where a member needs them); the
-program is compiled by a first call on 2 members, reported apart. IPOPT solves the first ``--serial`` members; its solutions per second are
+start every member from a = 0 and solve each round in the fewest path slots of
+``jrider.sweep.SLOT_BUCKETS`` that hold its path times (the first round in none); with
+``--no-buckets``, every round in room for ``--slots`` path times (32), doubled where a
+member needs more. jrider's time is the wall time of the whole call, every round and
+dense check included (and the compile of a structure not compiled before, reported as
+compile_in_call_s); the programs are compiled before it, by a first call on 2 members
+and a sweep of those 2 in every bucket, reported apart. IPOPT solves the first
+``--serial`` members; its solutions per second are
 extrapolated from its mean time per member (linear in B). Agreement, member by member on
 that subset: both CONVERGED with the dense check holding, and jrider's objective no
 higher than IPOPT's + 1e-6 relative. ``--warm-start``: jrider's later rounds start warm
@@ -34,29 +38,34 @@ from refine import peer_refine  # noqa: E402
 
 import jrider  # noqa: E402
 from jrider.problem.refine import Tolerances  # noqa: E402
-from jrider.sweep import log_uniform_weights, refine_sweep  # noqa: E402
+from jrider.sweep import SLOT_BUCKETS, log_uniform_weights, refine_sweep, sweep  # noqa: E402
 
 REL_TOL = 1e-6
 
 
-def bench(size, serial, pieces, max_rounds, schedule, slots, warm_start=False):
-    # room for `slots` path times from the start: a member that needs more doubles them,
-    # a new structure that every later call would compile again (the sweep's programs are
-    # kept per NLP object, and each doubling makes a new one)
+def bench(size, serial, pieces, max_rounds, schedule, slots, warm_start=False, buckets=True):
+    # --no-buckets: room for `slots` path times from the start: a member that needs more
+    # doubles them, a new structure that every later call would compile again (the
+    # sweep's programs are kept per NLP object, and each doubling makes a new one)
     problem = jrider.sitting_trot(pieces).with_path_slots(slots)
     base = np.asarray(problem.params.weights)
     W = base[None] * log_uniform_weights(size, low=0.1, high=10.0, seed=0)
     tol = Tolerances()
     t0 = time.perf_counter()
     refine_sweep(problem, weights=W[:2], max_rounds=max_rounds, schedule=schedule,   # compiles
-                 warm_start=warm_start)
+                 warm_start=warm_start, slot_buckets=buckets)
+    if buckets:                     # every bucket's program, whichever the 2 members used
+        for K in SLOT_BUCKETS:
+            sweep(problem.with_path_slots(K), weights=W[:2], schedule=schedule,
+                  overrides={"path_times": np.full((2, K), problem.t0)})
     warmup = time.perf_counter() - t0
     t0 = time.perf_counter()
     res = refine_sweep(problem, weights=W, max_rounds=max_rounds, schedule=schedule,
-                       warm_start=warm_start)
+                       warm_start=warm_start, slot_buckets=buckets)
     wall = time.perf_counter() - t0
     status = np.asarray(res.sweep.status)
     jr = dict(wall_s=wall, warmup_2_members_s=warmup, rate=size / wall,
+              compile_in_call_s=float(res.sweep.compile_seconds), slot_buckets=buckets,
               converged_and_holds=int(res.converged.sum()), holds=int(res.holds.sum()),
               statuses={s: int(np.sum(status == s)) for s in sorted(set(status))},
               rounds={int(k): int(np.sum(res.rounds == k)) for k in sorted(set(res.rounds))},
@@ -64,7 +73,8 @@ def bench(size, serial, pieces, max_rounds, schedule, slots, warm_start=False):
     print("  jrider", jr, flush=True)
     peers, seconds, compile_s = [], [], 0.0
     for i in range(serial):
-        r = peer_refine("ipopt", problem.with_params(weights=W[i]), max_rounds=max_rounds, tol=tol)
+        r = peer_refine("ipopt", problem.with_params(weights=W[i]), max_rounds=max_rounds, tol=tol,
+                        buckets=buckets)
         peers.append(r)
         seconds.append(r["solve_s"])
         compile_s = max(compile_s, r["compile_s"])
@@ -104,14 +114,17 @@ def main(argv=None) -> int:
     ap.add_argument("--pieces", type=int, default=4)
     ap.add_argument("--max-rounds", type=int, default=8)
     ap.add_argument("--schedule", default="processes")
-    ap.add_argument("--slots", type=int, default=32, help="path slots to start with (default 32)")
+    ap.add_argument("--slots", type=int, default=32,
+                    help="with --no-buckets: path slots to start with (default 32)")
+    ap.add_argument("--no-buckets", action="store_true",
+                    help="every member in the same path slots (refine_sweep(slot_buckets=False))")
     ap.add_argument("--warm-start", action="store_true",
                     help="jrider's rounds after the first start warm (refine_sweep(warm_start=True))")
     ap.add_argument("--json", default=None, help="results file (default benchmarks/results/refine_sweep.json)")
     args = ap.parse_args(argv)
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}, {os.cpu_count()} CPU cores")
     results = [bench(args.size, args.serial, args.pieces, args.max_rounds, args.schedule, args.slots,
-                     warm_start=args.warm_start)]
+                     warm_start=args.warm_start, buckets=not args.no_buckets)]
     return print_and_save(results, table, args.json)
 
 

@@ -209,6 +209,9 @@ def test_refine_sweep_in_slot_buckets_reaches_the_same_optima(trot4):
     assert res.problem.path_slots <= one.problem.path_slots
     # a member solved in fewer slots than the widest bucket: its result is widened
     assert min(slot_bucket(int(n)) for n in used) < res.problem.path_slots
+    # every bucket's program is kept per structure, whichever copy of it asks again
+    again = refine_sweep(trot4.with_params(weights=W[2]), weights=W[1:2], schedule="queue")
+    assert again.sweep.compile_seconds == 0.0
     nlp = res.problem.nlp
     assert np.asarray(res.sweep.solution.multipliers_ineq).shape == (3, nlp.inequality(
         np.asarray(res.sweep.solution.params)[0], res.problem.params).shape[0])

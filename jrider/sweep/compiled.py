@@ -8,6 +8,7 @@ solver options, mesh and set of varied fields, and compiled ahead of time for ea
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import Any, Callable, NamedTuple
 
@@ -20,7 +21,7 @@ from jrider.sweep import sharding as _sh
 
 
 class Entry(NamedTuple):
-    """A cache entry: the NLP it was built for (the key holds its id only), the
+    """A cache entry: the NLP it was built for (the key holds its fields' ids only), the
     functions built, and the AOT store {shapes: executable} of :func:`compiled`."""
 
     nlp: Any
@@ -31,13 +32,21 @@ class Entry(NamedTuple):
 _CACHE: dict = {}
 
 
+def _structure(nlp) -> tuple:
+    """What the compiled functions depend on in an NLP: everything but its default params
+    (every member's params are a traced input), so that the copies of one problem
+    structure at other params (``Problem.with_params``, ``with_path_slots``) share them."""
+    return tuple(getattr(nlp, f.name) for f in dataclasses.fields(nlp) if f.name != "params")
+
+
 def cached(kind, problem, nlp, options, mesh, keys, build) -> tuple:
     """(functions, AOT store) for one problem structure, options, mesh and set of varied
     fields, built once per process by ``build()``."""
-    key = (kind, id(nlp), options, tuple(sorted(keys)), tuple(d.id for d in mesh.devices.flat),
-           problem is not None)
+    structure = _structure(nlp)
+    key = (kind, tuple(map(id, structure)), options, tuple(sorted(keys)),
+           tuple(d.id for d in mesh.devices.flat), problem is not None)
     hit = _CACHE.get(key)
-    if hit is None or hit.nlp is not nlp:
+    if hit is None or any(a is not b for a, b in zip(_structure(hit.nlp), structure)):
         hit = _CACHE[key] = Entry(nlp, build(), {})
     return hit.functions, hit.store
 
