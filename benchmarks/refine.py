@@ -42,6 +42,20 @@ def _in_bucket(problem, times):
     return prob.with_params(path_times=pt)
 
 
+_PEER_FUNCTIONS: dict = {}
+
+
+def _peer_functions(name, prob):
+    """(the peer's compiled JAX functions of prob's structure, seconds compiling them now:
+    0 if an earlier member compiled them; the params are an argument of each)."""
+    key = (name == "ipopt", id(prob.nlp.stacked))
+    hit = _PEER_FUNCTIONS.get(key)
+    if hit is not None and hit.nlp.stacked is prob.nlp.stacked:
+        return hit, 0.0
+    fns = _PEER_FUNCTIONS[key] = _peers.jax_functions(prob.nlp, prob.params, hessians=key[0])
+    return fns, fns.compile_seconds + (fns.timing["hessian_compile_seconds"] or 0.0)
+
+
 def peer_refine(name, problem, *, max_rounds, tol, buckets=False):
     """The refinement loop with a peer solver: its rounds, total solve seconds, the JAX
     functions' compile seconds, and the last round's result. buckets: each round in the
@@ -49,11 +63,9 @@ def peer_refine(name, problem, *, max_rounds, tol, buckets=False):
     solver = _peers.PEERS[name]
     prob = _in_bucket(problem, []) if buckets else problem
     x, rounds, solve_s, compile_s = np.zeros(problem.n_params), [], 0.0, 0.0
-    fns = None
     for _ in range(max_rounds):
-        if fns is None or fns.nlp.stacked is not prob.nlp.stacked:   # a new structure
-            fns = _peers.jax_functions(prob.nlp, prob.params, hessians=(name == "ipopt"))
-            compile_s += fns.compile_seconds + (fns.timing["hessian_compile_seconds"] or 0.0)
+        fns, dt = _peer_functions(name, prob)
+        compile_s += dt
         r = solver(fns, prob.params, x)
         solve_s += r.seconds
         chk = check(prob, r.params, tol)

@@ -77,7 +77,7 @@ def bench(size, serial, pieces, max_rounds, schedule, slots, warm_start=False, b
                         buckets=buckets)
         peers.append(r)
         seconds.append(r["solve_s"])
-        compile_s = max(compile_s, r["compile_s"])
+        compile_s += r["compile_s"]
     agree = []
     for i, r in enumerate(peers):
         j = float(res.sweep.solution.objective[i])
