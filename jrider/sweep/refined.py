@@ -3,18 +3,22 @@
     res = refine_sweep(problem, weights=W)        # a Problem with limits="every_instant"
     res.holds (B,)   res.rounds (B,)   res.sweep.solution.params (B, n)
 
-Each round is one :func:`jrider.sweep.sweep` of the members still refining. The path
-times are a traced ProblemParams leaf, so every member carries its own (``overrides``
-``path_times`` (B, K)) and a round compiles nothing new. After each round every member's
+Each round is one :func:`jrider.sweep.sweep` of the members still refining in each slot
+bucket (``slot_buckets``: the fewest slots of SLOT_BUCKETS that hold a member's path
+times; a round then costs about what its members' times need, not what the member with
+the most needs). The path times are a traced ProblemParams leaf, so every member carries
+its own (``overrides`` ``path_times`` (B, K)) and a bucket compiles once. After each round every member's
 solution is checked on the dense grid (:func:`jrider.problem.refine.violating_times`); a
 CONVERGED member that breaks a limit beyond its tolerance gets the times of its local
 maxima and takes part in the next round, from its last solution (warm started with
 ``warm_start=True``, as in :func:`jrider.refine`). A member stops when its
 check holds (``holds``), when its solve gives no CONVERGED verdict, when no time is left
-to add, or after ``max_rounds`` solves. Where a member needs more path times than the
-problem has slots, the slots double (one new compile), as in :func:`jrider.refine`, and
-that round solves every member in the new structure (the finished ones again, from their
-solutions, counted in their ``rounds``).
+to add, or after ``max_rounds`` solves. The result holds every member in the widest
+bucket used, those solved in fewer slots widened (:func:`_widened`). With
+``slot_buckets=False`` every member is solved in the problem's slots; where a member needs
+more path times than it has, the slots double (one new compile), as in
+:func:`jrider.refine`, and that round solves every member in the new structure (the
+finished ones again, from their solutions, counted in their ``rounds``).
 """
 from __future__ import annotations
 
