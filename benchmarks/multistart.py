@@ -56,16 +56,18 @@ def summary(name, J, V, success, seconds, iterations, params, compile_s=None):
                 violations=[float(v) for v in V])
 
 
-def bench(n_pieces, *, starts, seed, spread, peers, repeats, mesh, dual_step="primal", log=print) -> dict:
+def bench(n_pieces, *, starts, seed, spread, peers, repeats, mesh, dual_step="primal",
+          schedule="auto", log=print) -> dict:
     problem = jrider.sitting_trot(n_pieces=n_pieces, limits="grid", formulation="thesis")
     log(f"\n== sitting trot, n_pieces = {n_pieces}: {problem.n_params} parameters; {starts} starts "
         f"(seed {seed}, spread {spread}) on {mesh.devices.size} device(s); interior_dual_step "
-        f"{dual_step} ==")
+        f"{dual_step}; schedule {schedule} ==")
     opt = SolverOptions(interior_dual_step=dual_step)
     last = []                                  # the last call's result, for its members
 
     def run():
-        last[:] = [multistart(problem, n=starts, seed=seed, spread=spread, mesh=mesh, options=opt)]
+        last[:] = [multistart(problem, n=starts, seed=seed, spread=spread, mesh=mesh, options=opt,
+                              schedule=schedule)]
         return last[0].solutions
 
     first, warm = timed(run, repeats)
@@ -108,7 +110,8 @@ def bench(n_pieces, *, starts, seed, spread, peers, repeats, mesh, dual_step="pr
             f"{row['zero_objective']:.8g}; {row['feasible']}/{starts} feasible, "
             f"{row['distinct_optima']} distinct optima")
     return dict(n_pieces=n_pieces, n_params=problem.n_params, starts=starts, seed=seed,
-                spread=spread, devices=int(mesh.devices.size), dual_step=dual_step, rows=rows)
+                spread=spread, devices=int(mesh.devices.size), dual_step=dual_step, schedule=schedule,
+                rows=rows)
 
 
 def table(results) -> str:
@@ -138,6 +141,8 @@ def main(argv=None) -> int:
                     help="split the CPU into N JAX devices (default: one per core)")
     ap.add_argument("--dual-step", choices=("primal", "full"), default="primal",
                     help="jrider's SolverOptions.interior_dual_step (default: solve's default)")
+    ap.add_argument("--schedule", choices=("auto", "queue", "processes"), default="auto",
+                    help="jrider's sweep schedule for the starts (default: multistart's default)")
     ap.add_argument("--json", default=None, help="results file (default benchmarks/results/multistart.json)")
     args = ap.parse_args(argv)
     if args.starts < 1 or args.repeats < 1:
@@ -149,7 +154,8 @@ def main(argv=None) -> int:
     mesh = batch_mesh(jax.devices("cpu"))
     print(f"jax {jax.__version__} on {mesh.devices.size} CPU device(s), {os.cpu_count()} CPU cores")
     results = [bench(k, starts=args.starts, seed=args.seed, spread=args.spread, peers=args.peers,
-                     repeats=args.repeats, mesh=mesh, dual_step=args.dual_step) for k in args.pieces]
+                     repeats=args.repeats, mesh=mesh, dual_step=args.dual_step, schedule=args.schedule)
+               for k in args.pieces]
     return print_and_save(results, table, args.json)
 
 

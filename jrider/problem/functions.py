@@ -378,6 +378,11 @@ def join_inequality(torque_pairs, band, offset=0.0):
     return jnp.concatenate([torque_pairs[:n_t], band - offset, torque_pairs[n_t:], -band - offset])
 
 
+def n_inequality(lay: Layout) -> int:
+    """The rows of g: a +- pair for each torque row (10 per torque time) and band row."""
+    return 2 * (10 * lay.n_torque_times + lay.n_band)
+
+
 def split_inequality(lay: Layout, g):
     """(torque part (2 n_t, ...), band part (2 n_band, ...)) of rows, weights or Jacobians
     laid out as g (the inverse of join_inequality, each part in +- halves)."""

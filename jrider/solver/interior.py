@@ -138,6 +138,7 @@ _POLISH_FROM = 1e-4  # an undecided end this close to feasible is polished (kkt_
 _OBJECTIVE_SCALE = 2.0  # f~ = 2 |r|^2 / J0: the barrier's weight against the objective
 _KAPPA_SIGMA = 1e10  # z stays within [1/kappa, kappa] of mu / s (IPOPT's kappa_sigma)
 _CANDIDATE = 1e-2  # the polish's active set is chosen among the rows with z >= this * s
+_RESTORED_Z_MAX = 1e3  # z = mu / s on the restoration's return, at most this
 _SIGMA_SPLIT = 1e4  # Sigma = z / s beyond this enters in the stiff rows' SVD basis (_stiff_rows)
 
 
@@ -1018,7 +1019,7 @@ def _restoration_step(ctx: Context, st: IPState, F, JF, finite, S) -> IPState:
                           best_feas=best_feas, infeasible=verdict),
         book=bk._replace(it=n_it, failed=failed, finite=finite, feas=feas))
     returned = out._replace(
-        iterate=out.iterate._replace(s=s_n, z=jnp.clip(mu / s_n, 0.0, 1e3),
+        iterate=out.iterate._replace(s=s_n, z=jnp.clip(mu / s_n, 0.0, _RESTORED_Z_MAX),
                                      y=jnp.zeros_like(st.iterate.y)),
         barrier=out.barrier._replace(delta=jnp.asarray(0.0, jnp.float64),
                                      theta_mark=jnp.asarray(jnp.inf, jnp.float64)),

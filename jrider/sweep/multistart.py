@@ -152,12 +152,12 @@ def multistart(problem, *, n: int = 64, seed: int = 0, spread: float = 0.5,
                options: Optional[SolverOptions] = None,
                chunk: Optional[int] = None, feasibility_tol: float = 1e-6,
                objective_rtol: float = 1e-6, params_tol: float = 1e-3, mesh=None,
-               progress=None) -> MultistartResult:
+               progress=None, schedule: str = "auto") -> MultistartResult:
     """Solve ``problem`` from n starts drawn inside the angle box (see
     :func:`feasible_starts`; spread in units of the design vector) as a sweep over the
-    starts (``chunk`` as in :func:`jrider.sweep.sweep`: by default one worker per core on
-    CPUs, in processes from PROCESSES_FROM starts and threads below; min(n,
-    DEFAULT_CHUNK) at once on accelerators), then return the best feasible member and the
+    starts (``chunk`` and ``schedule`` as in :func:`jrider.sweep.sweep`: by default one
+    worker per core on CPUs, in processes from PROCESSES_FROM starts and threads below;
+    min(n, DEFAULT_CHUNK) at once on accelerators), then return the best feasible member and the
     distinct local optima (:func:`cluster_optima`). A member is feasible when its max
     violation (scaled, as the NLP scales its constraints) is <= ``feasibility_tol``.
     include_coarse: the next start after a = 0 is :func:`jrider.coarse_start`'s (a
@@ -188,7 +188,8 @@ def multistart(problem, *, n: int = 64, seed: int = 0, spread: float = 0.5,
         t0 = time.perf_counter()
         X0[int(bool(include_zero))] = np.asarray(coarse_start(prob, options=options).params)
         t_coarse = time.perf_counter() - t0
-    run = run_batch(problem, {}, X0, chunk=chunk, options=options, mesh=mesh, progress=progress)
+    run = run_batch(problem, {}, X0, chunk=chunk, options=options, mesh=mesh, progress=progress,
+                    schedule=schedule)
     sol = run.solution
     J = np.asarray(sol.objective)
     V = np.asarray(sol.max_violation)

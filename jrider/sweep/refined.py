@@ -29,7 +29,7 @@ import jax
 import numpy as np
 
 from jrider.problem.core import PATH_SLOTS, Problem
-from jrider.problem.functions import inequality_row_map
+from jrider.problem.functions import inequality_row_map, n_inequality
 from jrider.problem.refine import Tolerances, check
 from jrider.solver import Status, warm_start_flag
 from jrider.sweep.batch import member_params
@@ -186,7 +186,7 @@ def _widened(res, prob: Problem, wide: Problem):
     rows = inequality_row_map(prob.layout, wide.layout)
     sol = res.solution
     lay = wide.layout
-    B, ni = np.asarray(sol.params).shape[0], 2 * (10 * lay.n_torque_times + lay.n_band)
+    B, ni = np.asarray(sol.params).shape[0], n_inequality(lay)
     z = np.zeros((B, ni))
     z[:, rows] = np.asarray(sol.multipliers_ineq)
     active = np.zeros((B, ni), bool)
