@@ -13,7 +13,7 @@ start every member from a = 0 and solve each round in the fewest path slots of
 ``--no-buckets``, every round in room for ``--slots`` path times (32), doubled where a
 member needs more. jrider's time is the wall time of the whole call, every round and
 dense check included (and the compile of a structure not compiled before, reported as
-compile_in_call_s); the programs are compiled before it, by a first call on 2 members
+compile_in_call_s), the median of ``--repeats`` calls (each call's time is kept); the programs are compiled before it, by a first call on 2 members
 and a sweep of those 2 in every bucket, reported apart. IPOPT solves the first
 ``--serial`` members; its solutions per second are
 extrapolated from its mean time per member (linear in B). Agreement, member by member on
@@ -43,7 +43,8 @@ from jrider.sweep import SLOT_BUCKETS, log_uniform_weights, refine_sweep, sweep 
 REL_TOL = 1e-6
 
 
-def bench(size, serial, pieces, max_rounds, schedule, slots, warm_start=False, buckets=True):
+def bench(size, serial, pieces, max_rounds, schedule, slots, warm_start=False, buckets=True,
+          repeats=1):
     # --no-buckets: room for `slots` path times from the start: a member that needs more
     # doubles them, a new structure that every later call would compile again (the
     # sweep's programs are kept per NLP object, and each doubling makes a new one)
@@ -59,12 +60,15 @@ def bench(size, serial, pieces, max_rounds, schedule, slots, warm_start=False, b
             sweep(problem.with_path_slots(K), weights=W[:2], schedule=schedule,
                   overrides={"path_times": np.full((2, K), problem.t0)})
     warmup = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    res = refine_sweep(problem, weights=W, max_rounds=max_rounds, schedule=schedule,
-                       warm_start=warm_start, slot_buckets=buckets)
-    wall = time.perf_counter() - t0
+    walls = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        res = refine_sweep(problem, weights=W, max_rounds=max_rounds, schedule=schedule,
+                           warm_start=warm_start, slot_buckets=buckets)
+        walls.append(time.perf_counter() - t0)
+    wall = float(np.median(walls))
     status = np.asarray(res.sweep.status)
-    jr = dict(wall_s=wall, warmup_2_members_s=warmup, rate=size / wall,
+    jr = dict(wall_s=wall, walls_s=walls, warmup_2_members_s=warmup, rate=size / wall,
               compile_in_call_s=float(res.sweep.compile_seconds), slot_buckets=buckets,
               converged_and_holds=int(res.converged.sum()), holds=int(res.holds.sum()),
               statuses={s: int(np.sum(status == s)) for s in sorted(set(status))},
@@ -120,11 +124,15 @@ def main(argv=None) -> int:
                     help="every member in the same path slots (refine_sweep(slot_buckets=False))")
     ap.add_argument("--warm-start", action="store_true",
                     help="jrider's rounds after the first start warm (refine_sweep(warm_start=True))")
+    ap.add_argument("--repeats", type=int, default=1,
+                    help="timed calls of jrider's refined sweep; its time is their median")
     ap.add_argument("--json", default=None, help="results file (default benchmarks/results/refine_sweep.json)")
     args = ap.parse_args(argv)
+    if args.repeats < 1:
+        ap.error(f"--repeats must be >= 1, got {args.repeats}")
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}, {os.cpu_count()} CPU cores")
     results = [bench(args.size, args.serial, args.pieces, args.max_rounds, args.schedule, args.slots,
-                     warm_start=args.warm_start, buckets=not args.no_buckets)]
+                     warm_start=args.warm_start, buckets=not args.no_buckets, repeats=args.repeats)]
     return print_and_save(results, table, args.json)
 
 

@@ -121,6 +121,32 @@ def test_violating_times_are_the_peaks_beyond_tolerance(trot4):
     assert np.all(np.diff(t) > 0) and t.min() >= trot4.t0 and t.max() <= trot4.tf
 
 
+def test_dense_check_traces_once_for_every_number_of_path_slots(monkeypatch):
+    """The dense check of a refined sweep's members (in slot buckets of 0, 8, 16, ...
+    path slots) evaluates the motion with one program: the path times do not enter."""
+    from jrider.problem import conditions as _cd
+    from jrider.problem import trajectory as _tr
+    from jrider.problem.refine import check
+    traces = []
+
+    def counted(name, fn, **kw):
+        def f(*args):
+            traces.append(name)
+            return fn(*args)
+        return jax.jit(f, **kw)
+
+    monkeypatch.setattr(_tr, "_evaluate_jit", counted("evaluate", _tr._evaluate_impl))
+    monkeypatch.setattr(_cd, "_quantities_jit", counted("conditions", _cd._quantities, static_argnums=0))
+    p = sitting_trot(4)              # the riding conditions: drifts and bands checked too
+    a = np.random.default_rng(2).normal(size=p.n_params) * 0.01
+    base = check(p.with_path_slots(0), a)
+    assert sorted(traces) == ["conditions", "evaluate"]
+    for K in (8, 16):
+        chk = check(p.with_path_slots(K).with_path_times([0.1, 0.2]), a)
+        assert chk.excess == base.excess
+    assert sorted(traces) == ["conditions", "evaluate"]
+
+
 def test_refinement_terminates_and_then_holds_on_the_dense_grid(trot4, refined4):
     tol = Tolerances()
     res = refined4

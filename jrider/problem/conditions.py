@@ -41,6 +41,7 @@ import numpy as np
 
 from jrider.physics import model as _m
 from jrider.physics.kinematics import foot_com_offset, link_angles, link_origin_offsets, rider_com_offset
+from jrider.problem.trajectory import without_path_times
 
 STIRRUP = ("vector", "vertical", "off")
 #: m: the default distance from the wrist to the bit (a forearm-and-rein length ahead).
@@ -223,5 +224,6 @@ def excursions(conditions: Conditions, model, saddle_angle, th, p) -> Excursions
     """The :class:`Excursions` at the saddle angles (T,) and joint angles (T, 10), the
     first time being t0."""
     q, v, width = jax.device_get(_quantities_jit(
-        conditions, model, jnp.asarray(saddle_angle, jnp.float64), jnp.asarray(th, jnp.float64), p))
+        conditions, model, jnp.asarray(saddle_angle, jnp.float64), jnp.asarray(th, jnp.float64),
+        without_path_times(p)))
     return Excursions(np.abs(q - q[:1]), q, np.abs(v) - width, v)

@@ -78,7 +78,16 @@ def dynamics_at(maps, t, a, b, p, rnea=rnea_rows) -> Motion:
 def evaluate(spec, t, a, p) -> Evaluation:
     """The :class:`Evaluation` of a (n,) at times t (T,) [s] in [spec.t0, spec.tf]."""
     maps = spec.design_matrices(t)
-    return _evaluate_jit(maps, np.asarray(t), a, p)
+    return _evaluate_jit(maps, np.asarray(t), a, without_path_times(p))
+
+
+def without_path_times(p):
+    """ProblemParams p with no path times. They say where limits are imposed, not what
+    the motion is; without them, one compilation of a dense evaluation serves problems
+    of every number of path slots."""
+    if getattr(p, "path_times", None) is None or np.shape(p.path_times) == (0,):
+        return p
+    return p.replace(path_times=np.zeros(0))
 
 
 def _evaluate_impl(maps, t, a, p) -> Evaluation:
