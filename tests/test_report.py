@@ -147,6 +147,27 @@ def test_dense_report_is_problem_report(stop):
             assert np.allclose(m[1:], t[1:], rtol=1e-12, atol=1e-12)
 
 
+def test_evaluation_cache_holds_its_problem(stop):
+    """The figures' evaluation cache is keyed on the problem's id: it holds the problem,
+    so no other problem can take that id, and a problem at other params evaluates
+    afresh at the same design vector."""
+    import gc
+    import weakref
+
+    from jrider.plotting.trajectory import evaluations
+    a = np.asarray(A_SEED_STOP)
+    other = stop.with_params(weights=2.0 * np.asarray(stop.params.weights))
+    ref = weakref.ref(other)
+    evaluations(other, a)
+    del other
+    gc.collect()
+    assert ref() is not None            # held by the cache
+    again = evaluations(stop, a)
+    assert again is evaluations(stop, a)
+    assert np.allclose(again["dense"].torques, stop.evaluate(a, again["dense"].t).torques,
+                       rtol=1e-12, atol=1e-12)
+
+
 def test_summary_keys_and_json(stop, tmp_path):
     a = A_SEED_STOP
     sol = fake_solution(stop, a, violation=0.0)._replace(residual=np.asarray(stop.residual(a)))

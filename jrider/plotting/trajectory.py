@@ -50,8 +50,10 @@ def evaluations(problem, a) -> dict:
     imposes the constraints). Values are numpy arrays; the last result is cached."""
     a = np.asarray(a, dtype=np.float64)
     key = (id(problem), a.tobytes())
-    if key in _CACHE:
-        return _CACHE[key]
+    # the entry holds the problem itself: while it is cached its id cannot be reused by
+    # another problem (another problem at the same ``a`` would get this one's values)
+    if key in _CACHE and _CACHE[key][0] is problem:
+        return _CACHE[key][1]
     n = int(round((problem.tf - problem.t0) / DENSE_STEP))
     td = np.linspace(problem.t0, problem.tf, n + 1)
     nf = int(np.floor((problem.tf - problem.t0) * FPS + 1e-9))
@@ -62,7 +64,7 @@ def evaluations(problem, a) -> dict:
     out = {"dense": _slice(ev, slice(0, i)), "frames": _slice(ev, slice(i, j)),
            "grid": _slice(ev, slice(j, None))}
     _CACHE.clear()
-    _CACHE[key] = out
+    _CACHE[key] = (problem, out)
     return out
 
 
