@@ -346,6 +346,15 @@ def test_multistart_tiny_best_and_optima():
     assert J == sorted(J)
 
 
+def test_multistart_takes_its_sweeps_schedule():
+    res = multistart(NLP_TINY, n=8, seed=0, spread=1.0)
+    chunks = multistart(NLP_TINY, n=8, seed=0, spread=1.0, schedule="chunks")
+    np.testing.assert_allclose(np.asarray(chunks.solutions.objective),
+                               np.asarray(res.solutions.objective), rtol=1e-9)
+    with pytest.raises(ValueError, match="'nope'"):
+        multistart(NLP_TINY, n=8, schedule="nope")
+
+
 # ------------------------------------------------------------------ pure helpers
 def test_feasible_starts_respect_limits():
     rng = np.random.default_rng(0)
