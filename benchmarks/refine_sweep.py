@@ -13,10 +13,10 @@ start every member from a = 0 and solve each round in the fewest path slots of
 ``--no-buckets``, every round in room for ``--slots`` path times (32), doubled where a
 member needs more. jrider's time is the wall time of the whole call, every round and
 dense check included (and the compile of a structure not compiled before, reported as
-compile_in_call_s), the median of ``--repeats`` calls (each call's time is kept); the programs are compiled before it, by a first call on 2 members
-and a sweep of those 2 in every bucket, reported apart. IPOPT solves the first
-``--serial`` members; its solutions per second are
-extrapolated from its mean time per member (linear in B). Agreement, member by member on
+compile_in_call_s), the median of ``--repeats`` calls (each call's time is kept); the
+programs are compiled before it, by a first call on 2 members and a sweep of those 2 in
+every bucket, reported apart. IPOPT solves the first ``--serial`` members; its solutions
+per second are extrapolated from its mean time per member (linear in B). Agreement, member by member on
 that subset: both CONVERGED with the dense check holding, and jrider's objective no
 higher than IPOPT's + 1e-6 relative. ``--warm-start``: jrider's later rounds start warm
 (IPOPT's stay cold). The results go to benchmarks/results/refine_sweep.json
@@ -45,9 +45,8 @@ REL_TOL = 1e-6
 
 def bench(size, serial, pieces, max_rounds, schedule, slots, warm_start=False, buckets=True,
           repeats=1):
-    # --no-buckets: room for `slots` path times from the start: a member that needs more
-    # doubles them, a new structure that every later call would compile again (the
-    # sweep's programs are kept per NLP object, and each doubling makes a new one)
+    # --no-buckets: room for `slots` path times from the start; a member that needs more
+    # doubles them (another structure: compiled on its first use, then kept per structure)
     problem = jrider.sitting_trot(pieces).with_path_slots(slots)
     base = np.asarray(problem.params.weights)
     W = base[None] * log_uniform_weights(size, low=0.1, high=10.0, seed=0)

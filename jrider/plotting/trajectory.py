@@ -50,9 +50,9 @@ def evaluations(problem, a) -> dict:
     imposes the constraints). Values are numpy arrays; the last result is cached."""
     a = np.asarray(a, dtype=np.float64)
     key = (id(problem), a.tobytes())
-    # the entry holds the problem itself: while it is cached its id cannot be reused by
-    # another problem (another problem at the same ``a`` would get this one's values)
-    if key in _CACHE and _CACHE[key][0] is problem:
+    # the entry holds the problem itself, so that while it is cached no other problem can
+    # take its id (and, at the same ``a``, get its values)
+    if key in _CACHE:
         return _CACHE[key][1]
     n = int(round((problem.tf - problem.t0) / DENSE_STEP))
     td = np.linspace(problem.t0, problem.tf, n + 1)

@@ -85,9 +85,7 @@ def without_path_times(p):
     """ProblemParams p with no path times. They say where limits are imposed, not what
     the motion is; without them, one compilation of a dense evaluation serves problems
     of every number of path slots."""
-    if getattr(p, "path_times", None) is None or np.shape(p.path_times) == (0,):
-        return p
-    return p.replace(path_times=np.zeros(0))
+    return p if np.shape(p.path_times) == (0,) else p.replace(path_times=np.zeros(0))
 
 
 def _evaluate_impl(maps, t, a, p) -> Evaluation:

@@ -7,8 +7,8 @@ Each round is one :func:`jrider.sweep.sweep` of the members still refining in ea
 bucket (``slot_buckets``: the fewest slots of SLOT_BUCKETS that hold a member's path
 times; a round then costs about what its members' times need, not what the member with
 the most needs). The path times are a traced ProblemParams leaf, so every member carries
-its own (``overrides`` ``path_times`` (B, K)) and a bucket compiles once. After each round every member's
-solution is checked on the dense grid (:func:`jrider.problem.refine.violating_times`); a
+its own (``overrides`` ``path_times`` (B, K)) and a bucket compiles once. After each
+round every member's solution is checked on the dense grid (:func:`jrider.problem.refine.violating_times`); a
 CONVERGED member that breaks a limit beyond its tolerance gets the times of its local
 maxima and takes part in the next round, from its last solution (warm started with
 ``warm_start=True``, as in :func:`jrider.refine`). A member stops when its
