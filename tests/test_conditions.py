@@ -2,6 +2,7 @@
 against the forward kinematics, derivatives against central differences, bad input."""
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -100,6 +101,33 @@ def test_riding_derivatives_match_central_differences(ride4):
     c = np.asarray(_fn.band_bounds(lay, p))
     band = np.asarray(_fn.split_inequality(lay, jnp.asarray(g))[1])
     np.testing.assert_allclose(band, np.concatenate([u - c, -u - c]), atol=1e-12)
+
+
+def test_band_derivatives_equal_automatic_differentiation(ride4):
+    """The band rows' structured Jacobian and weighted Hessian (per-time tangents mapped
+    by joint blocks) against jax.jacfwd and jax.hessian of functions.band_rows, with
+    live and void path slots, at other rider masses."""
+    from jrider.problem import derivatives as _dv
+    q = ride4.with_path_slots(8)
+    t = np.asarray(q.params.path_times).copy()
+    t[:5] = [0.05, 0.31, 0.5, 0.77, 1.13]                  # 3 slots stay void (at t0)
+    p = q.params.replace(path_times=jnp.asarray(t),
+                         model=q.params.model.replace(mass=q.params.model.mass * 1.1))
+    dd = q.nlp.stacked_derivatives.args[0]
+    lay, nb = dd.layout, dd.layout.n_band
+    rng = np.random.default_rng(5)
+    a = jnp.asarray(rng.normal(size=q.n_params) * 0.05)
+    w = jnp.asarray(rng.normal(size=2 * nb))
+    u, J = jax.jit(lambda x: _dv._band_jacobian(dd, x, p))(a)
+    H = jax.jit(lambda x: _dv._band_hessian(dd, x, p, w))(a)
+    band = lambda x: _fn.band_rows(lay, x, p)
+    J_r = jax.jit(jax.jacfwd(band))(a)
+    H_r = jax.jit(jax.hessian(lambda x: jnp.dot(w[:nb] - w[nb:], band(x))))(a)
+    assert J.shape == (nb, q.n_params) and H.dtype == jnp.float64
+    np.testing.assert_allclose(u, band(a), rtol=1e-12, atol=1e-13)
+    np.testing.assert_allclose(J, J_r, rtol=1e-11, atol=1e-12 * float(jnp.max(jnp.abs(J_r))))
+    np.testing.assert_allclose(H, H_r, rtol=1e-11, atol=1e-12 * float(jnp.max(jnp.abs(H_r))))
+    assert float(jnp.max(jnp.abs(J_r))) > 0 and float(jnp.max(jnp.abs(H_r))) > 0
 
 
 def test_the_report_and_the_summary_list_every_condition(ride4):

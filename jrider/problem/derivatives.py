@@ -17,10 +17,11 @@ So:
   rows_oᵀ diag(e) rows_o (each row of r and g is one output at one time times a
   constant), added to the second-order blocks before the one map to a.
 
-The band rows (functions.band_rows: the conditions at the traced path times and the
-bands on the grid, kinematics only, cheap) are differentiated by automatic differentiation: their Jacobian by reverse mode,
-their weighted Hessian by forward over reverse; the path times' joint blocks of dz/da are
-built from their traced design maps.
+The band rows (functions.band_rows: the conditions at t0, the traced path times and the
+band grid times, kinematics only) are affine in per-time quantities of one time's angles
+each: their Jacobian from 10 forward tangents of those quantities, their weighted
+Hessian a sum over times of blocks from 10 tangents of the gradient, both mapped to a by
+joint blocks; the path times' joint blocks are built from their traced design maps.
 
 Each function takes the static :class:`DerivativeData` first, then (a, p).
 """
@@ -50,13 +51,15 @@ class DerivativeData(NamedTuple):
     layout:          the functions' :class:`~jrider.problem.functions.Layout`;
     rows:            the live equality rows;
     state_blocks:    dz/da at Layout.all, (T_all, 30, n) as joint blocks;
-    equality_blocks: d theta/da at Layout.equality, (T_eq, 10, n) as joint blocks.
+    equality_blocks: d theta/da at Layout.equality, (T_eq, 10, n) as joint blocks;
+    band_grid_blocks: d theta/da at Layout.band_times as joint blocks, or None (no bands).
     """
 
     layout: _fn.Layout
     rows: _fn.EqualityRows
     state_blocks: JointBlocks
     equality_blocks: JointBlocks
+    band_grid_blocks: JointBlocks = None
 
     @property
     def n_residual(self) -> int:
@@ -104,8 +107,12 @@ def derivative_data(spec: PiecewisePolynomial, lay: _fn.Layout, rows: _fn.Equali
     dz_da = dz_da.reshape(T_all, 30, spec.n_params)
     T_eq = lay.equality.times.size
     G_eq = lay.equality.maps[0].G.reshape(T_eq, 10, spec.n_params)
+    band = None
+    if lay.conditions.bands:
+        G_b = _fn.band_grid_map(lay).G
+        band = joint_blocks(G_b.reshape(lay.band_times.size, 10, spec.n_params), spec.joint_slices)
     return DerivativeData(lay, rows, joint_blocks(dz_da, spec.joint_slices),
-                          joint_blocks(G_eq, spec.joint_slices))
+                          joint_blocks(G_eq, spec.joint_slices), band)
 
 
 def gradient_tangents(fn, z, seeds):
@@ -115,18 +122,36 @@ def gradient_tangents(fn, z, seeds):
     return jax.vmap(lambda v: jax.jvp(grad, (z,), (v,))[1])(jnp.asarray(seeds))
 
 
+def _traced_basis(spec: PiecewisePolynomial, times, orders, width: int):
+    """The joint blocks' basis (T, R, n_j, width) of the design map at traced times (T,)."""
+    T, n_j = times.shape[0], spec.n_joints
+    maps = spec.traced_design_matrices(times, orders)
+    D = jnp.stack([m.G.reshape(T, n_j, -1) for m in maps], axis=1)      # (T, R, n_j, n)
+    cols = [jnp.pad(D[:, :, j, sl], ((0, 0), (0, 0), (0, width - (sl.stop - sl.start))))
+            for j, sl in enumerate(spec.joint_slices)]
+    return jnp.stack(cols, axis=2)
+
+
 def state_blocks(dd: DerivativeData, p) -> JointBlocks:
     """dz/da at Layout.all then the path times, as joint blocks (static when K = 0)."""
     lay = dd.layout
     if lay.path_slots == 0:
         return dd.state_blocks
-    K, n_j = lay.path_slots, lay.spec.n_joints
-    maps = lay.spec.traced_design_matrices(jnp.asarray(p.path_times, jnp.float64))
-    D = jnp.stack([m.G.reshape(K, n_j, -1) for m in maps], axis=1)      # (K, 3, n_j, n)
     width = dd.state_blocks.basis.shape[-1]
-    cols = [jnp.pad(D[:, :, j, sl], ((0, 0), (0, 0), (0, width - (sl.stop - sl.start))))
-            for j, sl in enumerate(lay.spec.joint_slices)]
-    basis = jnp.concatenate([jnp.asarray(dd.state_blocks.basis), jnp.stack(cols, axis=2)])
+    path = _traced_basis(lay.spec, jnp.asarray(p.path_times, jnp.float64), (0, 1, 2), width)
+    return JointBlocks(jnp.concatenate([jnp.asarray(dd.state_blocks.basis), path]),
+                       dd.state_blocks.keep)
+
+
+def band_blocks(dd: DerivativeData, p) -> JointBlocks:
+    """d theta/da at the band rows' times (functions.band_sampling: t0, the path times,
+    then the band grid times), as joint blocks."""
+    lay = dd.layout
+    width = dd.state_blocks.basis.shape[-1]
+    t = jnp.concatenate([jnp.full((1,), lay.spec.t0), jnp.asarray(p.path_times, jnp.float64)])
+    basis = _traced_basis(lay.spec, t, (0,), width)
+    if dd.band_grid_blocks is not None:
+        basis = jnp.concatenate([basis, jnp.asarray(dd.band_grid_blocks.basis)])
     return JointBlocks(basis, dd.state_blocks.keep)
 
 
@@ -138,17 +163,36 @@ def joint_state(dd: DerivativeData, a, p) -> JointState:
     return JointState(saddle_rows(p, s.times).rows, th.T, thd.T, thdd.T)
 
 
+def _band_angle_seeds(s: _fn.BandSampling):
+    """One tangent per joint at every band time (each row is one time's function)."""
+    T, n_j = s.angles.shape
+    return np.broadcast_to(np.eye(n_j)[:, None, :], (n_j, T, n_j))
+
+
 def _band_jacobian(dd: DerivativeData, a, p):
-    """The band rows u (n_band,) and their Jacobian (n_band, n), by reverse mode."""
-    u, vjp = jax.vjp(lambda x: _fn.band_rows(dd.layout, x, p), a)
-    return u, jax.vmap(lambda c: vjp(c)[0])(jnp.eye(u.shape[0], dtype=u.dtype))
+    """The band rows u (n_band,) and their Jacobian (n_band, n): each time's quantities
+    depend on that time's angles alone, so 10 tangents give their per-time Jacobians,
+    mapped to a by the joint blocks, then through the rows' layout (affine in them)."""
+    lay = dd.layout
+    s = _fn.band_sampling(lay, a, p)
+    quantities = lambda th: _fn.band_quantities(lay, s.saddle_angle, th, p)
+    Q, dQ = jax.vmap(lambda v: jax.jvp(quantities, (s.angles,), (v,)))(_band_angle_seeds(s))
+    dQ_da = map_to_params(jnp.moveaxis(dQ, 0, -1), band_blocks(dd, p))     # (n_q, T_b, n)
+    u, rows_jvp = jax.linearize(lambda q: _fn.band_rows_of(lay, q, p), Q[0])
+    return u, jax.vmap(rows_jvp, in_axes=-1, out_axes=-1)(jnp.moveaxis(dQ_da, 0, 1))
 
 
 def _band_hessian(dd: DerivativeData, a, p, w_band):
-    """The Hessian (n, n) of w·[u - c; -u - c] in a, w_band (2 n_band,) in those halves."""
-    nb = dd.layout.n_band
-    w_u = w_band[:nb] - w_band[nb:]
-    return jax.hessian(lambda x: jnp.dot(w_u, _fn.band_rows(dd.layout, x, p)))(a)
+    """The Hessian (n, n) of w·[u - c; -u - c] in a, w_band (2 n_band,) in those halves:
+    a sum over the band times of per-time blocks from 10 tangents."""
+    lay, nb = dd.layout, dd.layout.n_band
+    s = _fn.band_sampling(lay, a, p)
+    n_q = len(lay.conditions.drifts) + len(lay.conditions.bands)
+    zeros = jnp.zeros(s.angles.shape[:1] + (n_q,))
+    c = jax.vjp(lambda q: _fn.band_rows_of(lay, q, p), zeros)[1](w_band[:nb] - w_band[nb:])[0]
+    He = gradient_tangents(lambda th: jnp.sum(c * _fn.band_quantities(lay, s.saddle_angle, th, p)),
+                           s.angles, _band_angle_seeds(s))                    # [j, t, l]
+    return sum_over_times(jnp.moveaxis(He, 1, 0), band_blocks(dd, p))
 
 
 def first_order(dd: DerivativeData, a, p) -> FirstOrder:

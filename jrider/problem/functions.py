@@ -310,31 +310,66 @@ def path_mask(lay: Layout, p):
     return (jnp.asarray(p.path_times) > lay.spec.t0 + _T0_TOL).astype(jnp.float64)
 
 
+class BandSampling(NamedTuple):
+    """The band rows' times: t0, the K path times, then the band grid times (T_b,)."""
+
+    saddle_angle: jax.Array      # (T_b,) [rad]
+    angles: jax.Array            # (T_b, n_j) [rad], affine in a
+
+
+def band_sampling(lay: Layout, a, p) -> BandSampling:
+    """The saddle and joint angles at the band rows' times (the grid times only where
+    Layout.conditions has bands)."""
+    b = boundary_values(p.posture, p.rate, p.acceleration)
+    t = jnp.concatenate([jnp.full((1,), lay.spec.t0), jnp.asarray(p.path_times, jnp.float64)])
+    th = lay.spec.traced_design_matrices(t, (0,))[0](a, b)
+    ang = p.saddle.state(t).angle
+    if lay.conditions.bands:
+        tg = jnp.asarray(lay.band_times)
+        th = jnp.concatenate([th, band_grid_map(lay)(a, b)])
+        ang = jnp.concatenate([ang, p.saddle.state(tg).angle])
+    return BandSampling(ang, th)
+
+
+def band_grid_map(lay: Layout) -> AffineMap:
+    """The angles' AffineMap at the band grid times (Layout.band_times)."""
+    G, H = lay.grid.maps[0]
+    if lay.band_grid is not None:
+        n_j = lay.spec.n_joints
+        rows = (lay.band_grid[:, None] * n_j + np.arange(n_j)).reshape(-1)
+        G, H = G[rows], H[rows]
+    return AffineMap(G, H)
+
+
+def band_quantities(lay: Layout, saddle_angle, th, p):
+    """(T_b, n_drift + n_band) at each time, from that time's angles alone: the drift
+    quantities then the band excursions (conditions.drift_quantities, band_quantities)."""
+    cond = lay.conditions
+    return jnp.concatenate([_cd.drift_quantities(cond, p.model, saddle_angle, th),
+                            _cd.band_quantities(cond, p.model, saddle_angle, th, p)], axis=-1)
+
+
+def band_rows_of(lay: Layout, Q, p):
+    """u (Layout.n_band,) from the quantities Q (T_b, n_drift + n_band) of
+    :func:`band_quantities` at :func:`band_sampling`'s times; affine in Q."""
+    cond, m, K = lay.conditions, path_mask(lay, p), lay.path_slots
+    n_d = len(cond.drifts)
+    q = Q[:K + 1, :n_d]
+    parts = [((q[1:] - q[0]) * m[:, None]).T.reshape(-1) / EQUALITY_SCALE]
+    if cond.bands:
+        vg, vp = Q[K + 1:, n_d:], Q[1:K + 1, n_d:] * m[:, None]
+        parts.append((jnp.concatenate([vg, vp]) / _cd.band_scales(cond)).T.reshape(-1))
+    return jnp.concatenate(parts)
+
+
 def band_rows(lay: Layout, a, p):
     """u (Layout.n_band,), condition-major: the drift conditions at the path times minus
     their t0 values, divided by EQUALITY_SCALE (as h: the rows' gradients then have the
     equalities' size, not 1/band times it), then the band conditions' excursions at the
     grid then the path times, divided by their scales (conditions.band_scales). The void
     path slots' rows are 0. |u| <= band_bounds(lay, p) holds the conditions."""
-    b = boundary_values(p.posture, p.rate, p.acceleration)
-    cond, m = lay.conditions, path_mask(lay, p)
-    t = jnp.concatenate([jnp.full((1,), lay.spec.t0), jnp.asarray(p.path_times, jnp.float64)])
-    th = lay.spec.traced_design_matrices(t, (0,))[0](a, b)
-    ang = p.saddle.state(t).angle
-    q = _cd.drift_quantities(cond, p.model, ang, th)
-    parts = [((q[1:] - q[0]) * m[:, None]).T.reshape(-1) / EQUALITY_SCALE]
-    if cond.bands:
-        tg = jnp.asarray(lay.band_times)
-        G, H = lay.grid.maps[0]
-        if lay.band_grid is not None:
-            n_j = lay.spec.n_joints
-            rows = (lay.band_grid[:, None] * n_j + np.arange(n_j)).reshape(-1)
-            G, H = G[rows], H[rows]
-        thg = AffineMap(G, H)(a, b)
-        vg = _cd.band_quantities(cond, p.model, p.saddle.state(tg).angle, thg, p)
-        vp = _cd.band_quantities(cond, p.model, ang[1:], th[1:], p) * m[:, None]
-        parts.append((jnp.concatenate([vg, vp]) / _cd.band_scales(cond)).T.reshape(-1))
-    return jnp.concatenate(parts)
+    s = band_sampling(lay, a, p)
+    return band_rows_of(lay, band_quantities(lay, s.saddle_angle, s.angles, p), p)
 
 
 def band_bounds(lay: Layout, p):
