@@ -163,9 +163,10 @@ def joint_state(dd: DerivativeData, a, p) -> JointState:
     return JointState(saddle_rows(p, s.times).rows, th.T, thd.T, thdd.T)
 
 
-def _band_angle_seeds(s: _fn.BandSampling):
-    """One tangent per joint at every band time (each row is one time's function)."""
-    T, n_j = s.angles.shape
+def per_time_seeds(T: int, n_j: int) -> np.ndarray:
+    """(n_j, T, n_j): tangent j is joint j's unit vector at every one of T times. Of a
+    function that sums functions of one time's angles each, its tangents along these
+    give every time's derivative in that time's angles at once."""
     return np.broadcast_to(np.eye(n_j)[:, None, :], (n_j, T, n_j))
 
 
@@ -176,7 +177,7 @@ def _band_jacobian(dd: DerivativeData, a, p):
     lay = dd.layout
     s = _fn.band_sampling(lay, a, p)
     quantities = lambda th: _fn.band_quantities(lay, s.saddle_angle, th, p)
-    Q, dQ = jax.vmap(lambda v: jax.jvp(quantities, (s.angles,), (v,)))(_band_angle_seeds(s))
+    Q, dQ = jax.vmap(lambda v: jax.jvp(quantities, (s.angles,), (v,)))(per_time_seeds(*s.angles.shape))
     dQ_da = map_to_params(jnp.moveaxis(dQ, 0, -1), band_blocks(dd, p))     # (n_q, T_b, n)
     u, rows_jvp = jax.linearize(lambda q: _fn.band_rows_of(lay, q, p), Q[0])
     return u, jax.vmap(rows_jvp, in_axes=-1, out_axes=-1)(jnp.moveaxis(dQ_da, 0, 1))
@@ -191,7 +192,7 @@ def _band_hessian(dd: DerivativeData, a, p, w_band):
     zeros = jnp.zeros(s.angles.shape[:1] + (n_q,))
     c = jax.vjp(lambda q: _fn.band_rows_of(lay, q, p), zeros)[1](w_band[:nb] - w_band[nb:])[0]
     He = gradient_tangents(lambda th: jnp.sum(c * _fn.band_quantities(lay, s.saddle_angle, th, p)),
-                           s.angles, _band_angle_seeds(s))                    # [j, t, l]
+                           s.angles, per_time_seeds(*s.angles.shape))          # [j, t, l]
     return sum_over_times(jnp.moveaxis(He, 1, 0), band_blocks(dd, p))
 
 
@@ -244,10 +245,9 @@ def equality_hessian(dd: DerivativeData, a, p, w_h):
     lay, rows = dd.layout, dd.rows
     b = boundary_values(p.posture, p.rate, p.acceleration)
     w_all = jnp.zeros((rows.n_all,), w_h.dtype).at[rows.live].set(w_h)
-    T_eq = lay.equality.times.size
-    seeds = np.broadcast_to(np.eye(10)[:, None, :], (10, T_eq, 10))
     He = gradient_tangents(lambda th: jnp.dot(w_all, _fn.equality_of(lay, th, p)),
-                           lay.equality.maps[0](a, b), seeds)          # [j, t, l]
+                           lay.equality.maps[0](a, b),
+                           per_time_seeds(lay.equality.times.size, 10))          # [j, t, l]
     return sum_over_times(jnp.moveaxis(He, 1, 0), dd.equality_blocks)
 
 
