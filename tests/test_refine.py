@@ -147,6 +147,35 @@ def test_dense_check_traces_once_for_every_number_of_path_slots(monkeypatch):
     assert sorted(traces) == ["conditions", "evaluate"]
 
 
+def test_dense_grid_design_is_built_once_and_is_the_design(monkeypatch, trot4):
+    """Checks of one problem build the dense grid's design maps once; the kept maps are
+    spec.design_matrices at that grid, and another grid gets its own."""
+    from jrider.problem import trajectory as _tr
+    from jrider.problem.refine import check
+    built = []
+    design = type(trot4.spec).design_matrices
+
+    def counted(spec, times, *args):
+        built.append(np.size(times))
+        return design(spec, times, *args)
+
+    _tr.design_at.cache_clear()
+    monkeypatch.setattr(type(trot4.spec), "design_matrices", counted)
+    a = np.random.default_rng(3).normal(size=trot4.n_params) * 0.01
+    first = check(trot4, a)
+    for _ in range(3):
+        assert check(trot4, a).excess == first.excess
+    assert built == [1201]
+    t = np.linspace(trot4.t0, trot4.tf, 1201)
+    kept = _tr.design_at(trot4.spec, t.tobytes())
+    for m, ref in zip(kept, design(trot4.spec, t)):
+        np.testing.assert_array_equal(np.asarray(m.G), ref.G)
+        np.testing.assert_array_equal(np.asarray(m.H), ref.H)
+    ev = _tr.evaluate(trot4.spec, t[::10], a, trot4.params)
+    assert built == [1201, 121] and ev.theta.shape == (121, 10)
+    _tr.design_at.cache_clear()
+
+
 def test_refinement_terminates_and_then_holds_on_the_dense_grid(trot4, refined4):
     tol = Tolerances()
     res = refined4

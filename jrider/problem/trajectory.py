@@ -6,6 +6,7 @@ come from the traced parameters ``p`` (:class:`jrider.problem.core.ProblemParams
 """
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -15,7 +16,7 @@ import numpy as np
 from jrider.physics.dynamics import DynamicsResult, rnea_rows
 from jrider.physics.kinematics import foot_com_offset, rider_com_offset
 from jrider.physics.types import BaseState
-from jrider.problem.parameterisation import boundary_values
+from jrider.problem.parameterisation import AffineMap, boundary_values
 
 __all__ = ["Evaluation", "SaddleRows", "Motion", "saddle_rows", "dynamics_at", "evaluate"]
 
@@ -77,8 +78,18 @@ def dynamics_at(maps, t, a, b, p, rnea=rnea_rows) -> Motion:
 
 def evaluate(spec, t, a, p) -> Evaluation:
     """The :class:`Evaluation` of a (n,) at times t (T,) [s] in [spec.t0, spec.tf]."""
-    maps = spec.design_matrices(t)
-    return _evaluate_jit(maps, np.asarray(t), a, without_path_times(p))
+    t = np.ascontiguousarray(t, np.float64)
+    return _evaluate_jit(design_at(spec, t.tobytes()), t, a, without_path_times(p))
+
+
+@functools.lru_cache(maxsize=4)
+def design_at(spec, times: bytes) -> tuple:
+    """spec.design_matrices at the float64 times given by their bytes, as device arrays,
+    kept: a dense check evaluates one grid many times (a refined sweep, every member of
+    every round), and building its maps (3 x (10 T, n) for T = 1201) cost more than
+    evaluating it."""
+    maps = spec.design_matrices(np.frombuffer(times, np.float64))
+    return tuple(AffineMap(jnp.asarray(m.G), jnp.asarray(m.H)) for m in maps)
 
 
 def without_path_times(p):
