@@ -222,3 +222,17 @@ def test_riding_stop_verdict_judges_every_condition():
     for b in broken:
         assert f"{b['meaning']} within" in v["text"] and "passed by" in v["text"]
     json.dumps(v)
+
+
+def test_a_band_passed_by_a_tiny_amount_says_how_much():
+    """A band passed by less than the sentence's decimals shows the amount, not 0."""
+    bands = [{"dense_amount": 2e-9, "half_width": 0.1745, "unit": "rad", "meaning": "the head",
+              "dense_time_s": 0.6},
+             {"dense_amount": 0.002, "half_width": 0.0075, "unit": "m", "meaning": "the wrist",
+              "dense_time_s": 0.1},
+             {"dense_amount": -1e-3, "half_width": 0.0075, "unit": "m", "meaning": "the bit",
+              "dense_time_s": 0.1}]
+    text = verdict._band_sentence({"bands": bands})
+    assert "the head within 10.00 deg: passed by 1.1e-07 deg at 0.600 s" in text
+    assert "the wrist within 7.5 mm: passed by 2.0 mm at 0.100 s" in text
+    assert "the bit within 7.5 mm: held" in text and "passed by 0.00" not in text

@@ -144,12 +144,20 @@ def limit_findings(problem, a) -> dict:
     return out
 
 
+def _amount(x: float, digits: int, unit: str) -> str:
+    """x in ``digits`` decimals, or in two significant digits where those would show a
+    nonzero amount as 0 (a band passed by 1e-7 deg is not "passed by 0.00 deg")."""
+    fixed = f"{x:.{digits}f}"
+    return f"{x:.1e} {unit}" if x != 0 and float(fixed) == 0 else f"{fixed} {unit}"
+
+
 def _band_sentence(findings) -> str:
     """How far the band conditions (rein, gaze) are passed on the 1 ms grid, or ''."""
     out = []
     for b in findings.get("bands", []):
         amt, w = b["dense_amount"], b["half_width"]
-        size = (lambda x: f"{1e3 * x:.1f} mm") if b["unit"] == "m" else (lambda x: f"{np.degrees(x):.2f} deg")
+        size = (lambda x: _amount(1e3 * x, 1, "mm")) if b["unit"] == "m" else (
+            lambda x: _amount(np.degrees(x), 2, "deg"))
         out.append(f"{b['meaning']} within {size(w)}: " + (
             f"passed by {size(amt)} at {b['dense_time_s']:.3f} s" if amt > 0 else "held"))
     return ("Bands on the 1 ms grid: " + "; ".join(out) + ".") if out else ""
